@@ -1,0 +1,27 @@
+"""``python -m bench [name ...]``: run the benchmarks, then rebuild BENCHMARKS.md."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+from bench.common import render_benchmarks_md
+
+
+def main(argv: list[str]) -> int:
+    available = sorted(p.stem.removeprefix("bench_") for p in Path(__file__).parent.glob("bench_*.py"))
+    chosen = argv or available
+    unknown = sorted(set(chosen) - set(available))
+    if unknown:
+        print(f"unknown benchmark(s) {unknown}; available: {available}", file=sys.stderr)
+        return 2
+    for name in chosen:
+        print(f"=== bench_{name} ===", flush=True)
+        importlib.import_module(f"bench.bench_{name}").main()
+    print(f"\nBENCHMARKS.md rebuilt: {render_benchmarks_md()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

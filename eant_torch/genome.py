@@ -1,0 +1,463 @@
+"""EANT's linear genome: genes, integer values, sub-networks, validation and JSON.
+
+A genome is a sequence of genes, each carrying exactly one weight. Read right
+to left it is a stack program (DESIGN.md):
+
+==================  ============  =========================================
+kind                integer value pushes
+==================  ============  =========================================
+``neuron``          ``1 - k``     pops k values, ``a = act(sum)``, pushes ``w * a``
+``input``           ``1``         ``w * x[input]``
+``jumper_forward``  ``1``         ``w * a_source(t)``
+``jumper_recurrent`` ``1``        ``w * a_source(t - 1)`` (zero at the first step)
+==================  ============  =========================================
+
+The genome is stored as parallel numpy arrays (``kind``, ``ref``, ``arity``,
+``activation``, ``weights``) so the compiler and the mutation operators can
+work on it without a Python object per gene. ``ref`` holds the neuron id for
+a neuron gene, the input index for an input gene and the source neuron id for
+a jumper. Every constructor validates; an invalid genome raises
+:class:`GenomeError` naming the gene index.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "eant-genome/1"
+
+NEURON, INPUT, JUMPER_FORWARD, JUMPER_RECURRENT = 0, 1, 2, 3
+KIND_NAMES = ("neuron", "input", "jumper_forward", "jumper_recurrent")
+KIND_CODES = {name: code for code, name in enumerate(KIND_NAMES)}
+ACTIVATIONS = ("linear", "tanh", "sigmoid")
+ACTIVATION_CODES = {name: code for code, name in enumerate(ACTIVATIONS)}
+_SYMBOLS = {NEURON: "N", INPUT: "I", JUMPER_FORWARD: "JF", JUMPER_RECURRENT: "JR"}
+
+
+class GenomeError(ValueError):
+    """An invalid genome; the message names the gene index and the problem."""
+
+    def __init__(self, message: str, *, gene: int | None = None):
+        self.gene = gene
+        super().__init__(message if gene is None else f"gene {gene}: {message}")
+
+
+@dataclass(frozen=True, eq=False)
+class Genome:
+    """A validated linear genome (immutable: operators return new genomes).
+
+    Use :meth:`from_genes`, :meth:`from_dict`, :meth:`load` or :func:`minimal`
+    rather than the raw constructor. ``step_sizes`` is optional per-gene
+    evolution-strategy state (NaN means "not set yet"); it travels with the
+    genes through mutation and JSON but plays no part in the network.
+    """
+
+    n_inputs: int
+    n_outputs: int
+    kind: np.ndarray  # int8 [L]
+    ref: np.ndarray  # int64 [L]
+    arity: np.ndarray  # int64 [L], 0 for non-neurons
+    activation: np.ndarray  # int8 [L], 0 for non-neurons
+    weights: np.ndarray  # float64 [L]
+    step_sizes: np.ndarray | None = None  # float64 [L] or None
+
+    def __post_init__(self) -> None:
+        n = len(self.kind)
+        for name in ("ref", "arity", "activation", "weights"):
+            if len(getattr(self, name)) != n:
+                raise GenomeError(f"array {name!r} has length {len(getattr(self, name))}, expected {n}")
+        if self.step_sizes is not None and len(self.step_sizes) != n:
+            raise GenomeError(f"array 'step_sizes' has length {len(self.step_sizes)}, expected {n}")
+        for name in ("kind", "ref", "arity", "activation", "weights", "step_sizes"):
+            array = getattr(self, name)
+            if array is not None:
+                array.flags.writeable = False
+        validate(self)
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def from_arrays(
+        cls,
+        *,
+        n_inputs: int,
+        n_outputs: int,
+        kind: Sequence[int] | np.ndarray,
+        ref: Sequence[int] | np.ndarray,
+        arity: Sequence[int] | np.ndarray,
+        activation: Sequence[int] | np.ndarray,
+        weights: Sequence[float] | np.ndarray,
+        step_sizes: Sequence[float] | np.ndarray | None = None,
+    ) -> Genome:
+        """Build from parallel arrays (copied), validating the result."""
+        return cls(
+            n_inputs=int(n_inputs),
+            n_outputs=int(n_outputs),
+            kind=np.array(kind, dtype=np.int8),
+            ref=np.array(ref, dtype=np.int64),
+            arity=np.array(arity, dtype=np.int64),
+            activation=np.array(activation, dtype=np.int8),
+            weights=np.array(weights, dtype=np.float64),
+            step_sizes=None if step_sizes is None else np.array(step_sizes, dtype=np.float64),
+        )
+
+    @classmethod
+    def from_genes(
+        cls, genes: Sequence[Mapping[str, Any]], *, n_inputs: int, n_outputs: int
+    ) -> Genome:
+        """Build from gene dictionaries in the JSON form (see :meth:`to_dict`)."""
+        columns: dict[str, list] = {k: [] for k in ("kind", "ref", "arity", "activation", "weights", "step_sizes")}
+        any_step = False
+        for index, gene in enumerate(genes):
+            kind, ref, arity, act, weight = _parse_gene(gene, index)
+            columns["kind"].append(kind)
+            columns["ref"].append(ref)
+            columns["arity"].append(arity)
+            columns["activation"].append(act)
+            columns["weights"].append(weight)
+            step = gene.get("step_size")
+            any_step = any_step or step is not None
+            columns["step_sizes"].append(math.nan if step is None else _number(step, index, "step_size"))
+        step_column = columns.pop("step_sizes")
+        step_sizes = step_column if any_step else None
+        return cls.from_arrays(n_inputs=n_inputs, n_outputs=n_outputs, step_sizes=step_sizes, **columns)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Genome:
+        """Read the ``eant-genome/1`` JSON object; unknown keys are ignored."""
+        if not isinstance(data, Mapping):
+            raise GenomeError(f"a genome must be a JSON object, got {type(data).__name__}")
+        if data.get("format") != FORMAT:
+            raise GenomeError(f"format must be {FORMAT!r}, got {data.get('format')!r}")
+        for key in ("n_inputs", "n_outputs", "genes"):
+            if key not in data:
+                raise GenomeError(f"missing key {key!r}")
+        n_inputs, n_outputs = data["n_inputs"], data["n_outputs"]
+        for key, value in (("n_inputs", n_inputs), ("n_outputs", n_outputs)):
+            if not _is_int(value):
+                raise GenomeError(f"{key} must be an integer, got {value!r}")
+        if not isinstance(data["genes"], list):
+            raise GenomeError("'genes' must be a list")
+        return cls.from_genes(data["genes"], n_inputs=n_inputs, n_outputs=n_outputs)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Genome:
+        """Load a genome from a JSON file; a damaged file raises :class:`GenomeError`."""
+        try:
+            data = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as error:
+            raise GenomeError(f"{path}: not valid JSON ({error})") from None
+        try:
+            return cls.from_dict(data)
+        except GenomeError as error:
+            raise GenomeError(f"{path}: {error}") from None
+
+    def to_dict(self, **extra: Any) -> dict[str, Any]:
+        """The ``eant-genome/1`` JSON object; ``extra`` keys are added at the top level."""
+        genes = []
+        for i in range(len(self)):
+            k = int(self.kind[i])
+            gene: dict[str, Any] = {"kind": KIND_NAMES[k]}
+            if k == NEURON:
+                gene.update(id=int(self.ref[i]), inputs=int(self.arity[i]))
+            elif k == INPUT:
+                gene["input"] = int(self.ref[i])
+            else:
+                gene["source"] = int(self.ref[i])
+            gene["weight"] = float(self.weights[i])
+            if k == NEURON:
+                gene["activation"] = ACTIVATIONS[int(self.activation[i])]
+            if self.step_sizes is not None and math.isfinite(self.step_sizes[i]):
+                gene["step_size"] = float(self.step_sizes[i])
+            genes.append(gene)
+        return {"format": FORMAT, "n_inputs": self.n_inputs, "n_outputs": self.n_outputs, "genes": genes, **extra}
+
+    def save(self, path: str | os.PathLike, **extra: Any) -> None:
+        """Write the JSON form atomically (a temporary file renamed into place)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(**extra), indent=1) + "\n")
+        os.replace(tmp, path)
+
+    def replace(self, **changes: Any) -> Genome:
+        """A copy with some arrays replaced (e.g. ``weights=``), validated."""
+        fields = dict(
+            n_inputs=self.n_inputs, n_outputs=self.n_outputs, kind=self.kind, ref=self.ref,
+            arity=self.arity, activation=self.activation, weights=self.weights, step_sizes=self.step_sizes,
+        )
+        fields.update(changes)
+        return Genome.from_arrays(**fields)
+
+    def with_weights(self, weights: Sequence[float] | np.ndarray) -> Genome:
+        """The same structure with new weights."""
+        weights = np.asarray(weights, dtype=np.float64)
+        if weights.shape != (len(self),):
+            raise GenomeError(f"weights must have shape ({len(self)},), got {weights.shape}")
+        return self.replace(weights=weights)
+
+    # ---------------------------------------------------------------- queries
+    def __len__(self) -> int:
+        return len(self.kind)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Genome):
+            return NotImplemented
+        same_steps = (self.step_sizes is None) == (other.step_sizes is None) and (
+            self.step_sizes is None or np.array_equal(self.step_sizes, other.step_sizes, equal_nan=True)
+        )
+        return (
+            self.n_inputs == other.n_inputs
+            and self.n_outputs == other.n_outputs
+            and all(np.array_equal(getattr(self, n), getattr(other, n)) for n in ("kind", "ref", "arity", "activation", "weights"))
+            and same_steps
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def integer_values(self) -> np.ndarray:
+        """Per gene: ``1 - inputs`` for a neuron, ``1`` otherwise."""
+        return np.where(self.kind == NEURON, 1 - self.arity, 1).astype(np.int64)
+
+    def subnetwork(self, i: int) -> slice:
+        """The sub-network starting at neuron gene ``i``: genes whose values first sum to 1."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"gene index {i} out of range for a genome of {len(self)} genes")
+        if self.kind[i] != NEURON:
+            raise GenomeError("a sub-network starts at a neuron gene", gene=i)
+        end = _subnetwork_end(self.integer_values(), i)
+        return slice(i, end)
+
+    def output_genes(self) -> np.ndarray:
+        """Indices of the top-level neuron genes, output 0 first."""
+        starts, position = [], 0
+        values = self.integer_values()
+        while position < len(self):
+            starts.append(position)
+            position = _subnetwork_end(values, position)
+        return np.array(starts, dtype=np.int64)
+
+    def neuron_ids(self) -> np.ndarray:
+        """Neuron ids in gene order."""
+        return self.ref[self.kind == NEURON].copy()
+
+    def neuron_index(self) -> dict[int, int]:
+        """Map neuron id -> gene index."""
+        positions = np.flatnonzero(self.kind == NEURON)
+        return {int(self.ref[p]): int(p) for p in positions}
+
+    def parents(self) -> np.ndarray:
+        """Per gene, the gene index of the neuron it feeds (-1 for top-level neurons)."""
+        parent = np.full(len(self), -1, dtype=np.int64)
+        stack: list[int] = []  # right-to-left: stack of gene indices whose values are pending
+        for i in range(len(self) - 1, -1, -1):
+            if self.kind[i] == NEURON:
+                for _ in range(int(self.arity[i])):
+                    parent[stack.pop()] = i
+            stack.append(i)
+        return parent
+
+    @property
+    def n_hidden(self) -> int:
+        """Neurons that are not outputs."""
+        return int(np.count_nonzero(self.kind == NEURON)) - self.n_outputs
+
+    @property
+    def n_jumpers(self) -> int:
+        return int(np.count_nonzero((self.kind == JUMPER_FORWARD) | (self.kind == JUMPER_RECURRENT)))
+
+    @property
+    def has_recurrence(self) -> bool:
+        return bool(np.any(self.kind == JUMPER_RECURRENT))
+
+    def max_neuron_id(self) -> int:
+        return int(self.neuron_ids().max())
+
+    def render(self, input_names: Sequence[str] | None = None, *, weights: bool = False) -> str:
+        """One line in the paper's notation, e.g. ``N0 N1 N3 Ix Iy Iy N2 JF3 Ix Iy JR0``.
+
+        Inputs are written by index (``I0``) unless ``input_names`` is given;
+        ``weights=True`` appends each gene's weight (``N0:0.6``).
+        """
+        tokens = []
+        for i in range(len(self)):
+            k, r = int(self.kind[i]), int(self.ref[i])
+            label = input_names[r] if (k == INPUT and input_names is not None) else str(r)
+            token = f"{_SYMBOLS[k]}{label}"
+            if weights:
+                token += f":{self.weights[i]:.4g}"
+            tokens.append(token)
+        return " ".join(tokens)
+
+    def __repr__(self) -> str:
+        text = self.render()
+        if len(text) > 80:
+            text = text[:77] + "..."
+        return f"Genome({self.n_inputs}->{self.n_outputs}, {len(self)} genes: {text})"
+
+
+def minimal(
+    n_inputs: int, n_outputs: int, *, activation: str = "linear", weight: float = 0.0
+) -> Genome:
+    """The paper's initial structure: one output neuron per output, each fed by all inputs.
+
+    Output neuron ``j`` has id ``j`` and weight 1 (so the output is the neuron's
+    activation); the input weights are ``weight`` (0: the network outputs 0).
+    """
+    if activation not in ACTIVATION_CODES:
+        raise GenomeError(f"unknown activation {activation!r}; choose one of {ACTIVATIONS}")
+    kind, ref, arity, act, weights = [], [], [], [], []
+    for j in range(n_outputs):
+        kind.append(NEURON); ref.append(j); arity.append(n_inputs)
+        act.append(ACTIVATION_CODES[activation]); weights.append(1.0)
+        for i in range(n_inputs):
+            kind.append(INPUT); ref.append(i); arity.append(0); act.append(0); weights.append(weight)
+    return Genome.from_arrays(
+        n_inputs=n_inputs, n_outputs=n_outputs, kind=kind, ref=ref, arity=arity, activation=act, weights=weights
+    )
+
+
+# ---------------------------------------------------------------- validation
+def validate(genome: Genome) -> None:
+    """Raise :class:`GenomeError` naming the first invalid gene, or return None."""
+    if genome.n_inputs < 0:
+        raise GenomeError(f"n_inputs must be >= 0, got {genome.n_inputs}")
+    if genome.n_outputs < 1:
+        raise GenomeError(f"n_outputs must be >= 1, got {genome.n_outputs}")
+    kind, ref, arity = genome.kind, genome.ref, genome.arity
+    n = len(kind)
+    if n == 0:
+        raise GenomeError("a genome needs at least one gene")
+    for i in np.flatnonzero((kind < 0) | (kind >= len(KIND_NAMES))):
+        raise GenomeError(f"unknown gene kind code {int(kind[i])}", gene=int(i))
+    for i in np.flatnonzero(~np.isfinite(genome.weights)):
+        raise GenomeError(f"weight is not finite ({genome.weights[i]})", gene=int(i))
+    is_neuron = kind == NEURON
+    for i in np.flatnonzero(is_neuron & (arity < 0)):
+        raise GenomeError(f"a neuron needs inputs >= 0, got {int(arity[i])}", gene=int(i))
+    for i in np.flatnonzero(~is_neuron & (arity != 0)):
+        raise GenomeError(f"only neuron genes have inputs, got {int(arity[i])}", gene=int(i))
+    act = genome.activation
+    for i in np.flatnonzero(is_neuron & ((act < 0) | (act >= len(ACTIVATIONS)))):
+        raise GenomeError(f"unknown activation code {int(act[i])}", gene=int(i))
+    for i in np.flatnonzero((kind == INPUT) & ((ref < 0) | (ref >= genome.n_inputs))):
+        raise GenomeError(f"input index {int(ref[i])} out of range for {genome.n_inputs} inputs", gene=int(i))
+    ids: dict[int, int] = {}
+    for i in np.flatnonzero(is_neuron):
+        nid = int(ref[i])
+        if nid < 0:
+            raise GenomeError(f"neuron id must be >= 0, got {nid}", gene=int(i))
+        if nid in ids:
+            raise GenomeError(f"neuron id {nid} already used by gene {ids[nid]}", gene=int(i))
+        ids[nid] = int(i)
+    for i in np.flatnonzero((kind == JUMPER_FORWARD) | (kind == JUMPER_RECURRENT)):
+        if int(ref[i]) not in ids:
+            raise GenomeError(f"{KIND_NAMES[kind[i]]} to missing neuron {int(ref[i])}", gene=int(i))
+    _validate_structure(genome)
+    _validate_acyclic(genome, ids)
+
+
+def _validate_structure(genome: Genome) -> None:
+    values = genome.integer_values()
+    total = int(values.sum())
+    if total != genome.n_outputs:
+        raise GenomeError(
+            f"integer values sum to {total}, but the genome declares {genome.n_outputs} outputs"
+        )
+    position, outputs = 0, 0
+    while position < len(values):
+        if genome.kind[position] != NEURON:
+            raise GenomeError(
+                f"top-level gene is a {KIND_NAMES[genome.kind[position]]}; every output must be a neuron",
+                gene=position,
+            )
+        position = _subnetwork_end(values, position)
+        outputs += 1
+    if outputs != genome.n_outputs:  # unreachable when the sum matches; kept as a guard
+        raise GenomeError(f"found {outputs} sub-networks for {genome.n_outputs} outputs")
+
+
+def _subnetwork_end(values: np.ndarray, start: int) -> int:
+    """One past the last gene of the sub-network starting at ``start``."""
+    running = np.cumsum(values[start:])
+    hits = np.flatnonzero(running == 1)
+    if len(hits) == 0:
+        raise GenomeError("sub-network is incomplete: its neuron lacks inputs (stack underflow)", gene=start)
+    return start + int(hits[0]) + 1
+
+
+def _validate_acyclic(genome: Genome, ids: Mapping[int, int]) -> None:
+    """The graph of tree edges and forward jumpers must have no cycle."""
+    parent = genome.parents()
+    depends: dict[int, list[tuple[int, int]]] = {i: [] for i in ids.values()}  # neuron gene -> [(dep gene, via gene)]
+    for i in range(len(genome)):
+        p = int(parent[i])
+        if p < 0:
+            continue
+        k = genome.kind[i]
+        if k == NEURON:
+            depends[p].append((i, i))
+        elif k == JUMPER_FORWARD:
+            depends[p].append((ids[int(genome.ref[i])], i))
+    state = dict.fromkeys(depends, 0)  # 0 new, 1 on the path, 2 done
+    for root in depends:
+        if state[root]:
+            continue
+        state[root] = 1
+        path = [(root, iter(depends[root]))]
+        while path:
+            node, edges = path[-1]
+            for dep, via in edges:
+                if state[dep] == 1:
+                    raise GenomeError(
+                        f"forward jumper to neuron {int(genome.ref[dep])} makes a cycle "
+                        "(a neuron would depend on itself)",
+                        gene=via,
+                    )
+                if state[dep] == 0:
+                    state[dep] = 1
+                    path.append((dep, iter(depends[dep])))
+                    break
+            else:
+                state[node] = 2
+                path.pop()
+
+
+# -------------------------------------------------------------- JSON parsing
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _number(value: Any, index: int, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        raise GenomeError(f"{key!r} must be a number, got {value!r}", gene=index)
+    return float(value)
+
+
+def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int, float]:
+    if not isinstance(gene, Mapping):
+        raise GenomeError(f"a gene must be an object, got {type(gene).__name__}", gene=index)
+    name = gene.get("kind")
+    if name not in KIND_CODES:
+        raise GenomeError(f"unknown gene kind {name!r}; expected one of {KIND_NAMES}", gene=index)
+    kind = KIND_CODES[name]
+    required = {NEURON: ("id", "inputs"), INPUT: ("input",)}.get(kind, ("source",))
+    for key in (*required, "weight"):
+        if key not in gene:
+            raise GenomeError(f"{name} gene lacks {key!r}", gene=index)
+    for key in required:
+        if not _is_int(gene[key]):
+            raise GenomeError(f"{key!r} must be an integer, got {gene[key]!r}", gene=index)
+    weight = _number(gene["weight"], index, "weight")
+    if kind == NEURON:
+        act_name = gene.get("activation", "linear")
+        if act_name not in ACTIVATION_CODES:
+            raise GenomeError(f"unknown activation {act_name!r}; expected one of {ACTIVATIONS}", gene=index)
+        return kind, int(gene["id"]), int(gene["inputs"]), ACTIVATION_CODES[act_name], weight
+    return kind, int(gene[required[0]]), 0, 0, weight
