@@ -1,0 +1,1 @@
+"""Tasks turn network weights into fitness: ``task.evaluate(net, W) -> Tensor[P]``."""
