@@ -1,0 +1,101 @@
+"""The run's configuration: a typed schema for Hydra and validation before any work.
+
+The top level is a structured config (:class:`RunConfig`), so Hydra itself
+refuses an unknown top-level key. The ``task``, ``exploitation``,
+``mutation`` and ``executor`` nodes are ``_target_`` nodes naming a class with a typed,
+keyword-only constructor; :func:`build` instantiates them and turns an
+unknown key or a bad value into one :class:`ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import inspect
+from dataclasses import dataclass
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from hydra.utils import get_class
+from omegaconf import DictConfig, OmegaConf
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; the message starts with the key's full name."""
+
+
+@dataclass
+class RunConfig:
+    """Top-level keys of ``conf/config.yaml`` (see README for each)."""
+
+    seed: int = 0
+    generations: int = 11
+    population: int = 20
+    structural_mutation_probability: float = 0.5
+    crossover_probability: float = 0.0
+    output_activation: str = "linear"
+    mutation: Any = None
+    task: Any = None
+    exploitation: Any = None
+    executor: Any = None
+    resume: Any = None
+    progress: bool = True
+    export: bool = True
+    experiment: str = "custom"
+
+
+def register_schema() -> None:
+    """Register :class:`RunConfig` as ``run_schema`` for ``conf/config.yaml``'s defaults."""
+    ConfigStore.instance().store(name="run_schema", node=RunConfig)
+
+
+def _first_set(*values: Any) -> Any:
+    return next((v for v in values if v not in (None, "")), None)
+
+
+def register_resolvers() -> None:
+    """``${first_set:a,b}``: the first of its arguments that is set (used for the run dir)."""
+    if not OmegaConf.has_resolver("first_set"):
+        OmegaConf.register_new_resolver("first_set", _first_set)
+
+
+def check_run_config(cfg: DictConfig) -> None:
+    """Validate the top-level values (sizes, probabilities)."""
+    def positive(key: str, value: int) -> None:
+        if value < 1:
+            raise ConfigError(f"{key} must be >= 1, got {value}")
+
+    def probability(key: str, value: float) -> None:
+        if not 0.0 <= value <= 1.0:
+            raise ConfigError(f"{key} must be a probability in [0, 1], got {value}")
+
+    positive("population", cfg.population)
+    if cfg.generations < 0:
+        raise ConfigError(f"generations must be >= 0, got {cfg.generations}")
+    if cfg.seed < 0:
+        raise ConfigError(f"seed must be >= 0, got {cfg.seed}")
+    probability("structural_mutation_probability", cfg.structural_mutation_probability)
+    probability("crossover_probability", cfg.crossover_probability)
+    for key in ("task", "exploitation", "executor", "mutation"):
+        node = cfg.get(key)
+        if not isinstance(node, DictConfig) or "_target_" not in node:
+            raise ConfigError(f"{key} must be a config group with a _target_ (choose one in conf/{key}/)")
+
+
+def instantiate(cfg: DictConfig, key: str, **extra: Any) -> Any:
+    """Build ``cfg[key]`` (a ``_target_`` node), naming the key in every error."""
+    node = cfg[key]
+    try:
+        cls = get_class(node._target_)
+    except Exception as error:  # hydra raises a generic error for a bad path
+        raise ConfigError(f"{key}._target_: cannot import {node._target_!r} ({error})") from None
+    kwargs = {k: v for k, v in OmegaConf.to_container(node, resolve=True).items() if k != "_target_"}
+    kwargs.update(extra)
+    params = inspect.signature(cls).parameters
+    if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        for name in kwargs:
+            if name not in params:
+                known = ", ".join(sorted(p for p in params if p not in extra)) or "none"
+                raise ConfigError(f"{key}.{name}: unknown key for {cls.__name__} (known: {known})")
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"{key}: {error}") from None

@@ -1,0 +1,287 @@
+"""EANT's outer loop, structural exploration: population, offspring, selection.
+
+Generation 0 exploits the minimal structure. Every later generation, each
+member of the population makes one offspring: a structural mutation with
+probability ``structural_mutation_probability`` (otherwise an unchanged copy,
+whose weights the exploitation then refines further), optionally a crossover
+with another member first. Every offspring is exploited (``n_runs``
+independent optimisations, of which the best ``keep`` survive), and the best
+``population`` of parents and offspring form the next generation (the paper's
+"first half of the population" once it is full). Parents are kept with their
+fitness, so the best train fitness never gets worse.
+
+Randomness: one ``SeedSequence`` from the run's seed; every mutation and every
+exploitation run draws from a child keyed by its place in the run
+``(generation, slot, purpose, run)``, so the result is the same on any
+executor and after a resume.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from eant_torch.genome import Genome, minimal
+from eant_torch.individual import Individual
+from eant_torch.network import compile_genome
+from eant_torch.tasks.base import Task
+
+MUTATION, EXPLOITATION, CROSSOVER = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Member:
+    """One individual of the exploration population, with its record."""
+
+    id: int
+    genome: Genome
+    fitness: float
+    test_fitness: float | None
+    parent: int | None
+    born: int
+    origin: str
+    fevals: int = 0
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def size(self) -> dict[str, int]:
+        return {"weights": len(self.genome), "hidden": self.genome.n_hidden, "jumpers": self.genome.n_jumpers}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id, "fitness": self.fitness, "test_fitness": self.test_fitness,
+            "parent": self.parent, "born": self.born, "origin": self.origin, "fevals": self.fevals,
+            "stats": self.stats, **self.size, "genome": self.genome.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Member:
+        return cls(
+            id=data["id"], genome=Genome.from_dict(data["genome"]), fitness=data["fitness"],
+            test_fitness=data["test_fitness"], parent=data["parent"], born=data["born"],
+            origin=data["origin"], fevals=data["fevals"], stats=data["stats"],
+        )
+
+
+@dataclass
+class ExplorationState:
+    """Everything needed to continue a run after its last complete generation."""
+
+    generation: int  # index of the last complete generation (0: the initial exploitation)
+    population: list[Member]
+    next_member_id: int
+    next_neuron_id: int
+    fevals: int
+    wall_seconds: float
+    history: list[dict[str, Any]]
+
+    @property
+    def best(self) -> Member:
+        return self.population[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "generation": self.generation, "population": [m.to_dict() for m in self.population],
+            "next_member_id": self.next_member_id, "next_neuron_id": self.next_neuron_id,
+            "fevals": self.fevals, "wall_seconds": self.wall_seconds, "history": self.history,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ExplorationState:
+        return cls(
+            generation=data["generation"], population=[Member.from_dict(m) for m in data["population"]],
+            next_member_id=data["next_member_id"], next_neuron_id=data["next_neuron_id"],
+            fevals=data["fevals"], wall_seconds=data["wall_seconds"], history=data["history"],
+        )
+
+
+class Exploiter(Protocol):
+    keep: int
+
+    def n_runs(self, *, boost: bool = False) -> int: ...
+
+    def run_batch(self, genome: Genome, task: Task, seeds: Sequence[np.random.SeedSequence], *,
+                  boost: bool = False, progress: Callable | None = None) -> list[Individual]: ...
+
+
+class Mutator(Protocol):
+    def mutate(self, genome: Genome, rng: np.random.Generator, *, next_id: int) -> tuple[Genome, int]: ...
+
+
+@dataclass(frozen=True)
+class Offspring:
+    """One exploitation job: a genome to optimise, where it came from, its seeds."""
+
+    slot: int
+    parent: int | None
+    genome: Genome
+    origin: str
+    boost: bool
+    seeds: tuple[np.random.SeedSequence, ...]
+
+
+def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring) -> list[Individual]:
+    """Run one offspring's optimisations; the best ``exploiter.keep`` results, best first."""
+    results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost)
+    return sorted(results, key=lambda r: -r.fitness)[: exploiter.keep]
+
+
+def evaluate_genome(task: Task, genome: Genome) -> float:
+    """Fitness of a genome's own weights on ``task``."""
+    net = compile_genome(genome)
+    weights = torch.as_tensor(genome.weights, dtype=torch.float32)[None]
+    with torch.inference_mode():
+        return float(task.evaluate(net, weights)[0])
+
+
+class Exploration:
+    """The structural exploration loop (keyword-only configuration)."""
+
+    def __init__(
+        self,
+        *,
+        task: Task,
+        exploiter: Exploiter,
+        mutation: Mutator,
+        executor: Any,
+        seed: int,
+        population: int = 20,
+        structural_mutation_probability: float = 0.5,
+        crossover_probability: float = 0.0,
+        crossover: Callable[[Genome, Genome, np.random.Generator], Genome] | None = None,
+        test_task: Task | None = None,
+        output_activation: str = "linear",
+        improvement_threshold: float = 0.05,
+        reporters: Sequence[Any] = (),
+    ):
+        if population < 1:
+            raise ValueError(f"population must be >= 1, got {population}")
+        for name, p in (("structural_mutation_probability", structural_mutation_probability),
+                        ("crossover_probability", crossover_probability)):
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {p}")
+        if crossover_probability > 0 and crossover is None:
+            raise ValueError("crossover_probability > 0 needs a crossover operator")
+        self.task, self.test_task = task, test_task
+        self.exploiter, self.mutation, self.executor = exploiter, mutation, executor
+        self.seed = seed
+        self.population = population
+        self.p_structural = structural_mutation_probability
+        self.p_crossover = crossover_probability
+        self.crossover = crossover
+        self.output_activation = output_activation
+        self.improvement_threshold = improvement_threshold
+        self.reporters = list(reporters)
+
+    # ------------------------------------------------------------ randomness
+    def _seed(self, *key: int) -> np.random.SeedSequence:
+        return np.random.SeedSequence(self.seed, spawn_key=key)
+
+    def _rng(self, *key: int) -> np.random.Generator:
+        return np.random.default_rng(self._seed(*key))
+
+    def _seeds(self, generation: int, slot: int, boost: bool) -> tuple[np.random.SeedSequence, ...]:
+        n = self.exploiter.n_runs(boost=boost)
+        return tuple(self._seed(generation, slot, EXPLOITATION, r) for r in range(n))
+
+    # ------------------------------------------------------------------ loop
+    def run(self, generations: int, state: ExplorationState | None = None) -> ExplorationState:
+        """Run until ``generations`` exploration generations are complete (resuming ``state``)."""
+        self._emit("on_start", state)
+        if state is None:
+            state = self._initial()
+        while state.generation < generations:
+            state = self._generation(state)
+        self._emit("on_end", state)
+        return state
+
+    def _initial(self) -> ExplorationState:
+        genome = minimal(self.task.n_inputs, self.task.n_outputs, activation=self.output_activation)
+        jobs = [Offspring(slot=0, parent=None, genome=genome, origin="minimal", boost=False,
+                          seeds=self._seeds(0, 0, False))]
+        empty = ExplorationState(generation=-1, population=[], next_member_id=0,
+                                 next_neuron_id=genome.max_neuron_id() + 1, fevals=0, wall_seconds=0.0, history=[])
+        return self._exploit_and_select(empty, 0, jobs, empty.next_neuron_id)
+
+    def _generation(self, state: ExplorationState) -> ExplorationState:
+        generation = state.generation + 1
+        next_id = state.next_neuron_id
+        jobs = []
+        for slot, parent in enumerate(state.population):
+            genome, origin = parent.genome, "copy"
+            rng = self._rng(generation, slot, MUTATION)
+            if self.p_crossover and rng.random() < self.p_crossover and len(state.population) > 1:
+                others = [m for m in state.population if m.id != parent.id]
+                mate = others[int(rng.integers(len(others)))]
+                genome, origin = self.crossover(genome, mate.genome, rng), f"crossover with {mate.id}"
+            if rng.random() < self.p_structural:
+                genome, next_id = self.mutation.mutate(genome, rng, next_id=next_id)
+                origin = "mutation" if origin == "copy" else origin + " + mutation"
+            boost = parent.stats.get("improvement", 1.0) < self.improvement_threshold
+            jobs.append(Offspring(slot=slot, parent=parent.id, genome=genome, origin=origin, boost=boost,
+                                  seeds=self._seeds(generation, slot, boost)))
+        return self._exploit_and_select(state, generation, jobs, next_id)
+
+    def _exploit_and_select(self, state: ExplorationState, generation: int, jobs: list[Offspring],
+                            next_neuron_id: int) -> ExplorationState:
+        start = time.perf_counter()
+        self._emit("on_generation_start", generation, len(jobs))
+        results: list[list[Individual] | None] = [None] * len(jobs)
+        for index, individuals in self.executor.run(exploit_job, [(self.exploiter, self.task, j) for j in jobs]):
+            results[index] = individuals
+            self._emit("on_job_done", generation, jobs[index], individuals)
+        newborn, member_id, fevals = [], state.next_member_id, state.fevals
+        for job, individuals in zip(jobs, results):
+            for individual in individuals:  # job order, then rank: deterministic ids
+                test = evaluate_genome(self.test_task, individual.genome) if self.test_task else None
+                newborn.append(Member(
+                    id=member_id, genome=individual.genome, fitness=float(individual.fitness),
+                    test_fitness=test, parent=job.parent, born=generation, origin=job.origin,
+                    fevals=individual.fevals, stats=dict(individual.stats),
+                ))
+                member_id += 1
+            fevals += sum(i.fevals for i in individuals)
+        combined = sorted(state.population + newborn, key=lambda m: (-m.fitness, m.id))
+        survivors = combined[: self.population]
+        wall = state.wall_seconds + (time.perf_counter() - start)
+        new_state = ExplorationState(
+            generation=generation, population=survivors, next_member_id=member_id,
+            next_neuron_id=next_neuron_id, fevals=fevals, wall_seconds=wall, history=list(state.history),
+        )
+        new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
+        self._emit("on_generation_end", new_state, newborn)
+        return new_state
+
+    def _emit(self, event: str, *args: Any) -> None:
+        for reporter in self.reporters:
+            handler = getattr(reporter, event, None)
+            if handler is not None:
+                handler(*args)
+
+
+def history_row(state: ExplorationState, newborn: Sequence[Member], seconds: float) -> dict[str, Any]:
+    """The ``history.jsonl`` line of a complete generation."""
+    best = state.best
+    fitness = np.array([m.fitness for m in state.population])
+    tests = [m.test_fitness for m in state.population if m.test_fitness is not None]
+    new_fevals = sum(m.fevals for m in newborn)
+    return {
+        "generation": state.generation,
+        "best_train": best.fitness,
+        "mean_train": float(fitness.mean()),
+        "best_test": best.test_fitness,
+        "max_test": max(tests) if tests else None,
+        "best_id": best.id,
+        **{f"best_{k}": v for k, v in best.size.items()},
+        "population": len(state.population),
+        "offspring": len(newborn),
+        "fevals": state.fevals,
+        "wall_seconds": round(state.wall_seconds, 3),
+        "fevals_per_second": round(new_fevals / seconds, 1) if seconds > 0 else None,
+    }
+

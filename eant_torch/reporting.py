@@ -1,0 +1,182 @@
+"""Reporters: loop events -> history.jsonl, TensorBoard, artefacts, checkpoints, progress.
+
+The exploration loop calls optional hooks on each reporter (neat-python
+style): ``on_start(state)``, ``on_generation_start(generation, n_jobs)``,
+``on_job_done(generation, offspring, individuals)``,
+``on_generation_end(state, newborn)`` and ``on_end(state)``. Logging,
+progress and checkpoints live here, not in the algorithm.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eant_torch.checkpoint import atomic_write_text, save_checkpoint
+from eant_torch.exploration import ExplorationState, Member
+
+HISTORY = "history.jsonl"
+BEST = "best.json"
+
+
+def write_history(run_dir: Path, history: Sequence[dict[str, Any]]) -> None:
+    """Rewrite ``history.jsonl`` from the state's rows (so a resume never duplicates a line)."""
+    atomic_write_text(run_dir / HISTORY, "".join(json.dumps(row) + "\n" for row in history))
+
+
+class HistoryWriter:
+    """``history.jsonl``: one line per complete exploration generation."""
+
+    def __init__(self, *, run_dir: Path):
+        self.run_dir = Path(run_dir)
+
+    def on_start(self, state: ExplorationState | None) -> None:
+        write_history(self.run_dir, state.history if state else [])
+
+    def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
+        write_history(self.run_dir, state.history)
+
+
+class CheckpointWriter:
+    """``checkpoint.json`` after each generation whose evaluation is complete."""
+
+    def __init__(self, *, run_dir: Path, fingerprint: dict[str, Any]):
+        self.run_dir, self.fingerprint = Path(run_dir), fingerprint
+
+    def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
+        save_checkpoint(self.run_dir, state, fingerprint=self.fingerprint)
+
+
+class BestWriter:
+    """``best.json`` (``eant-genome/1`` with its record), the exported module, a topology picture."""
+
+    def __init__(self, *, run_dir: Path, export: bool = True, input_names: Sequence[str] | None = None):
+        self.run_dir, self.export, self.input_names = Path(run_dir), export, input_names
+        self._best_id: int | None = None
+
+    def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
+        best = state.best
+        if best.id == self._best_id and (self.run_dir / BEST).exists():
+            return
+        self._best_id = best.id
+        record = {k: v for k, v in best.to_dict().items() if k != "genome"}
+        best.genome.save(self.run_dir / BEST, record=record, generation=state.generation)
+        if self.export:
+            from eant_torch.network import compile_genome, export_network
+
+            export_network(compile_genome(best.genome), self.run_dir / "best_network.pt2")
+        figure = _topology_figure(best, self.input_names)
+        if figure is not None:
+            figure.savefig(self.run_dir / "best_topology.png", dpi=100)
+
+
+class TensorBoardReporter:
+    """Scalars grouped by prefix (``fitness/``, ``topology/``, ``<optimiser>/``, ``perf/``)."""
+
+    def __init__(self, *, run_dir: Path, config_text: str, optimiser: str, input_names: Sequence[str] | None = None):
+        self.log_dir = Path(run_dir) / "tensorboard"
+        self.config_text, self.optimiser, self.input_names = config_text, optimiser, input_names
+        self.writer = None
+
+    def on_start(self, state: ExplorationState | None) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        next_step = 0 if state is None else state.generation + 1
+        # purge_step drops events a killed run wrote past its last checkpoint
+        self.writer = SummaryWriter(str(self.log_dir), purge_step=next_step if state else None)
+        if state is None:
+            self.writer.add_text("config", "```yaml\n" + self.config_text + "\n```", 0)
+
+    def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
+        row, step, add = state.history[-1], state.generation, self.writer.add_scalar
+        add("fitness/best_train", row["best_train"], step)
+        add("fitness/mean_train", row["mean_train"], step)
+        if row["best_test"] is not None:
+            add("fitness/best_test", row["best_test"], step)
+            add("fitness/max_test", row["max_test"], step)
+        add("topology/weights", row["best_weights"], step)
+        add("topology/hidden", row["best_hidden"], step)
+        add("topology/jumpers", row["best_jumpers"], step)
+        add("topology/mean_weights", float(np.mean([len(m.genome) for m in state.population])), step)
+        if newborn:
+            for key in ("generations", "sigma", "fevals"):
+                values = [m.stats.get(key, m.fevals if key == "fevals" else None) for m in newborn]
+                values = [v for v in values if isinstance(v, (int, float))]
+                if values:
+                    add(f"{self.optimiser}/{key}", float(np.mean(values)), step)
+        add("perf/wall_seconds", row["wall_seconds"], step)
+        if row["fevals_per_second"] is not None:
+            add("perf/fevals_per_second", row["fevals_per_second"], step)
+        add("perf/fevals", row["fevals"], step)
+        figure = _topology_figure(state.best, self.input_names)
+        if figure is not None:
+            self.writer.add_figure("topology/best_network", figure, step)  # closes the figure
+        self.writer.flush()
+
+    def on_end(self, state: ExplorationState) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+class Progress:
+    """A progress bar per exploration generation (jobs done, best fitness, ETA).
+
+    On a terminal it is a tqdm bar; otherwise (CI, logs, pipes) one plain line
+    per finished generation, so the output stays readable.
+    """
+
+    def __init__(self, *, generations: int, stream: Any = None, enabled: bool = True):
+        self.generations, self.stream, self.enabled = generations, stream or sys.stderr, enabled
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.bar, self.best, self.started = None, None, 0.0
+
+    def on_start(self, state: ExplorationState | None) -> None:
+        if state is not None:
+            self.best = state.best.fitness
+            self._line(f"resuming after generation {state.generation} (best train {self.best:.4f})")
+
+    def on_generation_start(self, generation: int, n_jobs: int) -> None:
+        self.started = time.perf_counter()
+        if self.enabled and self.tty:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=n_jobs, desc=f"generation {generation}/{self.generations}", unit="job",
+                            file=self.stream, leave=False, dynamic_ncols=True)
+
+    def on_job_done(self, generation: int, offspring: Any, individuals: Sequence[Any]) -> None:
+        if individuals:
+            top = max(i.fitness for i in individuals)
+            self.best = top if self.best is None else max(self.best, top)
+        if self.bar is not None:
+            self.bar.set_postfix(best=f"{self.best:.4f}", refresh=False)
+            self.bar.update(1)
+
+    def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+        row = state.history[-1]
+        test = "" if row["best_test"] is None else f"  test {row['best_test']:.4f}"
+        self._line(f"generation {state.generation}/{self.generations}: best train {row['best_train']:.4f}{test}"
+                   f"  mean {row['mean_train']:.4f}  weights {row['best_weights']}  hidden {row['best_hidden']}"
+                   f"  fevals {row['fevals']:,}  {time.perf_counter() - self.started:.1f}s")
+
+    def _line(self, text: str) -> None:
+        if self.enabled:
+            print(text, file=self.stream, flush=True)
+
+
+def _topology_figure(member: Member, input_names: Sequence[str] | None):
+    try:
+        from eant_torch.plotting import draw_network
+    except ImportError:  # matplotlib (the `plot` extra) not installed: no pictures
+        return None
+    return draw_network(member.genome, input_names=input_names,
+                        title=f"member {member.id}: train {member.fitness:.4f}")
+
