@@ -1,12 +1,25 @@
-"""Hydra entry point: ``python train.py +experiment=cmaes_few``."""
+"""Hydra entry point: ``python train.py +experiment=cmaes_few`` (see README and conf/)."""
 
 import sys
 
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
 
-def main() -> int:
-    print("train.py: the EANT training loop is not built yet (issue 4); nothing to run.")
-    return 0
+from eant_torch.config import register_resolvers, register_schema
+
+register_schema()
+register_resolvers()
+
+
+@hydra.main(config_path="conf", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from eant_torch.training import main as run
+
+    code = run(cfg, HydraConfig.get().runtime.output_dir)
+    if code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

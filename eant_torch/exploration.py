@@ -110,7 +110,9 @@ class Exploiter(Protocol):
 
 
 class Mutator(Protocol):
-    def mutate(self, genome: Genome, rng: np.random.Generator, *, next_id: int) -> tuple[Genome, int]: ...
+    """``mutate`` returns an object with ``genome``, ``next_id`` and ``description``."""
+
+    def mutate(self, genome: Genome, rng: np.random.Generator, *, next_id: int) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -220,8 +222,9 @@ class Exploration:
                 mate = others[int(rng.integers(len(others)))]
                 genome, origin = self.crossover(genome, mate.genome, rng), f"crossover with {mate.id}"
             if rng.random() < self.p_structural:
-                genome, next_id = self.mutation.mutate(genome, rng, next_id=next_id)
-                origin = "mutation" if origin == "copy" else origin + " + mutation"
+                mutated = self.mutation.mutate(genome, rng, next_id=next_id)
+                genome, next_id = mutated.genome, mutated.next_id
+                origin = mutated.description if origin == "copy" else f"{origin} + {mutated.description}"
             boost = parent.stats.get("improvement", 1.0) < self.improvement_threshold
             jobs.append(Offspring(slot=slot, parent=parent.id, genome=genome, origin=origin, boost=boost,
                                   seeds=self._seeds(generation, slot, boost)))

@@ -1,0 +1,29 @@
+# The run's configuration. Groups: task/, exploitation/, mutation/, executor/;
+# the paper's three variants are in experiment/ (python train.py +experiment=cmaes_few).
+defaults:
+  - run_schema
+  - task: servo3dof
+  - exploitation: cmaes_few
+  - mutation: default
+  - executor: serial
+  - _self_
+
+seed: 0                       # determines the whole run (with the config)
+generations: 11               # exploration generations after the initial exploitation
+population: 20                # up to this many individuals in the exploration
+structural_mutation_probability: 0.5
+crossover_probability: 0.0    # off in the paper's experiments
+output_activation: linear     # activation of the output neurons of the minimal network
+resume: null                  # a run directory to continue from its last complete generation
+progress: true
+export: true                  # also save the best network as a torch.export program
+experiment: custom
+
+hydra:
+  run:
+    dir: ${first_set:${resume},outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}
+  sweep:
+    dir: outputs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false

@@ -1,0 +1,27 @@
+"""Build a task by its config name (``conf/task/<name>.yaml``), outside of Hydra runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from hydra.utils import get_class
+from omegaconf import OmegaConf
+
+CONF = Path(__file__).resolve().parents[2] / "conf" / "task"
+
+
+def task_names() -> list[str]:
+    """The task configs available in ``conf/task/``."""
+    return sorted(p.stem for p in CONF.glob("*.yaml"))
+
+
+def make_task(name: str, **overrides: Any) -> Any:
+    """Instantiate ``conf/task/<name>.yaml`` with ``overrides`` (e.g. ``split="test"``)."""
+    path = CONF / f"{name}.yaml"
+    if not path.exists():
+        raise ValueError(f"unknown task {name!r}; choose one of {task_names()}")
+    node = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    cls = get_class(node.pop("_target_"))
+    node.update(overrides)
+    return cls(**node)

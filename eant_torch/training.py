@@ -1,0 +1,132 @@
+"""One training run from a composed Hydra config: build, resume, explore, summarise.
+
+``train.py`` is a thin Hydra entry point around :func:`train`. Everything is
+built and validated before the first fitness evaluation, so a bad value
+stops the run at once with a :class:`~eant_torch.config.ConfigError`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from eant_torch.checkpoint import check_fingerprint, load_checkpoint
+from eant_torch.config import ConfigError, check_run_config, instantiate
+from eant_torch.exploration import Exploration, ExplorationState
+from eant_torch.reporting import BestWriter, CheckpointWriter, HistoryWriter, Progress, TensorBoardReporter
+
+# Keys that do not change a run's result; all others must match to resume.
+NOT_IN_FINGERPRINT = ("generations", "resume", "progress", "executor", "export")
+
+
+@dataclass
+class Built:
+    """The components of a run, built from its config."""
+
+    task: Any
+    test_task: Any
+    exploiter: Any
+    mutation: Any
+    executor: Any
+
+
+def fingerprint(cfg: DictConfig) -> dict[str, Any]:
+    """The resolved config items that determine the run's result."""
+    data = OmegaConf.to_container(cfg, resolve=True)
+    return {k: v for k, v in data.items() if k not in NOT_IN_FINGERPRINT}
+
+
+def build(cfg: DictConfig) -> Built:
+    """Validate ``cfg`` and build every component (raises :class:`ConfigError`)."""
+    check_run_config(cfg)
+    exploiter = instantiate(cfg, "exploitation")
+    mutation = instantiate(cfg, "mutation")
+    task = instantiate(cfg, "task")
+    test_task = None
+    task_class = type(task)
+    if "split" in inspect.signature(task_class).parameters:
+        test_task = instantiate(cfg, "task", split="test")
+    executor = instantiate(cfg, "executor")
+    return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor)
+
+
+def crossover_operator():
+    from eant_torch.crossover import crossover
+
+    return crossover
+
+
+def train(cfg: DictConfig, run_dir: str | Path) -> ExplorationState:
+    """Run (or resume) the exploration described by ``cfg`` in ``run_dir``."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    built = build(cfg)
+    saved = load_checkpoint(run_dir)
+    state = None
+    if saved is not None:
+        state, saved_fingerprint = saved
+        check_fingerprint(run_dir, saved_fingerprint, fingerprint(cfg))
+    config_text = OmegaConf.to_yaml(cfg, resolve=True)
+    (run_dir / "config.yaml").write_text(config_text)
+    optimiser = cfg.exploitation._target_.rsplit(".", 1)[-1].lower().removesuffix("exploiter") or "exploitation"
+    input_names = getattr(built.task, "input_names", None)
+    reporters = [
+        HistoryWriter(run_dir=run_dir),
+        TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=optimiser, input_names=input_names),
+        BestWriter(run_dir=run_dir, export=cfg.export, input_names=input_names),
+        CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
+        Progress(generations=cfg.generations, enabled=cfg.progress),
+    ]
+    exploration = Exploration(
+        task=built.task, test_task=built.test_task, exploiter=built.exploiter, mutation=built.mutation,
+        executor=built.executor, seed=cfg.seed, population=cfg.population,
+        structural_mutation_probability=cfg.structural_mutation_probability,
+        crossover_probability=cfg.crossover_probability,
+        crossover=crossover_operator() if cfg.crossover_probability > 0 else None,
+        output_activation=cfg.output_activation, reporters=reporters,
+    )
+    started = time.perf_counter()
+    try:
+        state = exploration.run(cfg.generations, state)
+    finally:
+        close = getattr(built.executor, "close", None)
+        if close:
+            close()
+    print(summary(state, run_dir, time.perf_counter() - started), file=sys.stderr, flush=True)
+    return state
+
+
+def summary(state: ExplorationState, run_dir: Path, seconds: float) -> str:
+    """The short table printed at the end of a run."""
+    best = state.best
+    test = "n/a" if best.test_fitness is None else f"{best.test_fitness:.4f}"
+    rows = [
+        ("best train fitness", f"{best.fitness:.4f}"),
+        ("its test fitness", test),
+        ("size", f"{len(best.genome)} weights, {best.genome.n_hidden} hidden, {best.genome.n_jumpers} jumpers"),
+        ("generations", str(state.generation)),
+        ("fitness evaluations", f"{state.fevals:,}"),
+        ("wall time", f"{state.wall_seconds:.1f} s in all ({seconds:.1f} s in this session)"),
+        ("artefacts", str(run_dir)),
+        ("network", best.genome.render()[:100]),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(["", "EANT run summary", "-" * (width + 40)] + [f"{k:<{width}}  {v}" for k, v in rows])
+
+
+def main(cfg: DictConfig, run_dir: str | Path) -> int:
+    """Run and turn configuration/checkpoint errors into one line on stderr (exit code 2)."""
+    from eant_torch.checkpoint import CheckpointError
+
+    try:
+        train(cfg, run_dir)
+    except (ConfigError, CheckpointError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return 0
