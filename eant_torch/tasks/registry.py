@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 from typing import Any
 
@@ -23,5 +24,9 @@ def make_task(name: str, **overrides: Any) -> Any:
         raise ValueError(f"unknown task {name!r}; choose one of {task_names()}")
     node = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
     cls = get_class(node.pop("_target_"))
+    accepted = inspect.signature(cls).parameters
+    for key in overrides:
+        if key not in accepted:
+            raise ValueError(f"task {name!r} has no option {key!r}")
     node.update(overrides)
     return cls(**node)
