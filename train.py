@@ -16,7 +16,8 @@ register_resolvers()
 def main(cfg: DictConfig) -> None:
     from eant_torch.training import main as run
 
-    code = run(cfg, HydraConfig.get().runtime.output_dir)
+    runtime = HydraConfig.get().runtime
+    code = run(cfg, runtime.output_dir, task_name=runtime.choices.get("task"))
     if code:
         sys.exit(code)
 

@@ -52,12 +52,16 @@ class Member:
     def size(self) -> dict[str, int]:
         return {"weights": len(self.genome), "hidden": self.genome.n_hidden, "jumpers": self.genome.n_jumpers}
 
-    def to_dict(self) -> dict[str, Any]:
+    def record(self) -> dict[str, Any]:
+        """Everything but the genome: the line of ``members.jsonl``."""
         return {
             "id": self.id, "fitness": self.fitness, "test_fitness": self.test_fitness,
             "parent": self.parent, "born": self.born, "origin": self.origin, "fevals": self.fevals,
-            "stats": self.stats, **self.size, "genome": self.genome.to_dict(),
+            "stats": self.stats, **self.size,
         }
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.record(), "genome": self.genome.to_dict()}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Member:
@@ -79,6 +83,7 @@ class ExplorationState:
     fevals: int
     wall_seconds: float
     history: list[dict[str, Any]]
+    lineage: list[dict[str, Any]] = field(default_factory=list)  # a record of every member ever made
 
     @property
     def best(self) -> Member:
@@ -89,6 +94,7 @@ class ExplorationState:
             "generation": self.generation, "population": [m.to_dict() for m in self.population],
             "next_member_id": self.next_member_id, "next_neuron_id": self.next_neuron_id,
             "fevals": self.fevals, "wall_seconds": self.wall_seconds, "history": self.history,
+            "lineage": self.lineage,
         }
 
     @classmethod
@@ -97,6 +103,7 @@ class ExplorationState:
             generation=data["generation"], population=[Member.from_dict(m) for m in data["population"]],
             next_member_id=data["next_member_id"], next_neuron_id=data["next_neuron_id"],
             fevals=data["fevals"], wall_seconds=data["wall_seconds"], history=data["history"],
+            lineage=data.get("lineage", []),
         )
 
 
@@ -207,7 +214,8 @@ class Exploration:
         jobs = [Offspring(slot=0, parent=None, genome=genome, origin="minimal", boost=False,
                           seeds=self._seeds(0, 0, False))]
         empty = ExplorationState(generation=-1, population=[], next_member_id=0,
-                                 next_neuron_id=genome.max_neuron_id() + 1, fevals=0, wall_seconds=0.0, history=[])
+                                 next_neuron_id=genome.max_neuron_id() + 1, fevals=0, wall_seconds=0.0,
+                                 history=[], lineage=[])
         return self._exploit_and_select(empty, 0, jobs, empty.next_neuron_id)
 
     def _generation(self, state: ExplorationState) -> ExplorationState:
@@ -255,6 +263,7 @@ class Exploration:
         new_state = ExplorationState(
             generation=generation, population=survivors, next_member_id=member_id,
             next_neuron_id=next_neuron_id, fevals=fevals, wall_seconds=wall, history=list(state.history),
+            lineage=state.lineage + [m.record() for m in newborn],
         )
         new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
         self._emit("on_generation_end", new_state, newborn)

@@ -1,9 +1,8 @@
-"""Pictures for people: a network's topology and a run's fitness curve (matplotlib, the ``plot`` extra)."""
+"""A network's topology as a picture (matplotlib, the ``plot`` extra)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -83,27 +82,3 @@ def draw_network(genome: Genome, *, input_names: Sequence[str] | None = None, ti
     figure.tight_layout()
     return figure
 
-
-def plot_history(
-    curves: Mapping[str, Sequence[Mapping[str, Any]]], *, levels: Mapping[str, float] | None = None,
-    title: str = "", key: str = "best_train",
-) -> Figure:
-    """Best fitness against exploration generation, one line per named history; horizontal reference levels."""
-    figure = Figure(figsize=(7, 4.2))
-    ax = figure.add_subplot()
-    for name, rows in curves.items():
-        gens = [r["generation"] for r in rows]
-        ax.plot(gens, [r[key] for r in rows], marker="o", ms=3, label=f"{name} (train)")
-        tests = [r.get("best_test") for r in rows]
-        if all(t is not None for t in tests):
-            ax.plot(gens, tests, linestyle="--", lw=1, label=f"{name} (test)")
-    for name, value in (levels or {}).items():
-        ax.axhline(value, color="grey", linestyle=":", lw=1)
-        ax.text(0, value, f" {name} {value:.3f}", va="bottom", fontsize=8, color="dimgrey")
-    ax.set_xlabel("exploration generation")
-    ax.set_ylabel("fitness (negative RMS image error, mm)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=10)
-    figure.tight_layout()
-    return figure

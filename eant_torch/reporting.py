@@ -22,25 +22,33 @@ from eant_torch.checkpoint import atomic_write_text, save_checkpoint
 from eant_torch.exploration import ExplorationState, Member
 
 HISTORY = "history.jsonl"
+MEMBERS = "members.jsonl"
 BEST = "best.json"
 
 
-def write_history(run_dir: Path, history: Sequence[dict[str, Any]]) -> None:
-    """Rewrite ``history.jsonl`` from the state's rows (so a resume never duplicates a line)."""
-    atomic_write_text(run_dir / HISTORY, "".join(json.dumps(row) + "\n" for row in history))
+def write_jsonl(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """Rewrite a JSON-lines file whole, atomically."""
+    atomic_write_text(path, "".join(json.dumps(row) + "\n" for row in rows))
 
 
 class HistoryWriter:
-    """``history.jsonl``: one line per complete exploration generation."""
+    """``history.jsonl`` (one line per complete generation) and ``members.jsonl`` (every member made).
+
+    Both are rewritten from the state, so a resumed run never repeats a line.
+    """
 
     def __init__(self, *, run_dir: Path):
         self.run_dir = Path(run_dir)
 
     def on_start(self, state: ExplorationState | None) -> None:
-        write_history(self.run_dir, state.history if state else [])
+        self._write(state)
 
     def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
-        write_history(self.run_dir, state.history)
+        self._write(state)
+
+    def _write(self, state: ExplorationState | None) -> None:
+        write_jsonl(self.run_dir / HISTORY, state.history if state else [])
+        write_jsonl(self.run_dir / MEMBERS, state.lineage if state else [])
 
 
 class CheckpointWriter:
@@ -65,8 +73,7 @@ class BestWriter:
         if best.id == self._best_id and (self.run_dir / BEST).exists():
             return
         self._best_id = best.id
-        record = {k: v for k, v in best.to_dict().items() if k != "genome"}
-        best.genome.save(self.run_dir / BEST, record=record, generation=state.generation)
+        best.genome.save(self.run_dir / BEST, record=best.record(), generation=state.generation)
         if self.export:
             from eant_torch.network import compile_genome, export_network
 

@@ -8,6 +8,7 @@ stops the run at once with a :class:`~eant_torch.config.ConfigError`.
 from __future__ import annotations
 
 import inspect
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -62,8 +63,12 @@ def crossover_operator():
     return crossover
 
 
-def train(cfg: DictConfig, run_dir: str | Path) -> ExplorationState:
-    """Run (or resume) the exploration described by ``cfg`` in ``run_dir``."""
+def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> ExplorationState:
+    """Run (or resume) the exploration described by ``cfg`` in ``run_dir``.
+
+    ``task_name`` (the Hydra choice of the task group, e.g. ``servo3dof``) is
+    recorded in ``run.json`` for reports.
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     built = build(cfg)
@@ -74,6 +79,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> ExplorationState:
         check_fingerprint(run_dir, saved_fingerprint, fingerprint(cfg))
     config_text = OmegaConf.to_yaml(cfg, resolve=True)
     (run_dir / "config.yaml").write_text(config_text)
+    run_info = {"experiment": cfg.experiment, "task": task_name, "seed": cfg.seed}
+    (run_dir / "run.json").write_text(json.dumps(run_info) + "\n")
     optimiser = cfg.exploitation._target_.rsplit(".", 1)[-1].lower().removesuffix("exploiter") or "exploitation"
     input_names = getattr(built.task, "input_names", None)
     reporters = [
@@ -120,12 +127,12 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float) -> str:
     return "\n".join(["", "EANT run summary", "-" * (width + 40)] + [f"{k:<{width}}  {v}" for k, v in rows])
 
 
-def main(cfg: DictConfig, run_dir: str | Path) -> int:
+def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> int:
     """Run and turn configuration/checkpoint errors into one line on stderr (exit code 2)."""
     from eant_torch.checkpoint import CheckpointError
 
     try:
-        train(cfg, run_dir)
+        train(cfg, run_dir, task_name=task_name)
     except (ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -1,0 +1,162 @@
+"""Reports of runs: ``python -m eant_torch.report <run dir or sweep dir>``.
+
+Finds every run (a directory with ``history.jsonl``) under the given path,
+groups them by experiment and writes into that path:
+
+- ``fitness.png``: mean best train fitness against exploration generation per
+  experiment, the spread across seeds shaded, the no-move and Image Jacobian
+  levels as lines (the paper's Figure 9);
+- ``train_vs_test.png``: train against test fitness of every network the runs
+  made, sorted by train fitness (Figure 8), with the max and mean deviation;
+- ``results.md``: a markdown table of the final numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RUN_INFO = "run.json"
+
+
+def find_runs(path: Path) -> list[Path]:
+    """Run directories under ``path`` (``path`` itself included), sorted."""
+    return sorted(p.parent for p in path.rglob("history.jsonl"))
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def load_run(run_dir: Path) -> dict[str, Any]:
+    info = json.loads((run_dir / RUN_INFO).read_text()) if (run_dir / RUN_INFO).exists() else {}
+    return {"dir": run_dir, "experiment": info.get("experiment", run_dir.name), "task": info.get("task"),
+            "seed": info.get("seed"), "history": read_jsonl(run_dir / "history.jsonl"),
+            "members": read_jsonl(run_dir / "members.jsonl")}
+
+
+def reference_levels(task: str | None) -> dict[str, float]:
+    """No-move and Image Jacobian fitness of the task's training set, when known."""
+    if task is None or not task.startswith("servo"):
+        return {}
+    from eant_torch.baselines import baseline_levels
+
+    return baseline_levels(task, split="train")
+
+
+def deviation(members: list[dict[str, Any]]) -> tuple[float, float]:
+    """Max and mean |test - train| / |train| in percent."""
+    pairs = [(m["fitness"], m["test_fitness"]) for m in members if m.get("test_fitness") is not None]
+    if not pairs:
+        return float("nan"), float("nan")
+    train, test = np.array(pairs).T
+    rel = 100 * np.abs(test - train) / np.maximum(np.abs(train), 1e-12)
+    return float(rel.max()), float(rel.mean())
+
+
+def summary_table(groups: dict[str, list[dict[str, Any]]]) -> str:
+    lines = ["| experiment | runs | generations | best train (mean ± sd) | its test | weights | hidden | fevals | wall s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, runs in sorted(groups.items()):
+        last = [r["history"][-1] for r in runs if r["history"]]
+        train = np.array([row["best_train"] for row in last])
+        test = [row["best_test"] for row in last if row["best_test"] is not None]
+        lines.append(
+            f"| {name} | {len(last)} | {int(np.median([row['generation'] for row in last]))} | "
+            f"{train.mean():.4f} ± {train.std():.4f} | {np.mean(test):.4f} | "
+            f"{np.mean([row['best_weights'] for row in last]):.0f} | {np.mean([row['best_hidden'] for row in last]):.1f} | "
+            f"{np.mean([row['fevals'] for row in last]):,.0f} | {np.mean([row['wall_seconds'] for row in last]):,.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def write_report(path: Path) -> Path:
+    """Write the figures and ``results.md`` for all runs under ``path``; returns the markdown path."""
+    runs = [load_run(d) for d in find_runs(path)]
+    if not runs:
+        raise ValueError(f"no runs (directories with history.jsonl) under {path}")
+    groups: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for run in runs:
+        if run["history"]:
+            groups[run["experiment"]].append(run)
+    tasks = {r["task"] for r in runs}
+    levels = reference_levels(tasks.pop()) if len(tasks) == 1 else {}
+    _fitness_figure(groups, levels).savefig(path / "fitness.png", dpi=110)
+    members = [m for r in runs for m in r["members"]]
+    max_dev, mean_dev = deviation(members)
+    if members:
+        _train_test_figure(members, max_dev, mean_dev).savefig(path / "train_vs_test.png", dpi=110)
+    text = ["# Results", "", f"Runs under `{path}`: {len(runs)}.", "", summary_table(groups), ""]
+    if levels:
+        text += ["Reference levels (training set): " + ", ".join(f"{k} {v:.4f}" for k, v in levels.items()), ""]
+    if members:
+        text += [f"Train vs test fitness of all {len(members)} networks made: max deviation {max_dev:.3f} %, "
+                 f"mean deviation {mean_dev:.4f} % (paper: 2.738 % and 0.5527 %).", ""]
+    out = path / "results.md"
+    out.write_text("\n".join(text))
+    return out
+
+
+def _fitness_figure(groups: dict[str, list[dict[str, Any]]], levels: dict[str, float]):
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(7, 4.2))
+    ax = figure.add_subplot()
+    for name, runs in sorted(groups.items()):
+        n = min(len(r["history"]) for r in runs)
+        gens = [row["generation"] for row in runs[0]["history"][:n]]
+        values = np.array([[row["best_train"] for row in r["history"][:n]] for r in runs])
+        line, = ax.plot(gens, values.mean(0), marker="o", ms=3, label=f"{name} ({len(runs)} runs)")
+        if len(runs) > 1:
+            ax.fill_between(gens, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
+    for name, value in levels.items():
+        ax.axhline(value, color="grey", linestyle=":", lw=1)
+        ax.text(0, value, f" {name} {value:.3f}", va="bottom", fontsize=8, color="dimgrey")
+    ax.set_xlabel("exploration generation")
+    ax.set_ylabel("best train fitness")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def _train_test_figure(members: list[dict[str, Any]], max_dev: float, mean_dev: float):
+    from matplotlib.figure import Figure
+
+    pairs = sorted((m["fitness"], m["test_fitness"]) for m in members if m.get("test_fitness") is not None)
+    train, test = np.array(pairs).T
+    figure = Figure(figsize=(7, 4.2))
+    ax = figure.add_subplot()
+    ax.plot(train, label="train", lw=1.5)
+    ax.plot(test, label="test", lw=1, linestyle="--")
+    ax.set_xlabel("networks, sorted by train fitness")
+    ax.set_ylabel("fitness")
+    ax.set_title(f"max deviation {max_dev:.2f} %, mean {mean_dev:.3f} %", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m eant_torch.report", description=__doc__.splitlines()[0])
+    parser.add_argument("path", type=Path, help="a run directory or a directory of runs (Hydra multirun)")
+    args = parser.parse_args(argv)
+    try:
+        out = write_report(args.path)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(out.read_text())
+    print(f"written: {out}, {args.path / 'fitness.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
