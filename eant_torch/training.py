@@ -81,7 +81,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     (run_dir / "config.yaml").write_text(config_text)
     run_info = {"experiment": cfg.experiment, "task": task_name, "seed": cfg.seed}
     (run_dir / "run.json").write_text(json.dumps(run_info) + "\n")
-    optimiser = cfg.exploitation._target_.rsplit(".", 1)[-1].lower().removesuffix("exploiter") or "exploitation"
+    optimiser = getattr(built.exploiter, "name", "exploitation")
     input_names = getattr(built.task, "input_names", None)
     reporters = [
         HistoryWriter(run_dir=run_dir),
