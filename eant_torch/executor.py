@@ -1,32 +1,184 @@
 """Executors run independent jobs and hand results back as each finishes.
 
-One small interface, :meth:`Executor.run`, taking a function and a list of
-argument tuples and yielding ``(index, result)`` pairs in completion order
-(dynamic load balancing: a long job does not hold back the others). Results
-depend only on the job's arguments, never on which worker ran it.
+One small interface, :meth:`run`, taking a function and a list of argument
+tuples and yielding ``(index, result)`` pairs in completion order (dynamic
+load balancing: a long job does not hold back the others). Results depend
+only on the job's arguments, never on which worker ran it or when.
+
+- :class:`SerialExecutor`: in this process, one job after another (default).
+- :class:`ProcessExecutor`: a local process pool; torch runs one thread per
+  worker; a worker that dies has its job re-run on a fresh pool.
+- :class:`RayExecutor`: Ray tasks (the ``ray`` extra), local or on a cluster;
+  finished jobs are taken with ``ray.wait`` as they come; Ray re-runs a job
+  whose worker or node was lost.
+
+A job that raises stops the run with a :class:`JobError` naming the job.
 """
 
 from __future__ import annotations
 
+import concurrent.futures as futures
+import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 
-class SerialExecutor:
-    """Runs jobs one after another in this process (the default; what tests use)."""
+class JobError(RuntimeError):
+    """A job raised; ``index`` is its place in the submitted list."""
 
-    def __init__(self) -> None:
-        self.workers = 1
+    def __init__(self, index: int, error: BaseException):
+        self.index, self.error = index, error
+        super().__init__(f"job {index} failed: {type(error).__name__}: {error}")
 
-    def run(self, fn: Callable[..., Any], jobs: Sequence[tuple]) -> Iterator[tuple[int, Any]]:
-        for index, args in enumerate(jobs):
-            yield index, fn(*args)
+
+class _Executor:
+    workers = 1
 
     def close(self) -> None:
-        """Nothing to release."""
+        """Release the workers (idempotent)."""
 
-    def __enter__(self) -> SerialExecutor:
+    def __enter__(self) -> _Executor:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class SerialExecutor(_Executor):
+    """Runs jobs one after another in this process (the default; what tests use)."""
+
+    def run(self, fn: Callable[..., Any], jobs: Sequence[tuple]) -> Iterator[tuple[int, Any]]:
+        for index, args in enumerate(jobs):
+            try:
+                result = fn(*args)
+            except Exception as error:
+                raise JobError(index, error) from error
+            yield index, result
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+class ProcessExecutor(_Executor):
+    """A local pool of ``workers`` processes (default: the number of cores).
+
+    Workers are started with ``spawn`` (safe with torch's thread pools) and
+    kept for the whole run. If a worker dies mid-job (killed, out of memory),
+    the pool is rebuilt and the unfinished jobs are submitted again, up to
+    ``max_restarts`` times per :meth:`run`.
+    """
+
+    def __init__(self, *, workers: int | None = None, max_restarts: int = 3):
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        if max_restarts < 0:
+            raise ValueError(f"max_restarts must be >= 0, got {max_restarts}")
+        self.workers = workers or os.cpu_count() or 1
+        self.max_restarts = max_restarts
+        self._pool: futures.ProcessPoolExecutor | None = None
+
+    def _ensure_pool(self) -> futures.ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = futures.ProcessPoolExecutor(
+                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
+        return self._pool
+
+    def worker_pids(self) -> list[int]:
+        """Process ids of the live workers (for monitoring and fault tests)."""
+        pool = self._pool
+        return [] if pool is None else [p.pid for p in getattr(pool, "_processes", {}).values() if p.is_alive()]
+
+    def run(self, fn: Callable[..., Any], jobs: Sequence[tuple]) -> Iterator[tuple[int, Any]]:
+        remaining = set(range(len(jobs)))
+        restarts = 0
+        while remaining:
+            pool = self._ensure_pool()
+            pending = {pool.submit(fn, *jobs[i]): i for i in sorted(remaining)}
+            try:
+                for future in futures.as_completed(pending):
+                    index = pending[future]
+                    try:
+                        result = future.result()
+                    except futures.process.BrokenProcessPool:
+                        raise
+                    except Exception as error:
+                        raise JobError(index, error) from error
+                    remaining.discard(index)
+                    yield index, result
+            except futures.process.BrokenProcessPool:
+                self._discard_pool()
+                restarts += 1
+                if restarts > self.max_restarts:
+                    raise RuntimeError(f"worker processes died {restarts} times; giving up") from None
+
+    def _discard_pool(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+def _call(fn: Callable[..., Any], args: tuple) -> Any:
+    _init_worker()
+    return fn(*args)
+
+
+class RayExecutor(_Executor):
+    """Ray tasks, one per job, consumed with ``ray.wait`` as they finish.
+
+    ``address``: empty to start a local Ray (``workers`` CPUs), ``"auto"`` or
+    ``"ray://host:port"`` to join an existing cluster. Ray re-runs a task whose
+    worker process or node died (``max_retries``); tasks are shipped small
+    (task objects pickle as their constructor arguments and are rebuilt once
+    per worker, see :mod:`eant_torch.tasks.base`).
+    """
+
+    def __init__(self, *, address: str = "", workers: int | None = None, max_retries: int = 3):
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("executor=ray needs the ray extra: pip install 'eant-torch[ray]'") from None
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self._ray = ray
+        self._started_here = not ray.is_initialized()
+        if self._started_here:
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if address:
+                ray.init(address=address, **options)
+            else:
+                ray.init(num_cpus=workers or os.cpu_count(), **options)
+        self.workers = int(ray.cluster_resources().get("CPU", 1))
+        self._remote = ray.remote(num_cpus=1, max_retries=max_retries)(_call)
+
+    def run(self, fn: Callable[..., Any], jobs: Sequence[tuple]) -> Iterator[tuple[int, Any]]:
+        ray = self._ray
+        refs = {self._remote.remote(fn, args): i for i, args in enumerate(jobs)}
+        pending = list(refs)
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    index = refs[ref]
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as error:
+                        cause = error.as_instanceof_cause()
+                        raise JobError(index, cause) from None
+                    yield index, result
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+
+    def close(self) -> None:
+        if self._started_here and self._ray.is_initialized():
+            self._ray.shutdown()
+            self._started_here = False

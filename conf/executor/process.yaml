@@ -1,0 +1,4 @@
+# A local process pool; torch uses one thread per worker. workers null: one per core.
+_target_: eant_torch.executor.ProcessExecutor
+workers: null
+max_restarts: 3
