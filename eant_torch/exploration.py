@@ -26,12 +26,17 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from eant_torch.executor import JobError
 from eant_torch.genome import Genome, minimal
 from eant_torch.individual import Individual
 from eant_torch.network import compile_genome
 from eant_torch.tasks.base import Task
 
-MUTATION, EXPLOITATION, CROSSOVER = 0, 1, 2
+MUTATION, EXPLOITATION = 0, 1
+
+
+class ExplorationError(RuntimeError):
+    """An exploitation job failed; the message names the generation and the individual."""
 
 
 @dataclass(frozen=True)
@@ -243,9 +248,17 @@ class Exploration:
         start = time.perf_counter()
         self._emit("on_generation_start", generation, len(jobs))
         results: list[list[Individual] | None] = [None] * len(jobs)
-        for index, individuals in self.executor.run(exploit_job, [(self.exploiter, self.task, j) for j in jobs]):
-            results[index] = individuals
-            self._emit("on_job_done", generation, jobs[index], individuals)
+        try:
+            for index, individuals in self.executor.run(exploit_job, [(self.exploiter, self.task, j) for j in jobs]):
+                results[index] = individuals
+                self._emit("on_job_done", generation, jobs[index], individuals)
+        except JobError as error:
+            job = jobs[error.index]
+            who = "the minimal network" if job.parent is None else f"the offspring of member {job.parent}"
+            raise ExplorationError(
+                f"generation {generation}: exploitation of {who} (slot {job.slot}, {job.origin}) failed: "
+                f"{type(error.error).__name__}: {error.error}"
+            ) from error.error
         newborn, member_id, fevals = [], state.next_member_id, state.fevals
         for job, individuals in zip(jobs, results):
             for individual in individuals:  # job order, then rank: deterministic ids

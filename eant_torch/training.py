@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from eant_torch.checkpoint import check_fingerprint, load_checkpoint
 from eant_torch.config import ConfigError, check_run_config, instantiate
-from eant_torch.exploration import Exploration, ExplorationState
+from eant_torch.exploration import Exploration, ExplorationError, ExplorationState
 from eant_torch.reporting import BestWriter, CheckpointWriter, HistoryWriter, Progress, TensorBoardReporter
 
 # Keys that do not change a run's result; all others must match to resume.
@@ -136,4 +136,9 @@ def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) 
     except (ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except ExplorationError as error:
+        saved = load_checkpoint(run_dir)
+        kept = f"the checkpoint of generation {saved[0].generation} is intact" if saved else "no checkpoint yet"
+        print(f"error: {error} ({kept} in {run_dir})", file=sys.stderr)
+        return 1
     return 0
