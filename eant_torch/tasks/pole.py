@@ -1,0 +1,302 @@
+"""Pole balancing: single pole, double pole with and without velocities (docs/pole.md).
+
+:class:`PoleTask` follows the formulation used to compare neuroevolution
+methods (Gruau et al. 1996; ESP, Gomez & Miikkulainen 1999; NEAT, Stanley &
+Miikkulainen 2002; Igel 2003; EANT, Kassahun & Sommer 2005). The physics is
+in :mod:`eant_torch.tasks.cartpole_physics`. All ``P`` candidates (times all
+start states) are simulated as one batch, one network step per action;
+episodes end independently and the loop stops when all have failed or
+reached the step limit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from eant_torch.tasks.cartpole_physics import DOUBLE_POLE, SINGLE_POLE, CartPoleParams, failed, simulate
+
+__all__ = [
+    "PoleTask", "PoleVariant", "VARIANTS", "simulate", "generalisation_starts", "gruau_fitness", "jiggle",
+    "SOLVE_STEPS", "GENERALISATION_STEPS", "GENERALISATION_SOLVED", "JIGGLE_WINDOW",
+]
+
+#: Steps a controller must balance to count as solved (all variants).
+SOLVE_STEPS = 100_000
+#: Steps per generalisation episode, and starts a DPNV champion must pass (of 625).
+GENERALISATION_STEPS = 1000
+GENERALISATION_SOLVED = 200
+#: Gruau's anti-jiggle term looks at the last this many balanced steps.
+JIGGLE_WINDOW = 100
+
+_DEG = math.pi / 180.0
+_FORCE_MAPS = ("logistic", "clip")
+
+
+@dataclass(frozen=True)
+class PoleVariant:
+    """What distinguishes the three tasks: physics, inputs, start, failure angle, fitness."""
+
+    name: str
+    params: CartPoleParams
+    columns: tuple[int, ...]  # state columns fed to the network, in order
+    scales: tuple[float, ...]  # each input is state[column] / scale
+    start_angle: float  # theta1 at the start (radians); all else 0
+    angle_limit: float  # radians; failure when any pole is past it
+    max_steps: int  # default fitness episode length
+    fitness: str  # "steps" or "gruau"
+    needs_generalisation: bool  # solved only with >= 200 of 625 generalisation starts
+
+
+VARIANTS: dict[str, PoleVariant] = {
+    v.name: v
+    for v in (
+        PoleVariant("single_pole", SINGLE_POLE, (0, 1, 2, 3), (4.8, 2.0, 0.52, 2.0),
+                    1.0 * _DEG, 12.0 * _DEG, SOLVE_STEPS, "steps", False),
+        PoleVariant("double_pole", DOUBLE_POLE, (0, 1, 2, 3, 4, 5), (4.8, 2.0, 0.52, 2.0, 0.52, 2.0),
+                    1.0 * _DEG, 36.0 * _DEG, SOLVE_STEPS, "steps", False),
+        PoleVariant("double_pole_nv", DOUBLE_POLE, (0, 2, 4), (4.8, 0.52, 0.52),
+                    4.5 * _DEG, 36.0 * _DEG, 1000, "gruau", True),
+    )
+}
+
+
+def generalisation_starts() -> np.ndarray:
+    """The 625 standard generalisation starts ``[625, 6]`` (Gruau et al. 1996; ESP; NEAT).
+
+    Every combination of 5 values for each of x, x_dot, theta1, theta1_dot
+    (x outermost), the short pole upright and at rest: the points 0.05, 0.25,
+    0.5, 0.75, 0.95 of the ranges x in [-2.16, 2.16] m, x_dot in [-1.35, 1.35]
+    m/s, theta1 in [-3.6, 3.6] degrees, theta1_dot in [-8.6, 8.6] degrees/s.
+    """
+    points = np.array([0.05, 0.25, 0.5, 0.75, 0.95])
+    x = points * 4.32 - 2.16
+    x_dot = points * 2.70 - 1.35
+    theta = points * 0.12566304 - 0.06283152
+    theta_dot = points * 0.30019504 - 0.15009752
+    grid = np.stack(np.meshgrid(x, x_dot, theta, theta_dot, indexing="ij"), axis=-1).reshape(-1, 4)
+    return np.concatenate([grid, np.zeros((len(grid), 2))], axis=1)
+
+
+def jiggle(states: np.ndarray) -> np.ndarray:
+    """Gruau's per-step jiggle ``|x| + |x_dot| + |theta1| + |theta1_dot|`` of ``states [..., 6]``."""
+    states = np.asarray(states, dtype=np.float64)
+    return np.abs(states[..., :4]).sum(axis=-1)
+
+
+def gruau_fitness(balanced: np.ndarray, jiggle_sum: np.ndarray, *, max_steps: int = 1000) -> np.ndarray:
+    """``0.1 * t / max_steps + 0.9 * f2``; ``f2 = 0.75 / jiggle_sum`` if ``t >= 100`` else 0.
+
+    ``balanced`` is ``t``, the steps balanced (at most ``max_steps``, 1000 in
+    Gruau et al.); ``jiggle_sum`` is the sum of :func:`jiggle` over the states
+    after the last 100 balanced steps.
+    """
+    t = np.asarray(balanced, dtype=np.float64)
+    total = np.asarray(jiggle_sum, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f2 = np.where(t >= JIGGLE_WINDOW, 0.75 / total, 0.0)
+    return 0.1 * t / max_steps + 0.9 * f2
+
+
+class PoleTask:
+    """Balance one or two poles on a cart; ``evaluate(net, W) -> Tensor[P]`` (higher is better).
+
+    ``variant``: ``"single_pole"`` (4 inputs, 12 degree failure angle),
+    ``"double_pole"`` (6 inputs) or ``"double_pole_nv"`` (3 inputs: no
+    velocities, so a recurrent network is needed). Fitness is the number of
+    steps balanced (up to ``max_steps``, default 100,000) for the first two,
+    and Gruau's anti-jiggle fitness over ``max_steps`` (default 1000) for
+    DPNV. The single linear output ``y`` becomes ``a = 1 / (1 + exp(-y))``
+    (``force_map="logistic"``) or ``a = clip(y, 0, 1)`` (``"clip"``, for an
+    output neuron that already squashes), and the force is ``(a - 0.5) * 20`` N.
+
+    The standard tasks are deterministic; ``seed`` is recorded (in
+    :meth:`report`) so all tasks share one constructor convention.
+    """
+
+    def __init__(self, *, variant: str = "double_pole_nv", max_steps: int | None = None,
+                 force_map: str = "logistic", seed: int = 0):
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; choose one of {tuple(VARIANTS)}")
+        if force_map not in _FORCE_MAPS:
+            raise ValueError(f"unknown force_map {force_map!r}; choose one of {_FORCE_MAPS}")
+        self.variant = VARIANTS[variant]
+        self.max_steps = self.variant.max_steps if max_steps is None else _positive_int("max_steps", max_steps)
+        if self.variant.fitness == "gruau" and self.max_steps < JIGGLE_WINDOW:
+            raise ValueError(f"max_steps must be >= {JIGGLE_WINDOW} for Gruau's fitness, got {self.max_steps}")
+        self.force_map = force_map
+        self.seed = int(seed)
+        self.n_inputs = len(self.variant.columns)
+        self.n_outputs = 1
+        self._columns = np.array(self.variant.columns)
+        self._scales = np.array(self.variant.scales, dtype=np.float64)
+
+    # --------------------------------------------------------------- protocol
+    def evaluate(self, net: nn.Module, weights: torch.Tensor) -> torch.Tensor:
+        """Fitness ``[P]`` (float64) of each row of ``weights [P, L]`` from the variant's start."""
+        weights = self._check(net, weights)
+        steps, jiggle_sum = self._run(net, weights, self.start()[None], self.max_steps,
+                                      track_jiggle=self.variant.fitness == "gruau")
+        if self.variant.fitness == "steps":
+            return torch.from_numpy(steps[:, 0].astype(np.float64))
+        return torch.from_numpy(gruau_fitness(steps[:, 0], jiggle_sum[:, 0], max_steps=self.max_steps))
+
+    # ---------------------------------------------------------------- queries
+    def start(self) -> np.ndarray:
+        """The variant's start state ``[6]``: the long pole tilted, everything else 0."""
+        state = np.zeros(6)
+        state[2] = self.variant.start_angle
+        return state
+
+    def simulate(self, state: np.ndarray, force: np.ndarray) -> np.ndarray:
+        """One action of this variant's physics (see :func:`cartpole_physics.simulate`)."""
+        return simulate(state, force, self.variant.params)
+
+    def balanced_steps(self, net: nn.Module, weights: torch.Tensor, *, max_steps: int) -> torch.Tensor:
+        """Steps balanced ``[P]`` (int64, at most ``max_steps``) from the variant's start."""
+        weights = self._check(net, weights)
+        steps, _ = self._run(net, weights, self.start()[None], _positive_int("max_steps", max_steps))
+        return torch.from_numpy(steps[:, 0])
+
+    def generalisation_starts(self) -> np.ndarray:
+        """The 625 standard starts ``[625, 6]`` (see :func:`generalisation_starts`)."""
+        return generalisation_starts()
+
+    def generalisation_score(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray) -> int:
+        """How many of the 625 starts the weights balance for 1000 steps (one batch of 625 episodes)."""
+        weights = self._one(net, weights_1d)
+        steps, _ = self._run(net, weights, generalisation_starts(), GENERALISATION_STEPS)
+        return int(np.count_nonzero(steps[0] >= GENERALISATION_STEPS))
+
+    def is_solved(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray) -> bool:
+        """100,000 steps balanced from the start; for DPNV also >= 200 of 625 generalisation starts."""
+        weights = self._one(net, weights_1d)
+        if int(self.balanced_steps(net, weights, max_steps=SOLVE_STEPS)[0]) < SOLVE_STEPS:
+            return False
+        return not self.variant.needs_generalisation or self.generalisation_score(net, weights) >= GENERALISATION_SOLVED
+
+    def trajectory(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray, *,
+                   max_steps: int | None = None, start: np.ndarray | None = None) -> np.ndarray:
+        """States ``[T + 1, 6]`` of one episode: the start, then the state after each action.
+
+        The episode runs until failure (the last row is the failing state) or
+        for ``max_steps`` (default: the task's) actions.
+        """
+        weights = self._one(net, weights_1d)
+        max_steps = self.max_steps if max_steps is None else _positive_int("max_steps", max_steps)
+        first = self.start() if start is None else np.asarray(start, dtype=np.float64)
+        if first.shape != (6,):
+            raise ValueError(f"start must have shape [6], got {list(first.shape)}")
+        record: list[np.ndarray] = [first.copy()]
+        self._run(net, weights, first[None], max_steps, record=record)
+        return np.stack(record)
+
+    def report(self, net: nn.Module, weights: torch.Tensor | np.ndarray, *, solve_check: bool = False) -> dict[str, Any]:
+        """Steps balanced and fitness over ``max_steps``, and the generalisation score (of 625).
+
+        Costs about two 1000-step episodes of work; ``solve_check=True`` adds
+        the full :meth:`is_solved` criterion (a 100,000-step episode).
+        """
+        w = self._one(net, weights)
+        steps, jiggle_sum = self._run(net, w, self.start()[None], self.max_steps, track_jiggle=True)
+        t = int(steps[0, 0])
+        fitness = float(t) if self.variant.fitness == "steps" else float(
+            gruau_fitness(t, jiggle_sum[0, 0], max_steps=self.max_steps))
+        result: dict[str, Any] = {
+            "variant": self.variant.name, "balanced_steps": t, "max_steps": self.max_steps,
+            "fitness": fitness, "generalisation": self.generalisation_score(net, w),
+            "generalisation_of": len(generalisation_starts()), "seed": self.seed,
+        }
+        if solve_check:
+            result["solved"] = self.is_solved(net, w)
+        return result
+
+    # -------------------------------------------------------------- internals
+    def _force(self, y: np.ndarray) -> np.ndarray:
+        if self.force_map == "logistic":
+            return 10.0 * np.tanh(0.5 * y)  # == (1 / (1 + exp(-y)) - 0.5) * 20, without overflow
+        return (np.clip(y, 0.0, 1.0) - 0.5) * 20.0
+
+    def _run(self, net: nn.Module, weights: torch.Tensor, starts: np.ndarray, max_steps: int, *,
+             track_jiggle: bool = False, record: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Balanced steps ``[P, B]`` and, if asked, the jiggle over the last 100 balanced steps ``[P, B]``.
+
+        Row ``p * B + b`` of the batch is candidate ``p`` from start ``b``.
+        ``record`` (for ``P = B = 1``) collects the state after every action.
+        """
+        P, B = weights.shape[0], starts.shape[0]
+        N = P * B
+        variant, params = self.variant, self.variant.params
+        state = np.tile(np.asarray(starts, dtype=np.float64), (P, 1))
+        steps = np.zeros(N, dtype=np.int64)
+        rows = np.arange(N)  # the episodes still running
+        ring = np.zeros((JIGGLE_WINDOW, N)) if track_jiggle else None
+        dtype, columns, inverse_scales = weights.dtype, self._columns, 1.0 / self._scales
+        hidden = None
+        with torch.no_grad():
+            for t in range(max_steps):
+                x = torch.from_numpy(state[:, columns] * inverse_scales).to(dtype).view(P, B, -1)
+                y, hidden = net.step(x, hidden, weights=weights)
+                force = self._force(y.reshape(N, -1)[:, 0].to(torch.float64).numpy())
+                everyone = len(rows) == N
+                new = simulate(state if everyone else state[rows], force if everyone else force[rows], params)
+                ok = ~failed(new, n_poles=params.n_poles, angle_limit=variant.angle_limit)
+                if everyone:
+                    state = new
+                else:
+                    state[rows] = new
+                if record is not None:
+                    record.append(new[0].copy())
+                if not ok.all():
+                    rows, new = rows[ok], new[ok]
+                    if len(rows) == 0:
+                        break
+                steps[rows] += 1
+                if ring is not None:
+                    ring[t % JIGGLE_WINDOW, rows] = jiggle(new)
+        jiggle_sum = None if ring is None else ring.sum(axis=0).reshape(P, B)
+        return steps.reshape(P, B), jiggle_sum
+
+    def _check(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> torch.Tensor:
+        for name in ("n_inputs", "n_outputs"):
+            have = getattr(net, name, None)
+            if have is not None and have != getattr(self, name):
+                raise ValueError(f"net has {name}={have}, the {self.variant.name} task needs {getattr(self, name)}")
+        weights = torch.as_tensor(weights)
+        n_weights = getattr(net, "n_weights", None)
+        if weights.ndim != 2 or weights.shape[0] < 1 or (n_weights is not None and weights.shape[1] != n_weights):
+            raise ValueError(f"weights must have shape [P, {n_weights or 'L'}] with P >= 1, got {list(weights.shape)}")
+        if not weights.is_floating_point():
+            raise ValueError(f"weights must be a floating-point tensor, got {weights.dtype}")
+        return weights
+
+    def _one(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """A single weight vector ``[L]`` (or an already batched ``[1, L]``) as ``[1, L]`` in the net's dtype."""
+        weights = torch.as_tensor(weights_1d)
+        if weights.ndim == 1:
+            weights = weights[None]
+        if weights.ndim != 2 or weights.shape[0] != 1:
+            raise ValueError(f"weights_1d must have shape [L], got {list(torch.as_tensor(weights_1d).shape)}")
+        return self._check(net, weights.to(_net_dtype(net, weights)))
+
+
+def _net_dtype(net: nn.Module, weights: torch.Tensor) -> torch.dtype:
+    """The floating dtype the network computes in (its ``dtype``, or its first tensor's)."""
+    dtype = getattr(net, "dtype", None)
+    if isinstance(dtype, torch.dtype):
+        return dtype
+    for tensor in (*net.parameters(), *net.buffers()):
+        if tensor.is_floating_point():
+            return tensor.dtype
+    return weights.dtype if weights.is_floating_point() else torch.get_default_dtype()
+
+
+def _positive_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
