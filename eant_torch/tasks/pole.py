@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from eant_torch.tasks.base import BuiltFromArguments
 from eant_torch.tasks.cartpole_physics import DOUBLE_POLE, SINGLE_POLE, CartPoleParams, failed, simulate
 
 __all__ = [
@@ -103,7 +104,7 @@ def gruau_fitness(balanced: np.ndarray, jiggle_sum: np.ndarray, *, max_steps: in
     return 0.1 * t / max_steps + 0.9 * f2
 
 
-class PoleTask:
+class PoleTask(BuiltFromArguments):
     """Balance one or two poles on a cart; ``evaluate(net, W) -> Tensor[P]`` (higher is better).
 
     ``variant``: ``"single_pole"`` (4 inputs, 12 degree failure angle),
@@ -116,7 +117,8 @@ class PoleTask:
     output neuron that already squashes), and the force is ``(a - 0.5) * 20`` N.
 
     The standard tasks are deterministic; ``seed`` is recorded (in
-    :meth:`report`) so all tasks share one constructor convention.
+    :meth:`report`) so all tasks share one constructor convention. Tasks
+    pickle as their constructor arguments (:class:`BuiltFromArguments`).
     """
 
     def __init__(self, *, variant: str = "double_pole_nv", max_steps: int | None = None,

@@ -1,0 +1,197 @@
+"""Evolve a controller for any Gymnasium environment (needs the ``gym`` extra).
+
+:class:`GymTask` runs every candidate on ``episodes`` episodes, all
+``P * episodes`` of them in one synchronous vector environment stepped in
+lockstep: one batched network step (``net.step``, recurrent state carried)
+and one vector-env step per time step. Fitness is the mean undiscounted
+episode return. Each episode slot counts rewards until its episode first
+ends (terminated or truncated); the vector env's next-step autoreset then
+starts a new episode in that slot, whose rewards are masked out.
+
+Observations: a ``Box`` observation is flattened to ``n_inputs`` values
+(unscaled). Actions from the network's linear outputs ``y``:
+
+* ``Discrete(n)``, ``n > 2``: ``n`` outputs, action ``start + argmax(y)``;
+* ``Discrete(2)``: one output, action ``start + (y > 0)``;
+* ``Box``: one output per action component, ``clip(y, -1, 1)`` mapped
+  linearly onto ``[low, high]`` where both bounds are finite, else ``y``
+  clipped to whichever bound is finite.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from eant_torch.tasks.base import BuiltFromArguments
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+    from gymnasium.vector import AutoresetMode
+except ImportError:  # pragma: no cover - exercised only without the extra
+    gymnasium = None
+
+#: Seed streams (SeedSequence spawn keys) for training episodes and for fresh check episodes.
+_TRAIN, _CHECK = 0, 1
+
+
+class GymTask(BuiltFromArguments):
+    """A Gymnasium environment as a :class:`~eant_torch.tasks.base.Task` (fitness: mean return).
+
+    ``episodes`` episodes per candidate, reset with the same ``episodes``
+    seeds (drawn from ``seed``) at every :meth:`evaluate` call, so fitness is
+    deterministic and candidates meet the same start states.
+    ``max_episode_steps`` overrides the registered time limit; an environment
+    with none needs it.
+    """
+
+    def __init__(self, *, env_id: str, episodes: int = 5, max_episode_steps: int | None = None, seed: int = 0):
+        if gymnasium is None:
+            raise ValueError("GymTask needs the gym extra: pip install 'eant-torch[gym]'")
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int)
+                                              or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be an integer >= 1 or None, got {max_episode_steps!r}")
+        try:
+            spec = gymnasium.spec(env_id)
+        except gymnasium.error.Error as error:
+            raise ValueError(f"unknown env_id {env_id!r} ({error})") from None
+        if max_episode_steps is None and spec.max_episode_steps is None:
+            raise ValueError(f"env_id {env_id!r} has no time limit; pass max_episode_steps")
+        self.env_id, self.episodes, self.max_episode_steps, self.seed = env_id, episodes, max_episode_steps, int(seed)
+        probe = self._make(1)
+        try:
+            self.observation_space, self.action_space = probe.single_observation_space, probe.single_action_space
+        finally:
+            probe.close()
+        if not isinstance(self.observation_space, spaces.Box):
+            raise ValueError(f"env_id {env_id!r}: only Box observations are supported, got {self.observation_space}")
+        self.n_inputs = int(np.prod(self.observation_space.shape))
+        space = self.action_space
+        if isinstance(space, spaces.Discrete):
+            self.n_outputs = 1 if space.n == 2 else int(space.n)
+        elif isinstance(space, spaces.Box):
+            self.n_outputs = int(np.prod(space.shape))
+        else:
+            raise ValueError(f"env_id {env_id!r}: only Discrete or Box actions are supported, got {space}")
+        self._envs: dict[int, Any] = {}  # num_envs -> vector env (training and check sizes)
+
+    # --------------------------------------------------------------- protocol
+    def evaluate(self, net: nn.Module, weights: torch.Tensor) -> torch.Tensor:
+        """Mean return ``[P]`` (float64) of each row of ``weights [P, L]`` over the training episodes."""
+        weights = self._check(net, weights)
+        return torch.from_numpy(self._returns(net, weights, self.episode_seeds(self.episodes)).mean(axis=1))
+
+    def mean_return(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray, *, episodes: int = 100,
+                    seed: int | None = None) -> float:
+        """Mean return of one weight vector on ``episodes`` fresh episodes (not the training seeds)."""
+        weights = torch.as_tensor(weights_1d)
+        if weights.ndim != 1:
+            raise ValueError(f"weights_1d must have shape [L], got {list(weights.shape)}")
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+        weights = self._check(net, weights[None].to(_floating(net, weights)))
+        seeds = self.episode_seeds(episodes, stream=_CHECK, seed=seed)
+        return float(self._returns(net, weights, seeds).mean())
+
+    def episode_seeds(self, episodes: int, *, stream: int = _TRAIN, seed: int | None = None) -> list[int]:
+        """``episodes`` reset seeds from ``SeedSequence(seed or self.seed, spawn_key=(stream,))``."""
+        sequence = np.random.SeedSequence(self.seed if seed is None else int(seed), spawn_key=(stream,))
+        return [int(s) for s in sequence.generate_state(episodes)]
+
+    def report(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> dict[str, Any]:
+        """Mean return on the training episodes and on 100 fresh ones."""
+        w = torch.as_tensor(weights)
+        w = w.to(_floating(net, w))
+        return {"env_id": self.env_id, "train_return": float(self.evaluate(net, w[None])[0]),
+                "episodes": self.episodes, "fresh_return_100": self.mean_return(net, w, episodes=100)}
+
+    def close(self) -> None:
+        """Close the cached vector environments."""
+        envs, self._envs = self._envs, {}
+        for env in envs.values():
+            env.close()
+
+    # -------------------------------------------------------------- internals
+    def _make(self, num_envs: int):
+        kwargs = {} if self.max_episode_steps is None else {"max_episode_steps": self.max_episode_steps}
+        env = gymnasium.make_vec(self.env_id, num_envs=num_envs, vectorization_mode="sync",
+                                 vector_kwargs={"autoreset_mode": AutoresetMode.NEXT_STEP}, **kwargs)
+        if env.metadata.get("autoreset_mode") != AutoresetMode.NEXT_STEP:  # the masking below relies on it
+            env.close()
+            raise ValueError(f"env_id {self.env_id!r}: expected next-step autoreset, got "
+                             f"{env.metadata.get('autoreset_mode')}")
+        return env
+
+    def _vector_env(self, num_envs: int):
+        if num_envs not in self._envs:
+            if len(self._envs) >= 2:  # keep at most two sizes alive
+                self._envs.pop(next(iter(self._envs))).close()
+            self._envs[num_envs] = self._make(num_envs)
+        return self._envs[num_envs]
+
+    def _returns(self, net: nn.Module, weights: torch.Tensor, seeds: list[int]) -> np.ndarray:
+        """Returns ``[P, E]``: candidate ``p`` on episode seed ``seeds[e]`` is env slot ``p * E + e``."""
+        P, E = weights.shape[0], len(seeds)
+        N = P * E
+        env = self._vector_env(N)
+        observation, _ = env.reset(seed=seeds * P)
+        returns = np.zeros(N)
+        running = np.ones(N, dtype=bool)
+        hidden = None
+        with torch.no_grad():
+            while running.any():
+                x = torch.as_tensor(np.asarray(observation, dtype=np.float64).reshape(N, -1)).to(weights.dtype)
+                y, hidden = net.step(x.view(P, E, -1), hidden, weights=weights)
+                action = self._actions(y.reshape(N, -1).to(torch.float64).numpy())
+                observation, reward, terminated, truncated, _ = env.step(action)
+                returns += np.where(running, np.asarray(reward, dtype=np.float64), 0.0)
+                running &= ~(np.asarray(terminated) | np.asarray(truncated))
+        return returns.reshape(P, E)
+
+    def _actions(self, y: np.ndarray) -> np.ndarray:
+        """Network outputs ``[N, n_outputs]`` -> a batch of actions for the vector env."""
+        space = self.action_space
+        if isinstance(space, spaces.Discrete):
+            chosen = (y[:, 0] > 0).astype(np.int64) if space.n == 2 else np.argmax(y, axis=1)
+            return (int(space.start) + chosen).astype(space.dtype)
+        low, high = space.low.reshape(-1).astype(np.float64), space.high.reshape(-1).astype(np.float64)
+        finite = np.isfinite(low) & np.isfinite(high)
+        scaled = low + (np.clip(y, -1.0, 1.0) + 1.0) * 0.5 * np.where(finite, high - low, 0.0)
+        action = np.where(finite, scaled, np.clip(y, low, high))
+        return action.reshape(len(y), *space.shape).astype(space.dtype)
+
+    def _check(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> torch.Tensor:
+        for name in ("n_inputs", "n_outputs"):
+            have = getattr(net, name, None)
+            if have is not None and have != getattr(self, name):
+                raise ValueError(f"net has {name}={have}, {self.env_id} needs {getattr(self, name)}")
+        weights = torch.as_tensor(weights)
+        n_weights = getattr(net, "n_weights", None)
+        if weights.ndim != 2 or weights.shape[0] < 1 or (n_weights is not None and weights.shape[1] != n_weights):
+            raise ValueError(f"weights must have shape [P, {n_weights or 'L'}] with P >= 1, got {list(weights.shape)}")
+        if not weights.is_floating_point():
+            raise ValueError(f"weights must be a floating-point tensor, got {weights.dtype}")
+        return weights
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+def _floating(net: nn.Module, weights: torch.Tensor) -> torch.dtype:
+    """The network's floating dtype (its ``dtype`` or first tensor's), else the weights'."""
+    dtype = getattr(net, "dtype", None)
+    if isinstance(dtype, torch.dtype):
+        return dtype
+    for tensor in (*net.parameters(), *net.buffers()):
+        if tensor.is_floating_point():
+            return tensor.dtype
+    return weights.dtype if weights.is_floating_point() else torch.get_default_dtype()
