@@ -29,12 +29,14 @@ dominate) and numpy arrays for wider batches.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-#: At most this many rows are simulated with Python floats; more use numpy.
-SCALAR_ROWS = 8
+#: At most this many rows are simulated with Python floats, more with numpy (the measured
+#: break-even: ~12 us per row in Python against ~180 us + 1 us per row in numpy).
+SCALAR_ROWS = 16
 
 
 @dataclass(frozen=True)
@@ -116,7 +118,7 @@ def failed(state: np.ndarray, *, n_poles: int, angle_limit: float, track_limit: 
 
 
 # ------------------------------------------------------------------ internals
-@dataclass(frozen=True)
+@dataclass
 class _Constants:
     """Pre-combined constants, so both code paths do the same arithmetic."""
 
@@ -132,11 +134,14 @@ class _Constants:
     l_col: np.ndarray
     ml_col: np.ndarray
     q_col: np.ndarray
-    scalar: object = None  # one action on one row with Python floats, see _scalar_action
+    scalar: Callable[[list[float], float], list[float]] | None = None  # see _scalar_action
 
     @staticmethod
     def of(p: CartPoleParams) -> _Constants:
-        cached = _CACHE.get(p)
+        entry = _CACHE.get(id(p))  # keyed by identity: hashing the dataclass costs more than a step
+        if entry is not None and entry[0] is p:
+            return entry[1]
+        cached = _CACHE_BY_VALUE.get(p)
         if cached is None:
             ml = tuple(m * l for m, l in zip(p.pole_masses, p.half_lengths))
             q = tuple(p.pole_friction / v for v in ml)
@@ -146,12 +151,16 @@ class _Constants:
                 ml=ml, q=q, h=p.tau, m_col=col(p.pole_masses), l_col=col(p.half_lengths),
                 ml_col=col(ml), q_col=col(q),
             )
-            object.__setattr__(cached, "scalar", _scalar_action(cached, p.n_poles, p.substeps))
-            _CACHE[p] = cached
+            cached.scalar = _scalar_action(cached, p.n_poles, p.substeps)
+            _CACHE_BY_VALUE[p] = cached
+        if len(_CACHE) >= 64:
+            _CACHE.clear()
+        _CACHE[id(p)] = (p, cached)  # holds p, so its id is not reused while cached
         return cached
 
 
-_CACHE: dict[CartPoleParams, _Constants] = {}
+_CACHE: dict[int, tuple[CartPoleParams, _Constants]] = {}
+_CACHE_BY_VALUE: dict[CartPoleParams, _Constants] = {}
 
 
 def _check(state: np.ndarray, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +199,7 @@ def _rk4_array(s: np.ndarray, f: np.ndarray, k: _Constants) -> np.ndarray:
     return s + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def _scalar_action(k: _Constants, n_poles: int, substeps: int):
+def _scalar_action(k: _Constants, n_poles: int, substeps: int) -> Callable[[list[float], float], list[float]]:
     """A function ``(s: list, f: float) -> list`` doing one action on one row with Python floats.
 
     The constants are bound as closure variables (this path exists for speed);

@@ -201,8 +201,9 @@ class PoleTask(BuiltFromArguments):
     def report(self, net: nn.Module, weights: torch.Tensor | np.ndarray, *, solve_check: bool = False) -> dict[str, Any]:
         """Steps balanced and fitness over ``max_steps``, and the generalisation score (of 625).
 
-        Costs about two 1000-step episodes of work; ``solve_check=True`` adds
-        the full :meth:`is_solved` criterion (a 100,000-step episode).
+        Costs the fitness episode (up to ``max_steps``) and one 1000-step batch
+        of 625 episodes; ``solve_check=True`` adds the full :meth:`is_solved`
+        criterion (a 100,000-step episode).
         """
         w = self._one(net, weights)
         steps, jiggle_sum = self._run(net, w, self.start()[None], self.max_steps, track_jiggle=True)
