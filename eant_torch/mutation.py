@@ -1,0 +1,345 @@
+"""Structural mutation of linear genomes (paper section 3.3, Fig. 5).
+
+A structural mutation picks a neuron gene and changes its sub-network: it adds
+a new sub-network (a hidden neuron fed by network inputs), adds or removes a
+forward jumper, or adds or removes a recurrent jumper. Sub-networks are never
+removed. Every new gene gets weight 0, so the network computes exactly what it
+computed before the mutation; new genes get step size NaN ("not set yet")
+while copied genes keep theirs. Every operator returns a validated
+:class:`~eant_torch.genome.Genome`.
+
+New neuron ids come from a caller-supplied ``next_id`` (one counter for the
+whole population, so that an id means the same neuron in every lineage, which
+:func:`eant_torch.crossover.crossover` relies on).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from eant_torch.genome import (
+    ACTIVATION_CODES,
+    ACTIVATIONS,
+    INPUT,
+    JUMPER_FORWARD,
+    JUMPER_RECURRENT,
+    NEURON,
+    Genome,
+)
+
+OPERATORS = ("add_subnetwork", "add_forward", "remove_forward", "add_recurrent", "remove_recurrent")
+
+
+class MutationResult(NamedTuple):
+    """What :meth:`StructuralMutation.mutate` did.
+
+    ``next_id`` is the next free neuron id (``next_id + 1`` after adding a
+    sub-network, unchanged otherwise); ``operator`` is one of
+    :data:`OPERATORS`; ``description`` is a one-line note for lineage logs,
+    e.g. ``"add subnetwork N7 into N2 (5 inputs)"``.
+    """
+
+    genome: Genome
+    next_id: int
+    operator: str
+    description: str
+
+
+# ------------------------------------------------------------------ queries
+def dependency_matrix(genome: Genome) -> tuple[np.ndarray, np.ndarray]:
+    """Neuron ids in gene order and ``D[s, p]``: neuron ``s`` depends on neuron ``p``.
+
+    Dependence follows tree edges and forward jumpers, transitively (a neuron
+    does not depend on itself; the genome is acyclic).
+    """
+    genes = np.flatnonzero(genome.kind == NEURON)
+    ids = genome.ref[genes]
+    position = {int(g): k for k, g in enumerate(genes)}
+    by_id = {int(nid): k for k, nid in enumerate(ids)}
+    direct: list[list[int]] = [[] for _ in genes]
+    parent = genome.parents()
+    for i in np.flatnonzero(parent >= 0):
+        k = int(genome.kind[i])
+        if k == NEURON:
+            direct[position[int(parent[i])]].append(position[int(i)])
+        elif k == JUMPER_FORWARD:
+            direct[position[int(parent[i])]].append(by_id[int(genome.ref[i])])
+    n = len(genes)
+    closure = np.zeros((n, n), dtype=bool)
+    state = np.zeros(n, dtype=np.int8)  # 0 new, 1 open, 2 done (post-order: dependencies first)
+    for root in range(n):
+        if state[root]:
+            continue
+        stack = [root]
+        while stack:
+            node = stack[-1]
+            if state[node] == 0:
+                state[node] = 1
+                stack.extend(d for d in direct[node] if state[d] == 0)
+                continue
+            stack.pop()
+            if state[node] == 1:
+                state[node] = 2
+                for d in direct[node]:
+                    closure[node, d] = True
+                    closure[node] |= closure[d]
+    return ids.copy(), closure
+
+
+def forward_jumper_candidates(genome: Genome) -> list[tuple[int, int]]:
+    """All ``(parent_gene, source_id)`` where a new forward jumper is allowed.
+
+    The source must not be the parent, must not depend on the parent (no
+    cycle), and must not already feed the parent directly (as a tree child or
+    through a forward jumper). Sorted by parent gene, then source id.
+    """
+    return _pairs(*_candidates(genome, forward=True))
+
+
+def recurrent_jumper_candidates(genome: Genome) -> list[tuple[int, int]]:
+    """All ``(parent_gene, source_id)`` where a new recurrent jumper is allowed.
+
+    Any source is allowed (the parent itself included) unless the parent
+    already has a recurrent jumper from it. Sorted by parent gene, then source id.
+    """
+    return _pairs(*_candidates(genome, forward=False))
+
+
+def _candidates(genome: Genome, *, forward: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Neuron genes (rows), source ids ascending (columns) and ``allowed[row, column]``."""
+    genes = np.flatnonzero(genome.kind == NEURON)
+    if forward:
+        ids, depends = dependency_matrix(genome)
+        allowed = ~depends.T & ~np.eye(len(ids), dtype=bool)  # allowed[p, s]: s does not depend on p
+    else:
+        ids = genome.ref[genes]
+        allowed = np.ones((len(ids), len(ids)), dtype=bool)
+    kinds = (NEURON, JUMPER_FORWARD) if forward else (JUMPER_RECURRENT,)
+    row = {int(g): k for k, g in enumerate(genes)}
+    column = {int(nid): k for k, nid in enumerate(ids)}
+    parent = genome.parents()
+    for i in np.flatnonzero(np.isin(genome.kind, kinds) & (parent >= 0)):  # already a direct input
+        allowed[row[int(parent[i])], column[int(genome.ref[i])]] = False
+    order = np.argsort(ids, kind="stable")
+    return genes, ids[order], allowed[:, order]
+
+
+def _pairs(genes: np.ndarray, ids: np.ndarray, allowed: np.ndarray) -> list[tuple[int, int]]:
+    rows, cols = np.nonzero(allowed)
+    return list(zip(genes[rows].tolist(), ids[cols].tolist()))
+
+
+def _pick(genes: np.ndarray, ids: np.ndarray, allowed: np.ndarray, rng: np.random.Generator) -> tuple[int, int]:
+    """A parent uniformly among those with candidates, then one of its sources uniformly."""
+    rows = np.flatnonzero(allowed.any(axis=1))
+    r = int(rows[rng.integers(len(rows))])
+    sources = np.flatnonzero(allowed[r])
+    return int(genes[r]), int(ids[sources[rng.integers(len(sources))]])
+
+
+# ---------------------------------------------------------------- operators
+def add_subnetwork(
+    genome: Genome, *, parent_gene: int, inputs: Sequence[int], new_id: int, activation: str = "tanh"
+) -> Genome:
+    """Insert neuron ``new_id`` fed by the network ``inputs`` as a new input of ``parent_gene``.
+
+    The new neuron's gene goes right after the parent's gene (the parent's
+    arity grows by one), followed by one input gene per entry of ``inputs``;
+    all new weights are 0.
+    """
+    _check_neuron_gene(genome, parent_gene)
+    if activation not in ACTIVATION_CODES:
+        raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
+    if int(new_id) != new_id or new_id < 0 or int(new_id) in genome.neuron_index():
+        raise ValueError(f"new_id must be an unused non-negative neuron id, got {new_id!r}")
+    inputs = [int(i) for i in inputs]
+    bad = [i for i in inputs if not 0 <= i < genome.n_inputs]
+    if bad:
+        raise ValueError(f"inputs must be indices in [0, {genome.n_inputs}), got {bad[0]}")
+    genes = [(NEURON, int(new_id), len(inputs), ACTIVATION_CODES[activation])]
+    genes += [(INPUT, i, 0, 0) for i in inputs]
+    return _insert_child(genome, parent_gene, genes)
+
+
+def add_forward_jumper(genome: Genome, *, parent_gene: int, source_id: int) -> Genome:
+    """Add a forward jumper from neuron ``source_id`` as a new input of ``parent_gene`` (weight 0).
+
+    Raises ValueError if the source is the parent or depends on it (a cycle).
+    """
+    _check_neuron_gene(genome, parent_gene)
+    index = _check_source(genome, source_id)
+    ids, depends = dependency_matrix(genome)
+    row = {int(nid): k for k, nid in enumerate(ids)}
+    parent_id = int(genome.ref[parent_gene])
+    if index == parent_gene or depends[row[int(source_id)], row[parent_id]]:
+        raise ValueError(
+            f"source_id {source_id} would make a cycle: neuron {source_id} depends on neuron {parent_id}"
+            if index != parent_gene
+            else f"source_id {source_id} would make a cycle: a forward jumper from a neuron to itself"
+        )
+    return _insert_child(genome, parent_gene, [(JUMPER_FORWARD, int(source_id), 0, 0)])
+
+
+def add_recurrent_jumper(genome: Genome, *, parent_gene: int, source_id: int) -> Genome:
+    """Add a recurrent jumper from neuron ``source_id`` (itself allowed) into ``parent_gene`` (weight 0)."""
+    _check_neuron_gene(genome, parent_gene)
+    _check_source(genome, source_id)
+    return _insert_child(genome, parent_gene, [(JUMPER_RECURRENT, int(source_id), 0, 0)])
+
+
+def remove_jumper(genome: Genome, *, gene: int) -> Genome:
+    """Remove the forward or recurrent jumper at ``gene``; its parent's arity shrinks by one."""
+    if not 0 <= gene < len(genome) or genome.kind[gene] not in (JUMPER_FORWARD, JUMPER_RECURRENT):
+        raise ValueError(f"gene must be the index of a jumper gene, got {gene!r}")
+    parent = int(genome.parents()[gene])
+    arity = genome.arity.copy()
+    arity[parent] -= 1
+    return genome.replace(
+        kind=np.delete(genome.kind, gene),
+        ref=np.delete(genome.ref, gene),
+        arity=np.delete(arity, gene),
+        activation=np.delete(genome.activation, gene),
+        weights=np.delete(genome.weights, gene),
+        step_sizes=None if genome.step_sizes is None else np.delete(genome.step_sizes, gene),
+    )
+
+
+def _check_neuron_gene(genome: Genome, parent_gene: int) -> None:
+    if not (isinstance(parent_gene, (int, np.integer)) and 0 <= parent_gene < len(genome)) or (
+        genome.kind[parent_gene] != NEURON
+    ):
+        raise ValueError(f"parent_gene must be the index of a neuron gene, got {parent_gene!r}")
+
+
+def _check_source(genome: Genome, source_id: int) -> int:
+    index = genome.neuron_index().get(int(source_id))
+    if index is None:
+        raise ValueError(f"source_id {source_id!r} is not a neuron id of this genome")
+    return index
+
+
+def _insert_child(genome: Genome, parent_gene: int, genes: list[tuple[int, int, int, int]]) -> Genome:
+    """Insert ``genes`` (one sub-network) right after ``parent_gene``, weights 0, step sizes NaN."""
+    at, n = parent_gene + 1, len(genes)
+    kind, ref, arity, act = (np.array(column) for column in zip(*genes))
+    parent_arity = genome.arity.copy()
+    parent_arity[parent_gene] += 1
+    return genome.replace(
+        kind=np.insert(genome.kind, at, kind),
+        ref=np.insert(genome.ref, at, ref),
+        arity=np.insert(parent_arity, at, arity),
+        activation=np.insert(genome.activation, at, act),
+        weights=np.insert(genome.weights, at, np.zeros(n)),
+        step_sizes=None if genome.step_sizes is None else np.insert(genome.step_sizes, at, np.full(n, np.nan)),
+    )
+
+
+# ------------------------------------------------------------- the operator
+class StructuralMutation:
+    """One random structural change per call, chosen by operator weights.
+
+    ``p_*`` weigh the choice of operator (each in [0, 1], not all zero; they
+    are normalised). An operator that cannot apply to the genome at hand (no
+    jumper to remove, no allowed jumper to add) is left out of the draw, and
+    the weights of the applicable ones are renormalised; when none of the
+    positively weighted operators applies, a sub-network is added (always
+    possible). New hidden neurons use ``hidden_activation`` and connect to
+    ``max(1, round(input_fraction * n_inputs))`` distinct inputs chosen at
+    random (all of them for ``input_fraction=1``, the original EANT; 0.5 for
+    the CMA-ES variants). The parent neuron is drawn uniformly from the neuron
+    genes that admit the operator, then the source (for jumpers) uniformly.
+    """
+
+    def __init__(
+        self,
+        *,
+        p_add_subnetwork: float,
+        p_add_forward: float,
+        p_remove_forward: float,
+        p_add_recurrent: float = 0.0,
+        p_remove_recurrent: float = 0.0,
+        input_fraction: float = 1.0,
+        hidden_activation: str = "tanh",
+    ):
+        weights = dict(
+            p_add_subnetwork=p_add_subnetwork, p_add_forward=p_add_forward, p_remove_forward=p_remove_forward,
+            p_add_recurrent=p_add_recurrent, p_remove_recurrent=p_remove_recurrent,
+        )
+        for name, value in weights.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+        if not any(weights.values()):
+            raise ValueError("p_add_subnetwork, p_add_forward, p_remove_forward, p_add_recurrent and "
+                             "p_remove_recurrent are all zero; at least one must be positive")
+        if isinstance(input_fraction, bool) or not isinstance(input_fraction, (int, float)) or not (
+            0.0 < input_fraction <= 1.0
+        ):
+            raise ValueError(f"input_fraction must be in (0, 1], got {input_fraction!r}")
+        if hidden_activation not in ACTIVATION_CODES:
+            raise ValueError(f"hidden_activation must be one of {ACTIVATIONS}, got {hidden_activation!r}")
+        self.p_add_subnetwork = float(p_add_subnetwork)
+        self.p_add_forward = float(p_add_forward)
+        self.p_remove_forward = float(p_remove_forward)
+        self.p_add_recurrent = float(p_add_recurrent)
+        self.p_remove_recurrent = float(p_remove_recurrent)
+        self.input_fraction = float(input_fraction)
+        self.hidden_activation = hidden_activation
+        self._weights = np.array(list(weights.values()), dtype=np.float64)
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in (
+            "p_add_subnetwork", "p_add_forward", "p_remove_forward", "p_add_recurrent",
+            "p_remove_recurrent", "input_fraction", "hidden_activation"))
+        return f"StructuralMutation({fields})"
+
+    def n_new_inputs(self, n_inputs: int) -> int:
+        """How many inputs a new hidden neuron gets."""
+        if n_inputs == 0:
+            return 0
+        return min(n_inputs, max(1, math.floor(self.input_fraction * n_inputs + 0.5)))
+
+    def mutate(self, genome: Genome, rng: np.random.Generator, *, next_id: int) -> MutationResult:
+        """Apply one structural change; ``next_id`` must exceed every neuron id in ``genome``."""
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        if isinstance(next_id, bool) or not isinstance(next_id, (int, np.integer)) or next_id <= genome.max_neuron_id():
+            raise ValueError(f"next_id must be an integer above the genome's largest neuron id "
+                             f"{genome.max_neuron_id()}, got {next_id!r}")
+        next_id = int(next_id)
+        forward = _candidates(genome, forward=True) if self.p_add_forward > 0 else None
+        recurrent = _candidates(genome, forward=False) if self.p_add_recurrent > 0 else None
+        jf = np.flatnonzero(genome.kind == JUMPER_FORWARD)
+        jr = np.flatnonzero(genome.kind == JUMPER_RECURRENT)
+        applicable = self._weights * np.array(
+            [True, forward is not None and forward[2].any(), jf.size > 0,
+             recurrent is not None and recurrent[2].any(), jr.size > 0])
+        total = applicable.sum()
+        choice = 0 if total == 0 else int(rng.choice(len(OPERATORS), p=applicable / total))
+        operator = OPERATORS[choice]
+        if operator == "add_subnetwork":
+            neurons = np.flatnonzero(genome.kind == NEURON)
+            parent = int(neurons[rng.integers(len(neurons))])
+            k = self.n_new_inputs(genome.n_inputs)
+            inputs = range(k) if k == genome.n_inputs else np.sort(rng.choice(genome.n_inputs, size=k, replace=False))
+            child = add_subnetwork(genome, parent_gene=parent, inputs=list(inputs), new_id=next_id,
+                                   activation=self.hidden_activation)
+            note = f"add subnetwork N{next_id} into N{genome.ref[parent]} ({k} inputs)"
+            return MutationResult(child, next_id + 1, operator, note)
+        if operator in ("add_forward", "add_recurrent"):
+            parent, source = _pick(*(forward if operator == "add_forward" else recurrent), rng)  # type: ignore[misc]
+            add = add_forward_jumper if operator == "add_forward" else add_recurrent_jumper
+            child = add(genome, parent_gene=parent, source_id=source)
+            symbol, what = ("JF", "forward") if operator == "add_forward" else ("JR", "recurrent")
+            note = f"add {what} jumper {symbol}{source} into N{genome.ref[parent]}"
+            return MutationResult(child, next_id, operator, note)
+        genes, symbol, what = (jf, "JF", "forward") if operator == "remove_forward" else (jr, "JR", "recurrent")
+        gene = int(genes[rng.integers(len(genes))])
+        parent = int(genome.parents()[gene])
+        child = remove_jumper(genome, gene=gene)
+        note = f"remove {what} jumper {symbol}{genome.ref[gene]} from N{genome.ref[parent]}"
+        return MutationResult(child, next_id, operator, note)
+
