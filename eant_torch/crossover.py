@@ -108,7 +108,9 @@ def _merge(trees: tuple[_Tree, _Tree], rng: np.random.Generator) -> dict[int, _N
     return nodes
 
 
-def _merge_children(a_children: dict[Key, int], b_children: dict[Key, int], rng: np.random.Generator) -> list[Child]:
+def _merge_children(
+    a_children: dict[Key, int], b_children: dict[Key, int], rng: np.random.Generator
+) -> list[Child]:
     """The union in the first parent's order, the second's extras before their next shared gene."""
     order = list(a_children)
     pending: list[Key] = []

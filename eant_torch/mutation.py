@@ -154,7 +154,9 @@ def add_subnetwork(
     _check_neuron_gene(genome, parent_gene)
     if activation not in ACTIVATION_CODES:
         raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
-    if int(new_id) != new_id or new_id < 0 or int(new_id) in genome.neuron_index():
+    if isinstance(new_id, bool) or not isinstance(new_id, (int, np.integer)) or new_id < 0 or (
+        int(new_id) in genome.neuron_index()
+    ):
         raise ValueError(f"new_id must be an unused non-negative neuron id, got {new_id!r}")
     inputs = [int(i) for i in inputs]
     bad = [i for i in inputs if not 0 <= i < genome.n_inputs]
@@ -306,9 +308,9 @@ class StructuralMutation:
         """Apply one structural change; ``next_id`` must exceed every neuron id in ``genome``."""
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        if isinstance(next_id, bool) or not isinstance(next_id, (int, np.integer)) or next_id <= genome.max_neuron_id():
-            raise ValueError(f"next_id must be an integer above the genome's largest neuron id "
-                             f"{genome.max_neuron_id()}, got {next_id!r}")
+        top = genome.max_neuron_id()
+        if isinstance(next_id, bool) or not isinstance(next_id, (int, np.integer)) or next_id <= top:
+            raise ValueError(f"next_id must be an integer above the genome's largest neuron id {top}, got {next_id!r}")
         next_id = int(next_id)
         forward = _candidates(genome, forward=True) if self.p_add_forward > 0 else None
         recurrent = _candidates(genome, forward=False) if self.p_add_recurrent > 0 else None
@@ -324,13 +326,18 @@ class StructuralMutation:
             neurons = np.flatnonzero(genome.kind == NEURON)
             parent = int(neurons[rng.integers(len(neurons))])
             k = self.n_new_inputs(genome.n_inputs)
-            inputs = range(k) if k == genome.n_inputs else np.sort(rng.choice(genome.n_inputs, size=k, replace=False))
-            child = add_subnetwork(genome, parent_gene=parent, inputs=list(inputs), new_id=next_id,
+            if k == genome.n_inputs:
+                inputs = list(range(k))
+            else:
+                inputs = np.sort(rng.choice(genome.n_inputs, size=k, replace=False)).tolist()
+            child = add_subnetwork(genome, parent_gene=parent, inputs=inputs, new_id=next_id,
                                    activation=self.hidden_activation)
             note = f"add subnetwork N{next_id} into N{genome.ref[parent]} ({k} inputs)"
             return MutationResult(child, next_id + 1, operator, note)
         if operator in ("add_forward", "add_recurrent"):
-            parent, source = _pick(*(forward if operator == "add_forward" else recurrent), rng)  # type: ignore[misc]
+            candidates = forward if operator == "add_forward" else recurrent
+            assert candidates is not None  # drawn only when computed and non-empty
+            parent, source = _pick(*candidates, rng)
             add = add_forward_jumper if operator == "add_forward" else add_recurrent_jumper
             child = add(genome, parent_gene=parent, source_id=source)
             symbol, what = ("JF", "forward") if operator == "add_forward" else ("JR", "recurrent")

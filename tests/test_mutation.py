@@ -32,8 +32,12 @@ from eant_torch.mutation import (
     remove_jumper,
 )
 
-ALL = dict(p_add_subnetwork=0.4, p_add_forward=0.2, p_remove_forward=0.2, p_add_recurrent=0.1, p_remove_recurrent=0.1)
-ONLY = {op: StructuralMutation(**{f"p_{op}": 1.0, **{f"p_{o}": 0.0 for o in OPERATORS if o != op}}) for op in OPERATORS}
+ALL = dict(
+    p_add_subnetwork=0.4, p_add_forward=0.2, p_remove_forward=0.2, p_add_recurrent=0.1, p_remove_recurrent=0.1
+)
+ONLY = {  # one operator each (falling back to add_subnetwork where it cannot apply)
+    op: StructuralMutation(**{f"p_{o}": float(o == op) for o in OPERATORS}) for op in OPERATORS
+}
 
 
 def fig4(step_sizes: bool = False) -> Genome:
@@ -74,7 +78,8 @@ def test_add_subnetwork_on_figure_4() -> None:
 @pytest.mark.parametrize(
     ("changes", "name"),
     [(dict(parent_gene=3), "parent_gene"), (dict(parent_gene=11), "parent_gene"), (dict(new_id=2), "new_id"),
-     (dict(new_id=-1), "new_id"), (dict(inputs=[2]), "inputs"), (dict(activation="relu"), "activation")],
+     (dict(new_id=-1), "new_id"),
+     (dict(new_id=True), "new_id"), (dict(new_id=1.5), "new_id"), (dict(inputs=[2]), "inputs"), (dict(activation="relu"), "activation")],
 )
 def test_add_subnetwork_rejects_bad_arguments(changes: dict, name: str) -> None:
     args = dict(parent_gene=0, inputs=[0], new_id=7, activation="tanh") | changes
@@ -295,7 +300,8 @@ def test_forward_jumper_candidates_are_exactly_the_acyclic_new_edges(genome: Gen
     candidates = set(forward_jumper_candidates(genome))
     parents = genome.parents()
     for p in np.flatnonzero(genome.kind == NEURON):
-        direct = {int(genome.ref[i]) for i in np.flatnonzero(parents == p) if genome.kind[i] in (NEURON, JUMPER_FORWARD)}
+        feeding = np.flatnonzero(parents == p)
+        direct = {int(genome.ref[i]) for i in feeding if genome.kind[i] in (NEURON, JUMPER_FORWARD)}
         for source in genome.neuron_ids().tolist():
             if (int(p), source) in candidates:
                 assert source not in direct
