@@ -152,7 +152,7 @@ class Genome:
         """Load a genome from a JSON file; a damaged file raises :class:`GenomeError`."""
         try:
             data = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as error:
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise GenomeError(f"{path}: not valid JSON ({error})") from None
         try:
             return cls.from_dict(data)
@@ -366,12 +366,11 @@ def validate(genome: Genome) -> None:
 def _validate_structure(genome: Genome) -> None:
     values = genome.integer_values()
     total = int(values.sum())
-    if total != genome.n_outputs:
-        raise GenomeError(
-            f"integer values sum to {total}, but the genome declares {genome.n_outputs} outputs"
-        )
+    mismatch = f"integer values sum to {total}, but the genome declares {genome.n_outputs} outputs"
     position, outputs = 0, 0
     while position < len(values):
+        if outputs == genome.n_outputs:
+            raise GenomeError(f"{mismatch}: this gene is outside every output's sub-network", gene=position)
         if genome.kind[position] != NEURON:
             raise GenomeError(
                 f"top-level gene is a {KIND_NAMES[genome.kind[position]]}; every output must be a neuron",
@@ -379,8 +378,8 @@ def _validate_structure(genome: Genome) -> None:
             )
         position = _subnetwork_end(values, position)
         outputs += 1
-    if outputs != genome.n_outputs:  # unreachable when the sum matches; kept as a guard
-        raise GenomeError(f"found {outputs} sub-networks for {genome.n_outputs} outputs")
+    if outputs != genome.n_outputs:
+        raise GenomeError(f"{mismatch}: the genome ends after {outputs} sub-networks", gene=len(values) - 1)
 
 
 def _subnetwork_end(values: np.ndarray, start: int) -> int:
