@@ -1,0 +1,352 @@
+"""Compile a linear genome into a population-batched ``torch.nn.Module``.
+
+``net = compile_genome(genome)`` is built once per structure and then run many
+times: ``net(x)`` uses the genome's own weights, ``net(x, weights=W)`` runs
+``P`` weight vectors (one row of ``W`` per candidate) on ``B`` samples in one
+pass, and ``net.step`` carries recurrent state between time steps.
+
+Kernel. Each neuron is evaluated once per step, in the levels of the DAG of
+tree edges and forward jumpers (a neuron's level is one more than the highest
+level it reads; recurrent jumpers read the previous step and do not count).
+All activations live in one tensor ``N [P, n_neurons, B]`` whose columns are
+sorted by (level, activation), so a level is a contiguous slice and each
+activation group inside it is a contiguous sub-slice. Every gene's weight has
+a precomputed slot in a flat per-candidate buffer ``F [P, n_slots]`` filled by
+one ``index_add_`` (genes that share a slot, e.g. two input genes of one neuron
+reading the same input, add up); slices of ``F`` viewed as dense matrices give
+
+- the input weights ``[P, n_neurons, n_inputs]``: one batched matmul with
+  ``x`` gives every neuron's input contribution;
+- the recurrent weights: one batched matmul with the previous state;
+- per level, the weights from lower-level neurons: one batched matmul
+  ``[P, m, k] @ N[:, lo:start]`` added into the level's slice, then the
+  activations in place.
+
+Python work per pass is therefore proportional to the number of levels, not
+to the genome's size, and there is no loop over ``P`` or ``B``. This dense
+form was about 10x faster on a 2-core CPU than per-edge ``index_select`` /
+``index_add_`` gathers (see ``bench/bench_network.py``).
+
+Non-finite inputs: a NaN or infinite input value makes the outputs that depend
+on it NaN (or inf), and may make every output of that sample NaN, because the
+dense kernel multiplies it by zero weights; other samples (and, for a NaN
+weight, other candidates) are never affected. Keep inputs finite for exact
+agreement with the stack machine.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
+
+__all__ = ["CompiledNetwork", "compile_genome", "export_network"]
+
+_LINEAR, _TANH, _SIGMOID = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class _Level:
+    """One level of the DAG: neuron columns ``[start, end)`` and its weight block."""
+
+    start: int
+    tanh: int  # first tanh column (linear neurons are [start, tanh))
+    sigmoid: int  # first sigmoid column; sigmoid neurons are [sigmoid, end)
+    end: int
+    lo: int  # the level reads lower-level neuron columns [lo, start); lo == start: none
+    offset: int  # where its [end - start, start - lo] block starts in F
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Everything the forward pass needs, computed once from the genome."""
+
+    n_inputs: int
+    n_outputs: int
+    n_neurons: int
+    slots: np.ndarray  # [L] slot in F of each gene's weight
+    n_slots: int
+    levels: tuple[_Level, ...]
+    state_columns: np.ndarray  # [R] neuron columns read by recurrent jumpers
+    state_ids: tuple[int, ...]  # their neuron ids
+    rec_lo: int  # neuron columns [rec_lo, rec_hi) have recurrent inputs
+    rec_hi: int
+    rec_offset: int
+    output_columns: np.ndarray  # [n_outputs]
+    output_offset: int  # output weights are F[:, output_offset:output_offset + n_outputs]
+
+
+def _levels(genome: Genome, parent: np.ndarray, gene_of: dict[int, int]) -> dict[int, int]:
+    """Level of each neuron gene: 0 if it reads no neuron at this step, else 1 + max over those it reads."""
+    deps: dict[int, list[int]] = {int(i): [] for i in np.flatnonzero(genome.kind == NEURON)}
+    for i, p in enumerate(parent):
+        if p >= 0 and genome.kind[i] == NEURON:
+            deps[int(p)].append(i)
+        elif p >= 0 and genome.kind[i] == JUMPER_FORWARD:
+            deps[int(p)].append(gene_of[int(genome.ref[i])])
+    level: dict[int, int] = {}
+    for root in deps:
+        stack = [(root, False)]
+        while stack:
+            node, ready = stack.pop()
+            if ready:
+                level[node] = 1 + max((level[d] for d in deps[node]), default=-1)
+            elif node not in level:
+                stack.append((node, True))
+                stack.extend((d, False) for d in deps[node] if d not in level)
+    return level
+
+
+def _plan(genome: Genome) -> _Plan:
+    kind, ref, n_in = genome.kind, genome.ref, genome.n_inputs
+    parent = genome.parents()
+    gene_of = genome.neuron_index()
+    level = _levels(genome, parent, gene_of)
+    order = sorted(level, key=lambda g: (level[g], int(genome.activation[g]), g))
+    column = {g: c for c, g in enumerate(order)}
+    n_neurons = len(order)
+
+    def source_column(i: int) -> int:
+        return column[i] if kind[i] == NEURON else column[gene_of[int(ref[i])]]
+
+    state_genes = sorted({gene_of[int(ref[i])] for i in np.flatnonzero(kind == JUMPER_RECURRENT)})
+    state_index = {g: s for s, g in enumerate(state_genes)}
+    slots = np.zeros(len(genome), dtype=np.int64)
+    offset = n_neurons * n_in  # F starts with the input block [n_neurons, n_in]
+    rec_targets = [column[int(parent[i])] for i in np.flatnonzero(kind == JUMPER_RECURRENT)]
+    rec_lo, rec_hi = (min(rec_targets), max(rec_targets) + 1) if rec_targets else (0, 0)
+    rec_offset = offset
+    offset += (rec_hi - rec_lo) * len(state_genes)
+    n_levels = max(level.values()) + 1
+    groups: list[list[int]] = [[] for _ in range(n_levels)]  # genes feeding each level from a neuron
+    for i, p in enumerate(parent):
+        if p < 0:
+            continue
+        target = column[int(p)]
+        if kind[i] == INPUT:
+            slots[i] = target * n_in + int(ref[i])
+        elif kind[i] == JUMPER_RECURRENT:
+            slots[i] = rec_offset + (target - rec_lo) * len(state_genes) + state_index[gene_of[int(ref[i])]]
+        else:
+            groups[level[int(p)]].append(i)
+    levels = []
+    for lv in range(n_levels):
+        members = [g for g in order if level[g] == lv]
+        start, end = column[members[0]], column[members[-1]] + 1
+        acts = [int(genome.activation[g]) for g in members]
+        tanh = start + acts.count(_LINEAR)
+        sigmoid = tanh + acts.count(_TANH)
+        lo = min((source_column(i) for i in groups[lv]), default=start)
+        width = start - lo
+        for i in groups[lv]:
+            slots[i] = offset + (column[int(parent[i])] - start) * width + source_column(i) - lo
+        levels.append(_Level(start, tanh, sigmoid, end, lo, offset))
+        offset += (end - start) * width
+    outputs = genome.output_genes()
+    slots[outputs] = offset + np.arange(len(outputs))
+    return _Plan(
+        n_inputs=n_in,
+        n_outputs=genome.n_outputs,
+        n_neurons=n_neurons,
+        slots=slots,
+        n_slots=offset + len(outputs),
+        levels=tuple(levels),
+        state_columns=np.array([column[g] for g in state_genes], dtype=np.int64),
+        state_ids=tuple(int(ref[g]) for g in state_genes),
+        rec_lo=rec_lo,
+        rec_hi=rec_hi,
+        rec_offset=rec_offset,
+        output_columns=np.array([column[int(g)] for g in outputs], dtype=np.int64),
+        output_offset=offset,
+    )
+
+
+class CompiledNetwork(nn.Module):
+    """A genome compiled for batched evaluation; build it with :func:`compile_genome`.
+
+    Shapes (``P`` candidates, ``B`` samples, ``L = n_weights``):
+
+    - ``net(x)``: ``x [B, n_inputs]`` -> ``[B, n_outputs]`` with the genome's
+      weights and zero recurrent state;
+    - ``net(x, weights=W)``: ``W [P, L]``, ``x [B, n_inputs]`` (shared by all
+      candidates) or ``[P, B, n_inputs]`` -> ``[P, B, n_outputs]``;
+    - ``net.step(x, state=None, weights=None) -> (y, state)``: one time step;
+      ``state`` holds the activations of the ``n_state`` neurons that
+      recurrent jumpers read (ids in :attr:`state_ids`), shaped
+      ``[P, n_state, B]`` with weights and ``[n_state, B]`` without; ``None``
+      means zeros. A network without recurrent jumpers returns ``state=None``.
+
+    Outputs may be non-contiguous views (the kernel works in ``[P, n_outputs, B]``);
+    call ``.contiguous()`` before ``.view``. ``x``, ``W`` and ``state`` must have
+    the network's dtype (:attr:`dtype`).
+    """
+
+    genome_weights: torch.Tensor
+
+    def __init__(self, *, genome: Genome, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        if not isinstance(genome, Genome):
+            raise ValueError(f"genome must be an eant_torch.genome.Genome, got {type(genome).__name__}")
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+            raise ValueError(f"dtype must be a floating torch dtype, got {dtype!r}")
+        plan = _plan(genome)
+        self.n_inputs = plan.n_inputs
+        self.n_outputs = plan.n_outputs
+        self.n_weights = len(genome)
+        self.n_neurons = plan.n_neurons
+        self.n_levels = len(plan.levels)
+        self.n_state = len(plan.state_ids)
+        self.state_ids = plan.state_ids
+        self.has_recurrence = genome.has_recurrence
+        self._levels = plan.levels
+        self._n_slots = plan.n_slots
+        self._rec = (plan.rec_lo, plan.rec_hi, plan.rec_offset)
+        self._out_offset = plan.output_offset
+        self.register_buffer("genome_weights", torch.tensor(genome.weights, dtype=dtype))
+        self.register_buffer("_slots", torch.from_numpy(plan.slots), persistent=False)
+        self.register_buffer("_state_columns", torch.from_numpy(plan.state_columns), persistent=False)
+        self.register_buffer("_output_columns", torch.from_numpy(plan.output_columns), persistent=False)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.genome_weights.dtype
+
+    def extra_repr(self) -> str:
+        return (f"n_inputs={self.n_inputs}, n_outputs={self.n_outputs}, n_weights={self.n_weights}, "
+                f"n_neurons={self.n_neurons}, n_levels={self.n_levels}, n_state={self.n_state}, dtype={self.dtype}")
+
+    def forward(self, x: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+        """Outputs from zero recurrent state (see the class docstring for shapes)."""
+        return self.step(x, None, weights)[0]
+
+    def step(
+        self, x: torch.Tensor, state: torch.Tensor | None = None, weights: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """One time step: ``(y, new_state)``; ``state=None`` is the zero state."""
+        single = weights is None
+        if single:
+            self._check_x(x, shared_only=True)
+            weights = self.genome_weights.unsqueeze(0)
+            if state is not None:
+                self._check_state(state, (self.n_state, x.shape[0]), "[n_state, B]")
+                state = state.unsqueeze(0)
+        else:
+            population = self._check_weights(weights)
+            self._check_x(x, population=population)
+            if state is not None:
+                self._check_state(state, (population, self.n_state, x.shape[-2]), "[P, n_state, B]")
+        y, new_state = self._run(x, state, weights)
+        if single:
+            return y[0], None if new_state is None else new_state[0]
+        return y, new_state
+
+    # ----------------------------------------------------------------- kernel
+    def _run(
+        self, x: torch.Tensor, state: torch.Tensor | None, weights: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        population, batch = weights.shape[0], x.shape[-2]
+        slots = weights.new_zeros(population, self._n_slots).index_add_(1, self._slots, weights)
+        n, n_in = self.n_neurons, self.n_inputs
+        w_in = slots[:, : n * n_in].view(population, n, n_in)
+        xt = x.transpose(-1, -2)
+        if x.dim() == 2:
+            xt = xt.expand(population, n_in, batch)
+        acts = torch.bmm(w_in, xt)  # [P, n_neurons, B]: every neuron's input contribution
+        if state is not None and self.n_state:
+            lo, hi, offset = self._rec
+            w_rec = slots[:, offset : offset + (hi - lo) * self.n_state].view(population, hi - lo, self.n_state)
+            acts[:, lo:hi].add_(torch.bmm(w_rec, state))
+        for level in self._levels:
+            block = acts[:, level.start : level.end]
+            if level.lo < level.start:
+                m, k = level.end - level.start, level.start - level.lo
+                w = slots[:, level.offset : level.offset + m * k].view(population, m, k)
+                block += torch.bmm(w, acts[:, level.lo : level.start])
+            if level.tanh < level.sigmoid:
+                acts[:, level.tanh : level.sigmoid].tanh_()
+            if level.sigmoid < level.end:
+                acts[:, level.sigmoid : level.end].sigmoid_()
+        out_w = slots[:, self._out_offset : self._out_offset + self.n_outputs].unsqueeze(-1)
+        y = acts.index_select(1, self._output_columns).mul_(out_w)
+        new_state = acts.index_select(1, self._state_columns) if self.has_recurrence else None
+        return y.transpose(1, 2), new_state
+
+    # ----------------------------------------------------------------- checks
+    def _check_weights(self, weights: torch.Tensor) -> int:
+        if not isinstance(weights, torch.Tensor):
+            raise ValueError(f"weights must be a torch.Tensor of shape [P, {self.n_weights}], got {type(weights).__name__}")
+        if weights.dim() != 2 or weights.shape[1] != self.n_weights:
+            raise ValueError(
+                f"weights must have shape [P, {self.n_weights}] (one weight per gene), got {list(weights.shape)}"
+            )
+        if weights.dtype != self.dtype:
+            raise ValueError(f"weights must have dtype {self.dtype} (the network's dtype), got {weights.dtype}")
+        return weights.shape[0]
+
+    def _check_x(self, x: torch.Tensor, *, population: int = 1, shared_only: bool = False) -> None:
+        expected = f"[B, {self.n_inputs}]" if shared_only else f"[B, {self.n_inputs}] or [{population}, B, {self.n_inputs}]"
+        if not isinstance(x, torch.Tensor):
+            raise ValueError(f"x must be a torch.Tensor of shape {expected}, got {type(x).__name__}")
+        ok = x.dim() == 2 or (x.dim() == 3 and not shared_only and x.shape[0] == population)
+        if not ok or x.shape[-1] != self.n_inputs:
+            raise ValueError(f"x must have shape {expected}, got {list(x.shape)}")
+        if x.dtype != self.dtype:
+            raise ValueError(f"x must have dtype {self.dtype} (the network's dtype), got {x.dtype}")
+
+    def _check_state(self, state: torch.Tensor, shape: tuple[int, ...], names: str) -> None:
+        if not isinstance(state, torch.Tensor) or tuple(state.shape) != shape:
+            got = list(state.shape) if isinstance(state, torch.Tensor) else type(state).__name__
+            raise ValueError(f"state must have shape {names} = {list(shape)}, got {got}")
+        if state.dtype != self.dtype:
+            raise ValueError(f"state must have dtype {self.dtype} (the network's dtype), got {state.dtype}")
+
+
+def compile_genome(genome: Genome, *, dtype: torch.dtype = torch.float32) -> CompiledNetwork:
+    """Compile ``genome`` (all index tensors are precomputed here, none per pass)."""
+    return CompiledNetwork(genome=genome, dtype=dtype)
+
+
+class _Controller(nn.Module):
+    """The trained controller as a plain module: the genome's own weights, one step."""
+
+    def __init__(self, net: CompiledNetwork):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor, state: torch.Tensor | None = None):
+        y, new_state = self.net.step(x, state)
+        return y.contiguous() if new_state is None else (y.contiguous(), new_state.contiguous())
+
+
+def export_network(net: CompiledNetwork, path: str | os.PathLike) -> None:
+    """Save ``net`` with its own weights as a ``torch.export`` program (batch size dynamic).
+
+    The file needs only torch to run::
+
+        import torch
+        controller = torch.export.load("controller.pt2").module()
+        y = controller(x)                        # x [B, n_inputs] -> [B, n_outputs]
+        y, state = controller(x, state)          # with recurrent jumpers: state [n_state, B],
+                                                 # zeros at the first step
+
+    A network with recurrent jumpers is exported with the ``(x, state)``
+    signature; pass ``torch.zeros(n_state, B)`` at the first step.
+    """
+    if not isinstance(net, CompiledNetwork):
+        raise ValueError(f"net must be a CompiledNetwork, got {type(net).__name__}")
+    batch = torch.export.Dim("batch")
+    x = torch.zeros(3, net.n_inputs, dtype=net.dtype, device=net.genome_weights.device)
+    controller = _Controller(net).eval()
+    if net.has_recurrence:
+        state = torch.zeros(net.n_state, 3, dtype=net.dtype, device=x.device)
+        program = torch.export.export(
+            controller, (x, state), dynamic_shapes={"x": {0: batch}, "state": {1: batch}}
+        )
+    else:
+        program = torch.export.export(controller, (x,), dynamic_shapes={"x": {0: batch}, "state": None})
+    torch.export.save(program, os.fspath(path))
