@@ -177,7 +177,7 @@ class GymTask(BuiltFromArguments):
             raise ValueError(f"weights must have shape [P, {n_weights or 'L'}] with P >= 1, got {list(weights.shape)}")
         if not weights.is_floating_point():
             raise ValueError(f"weights must be a floating-point tensor, got {weights.dtype}")
-        return weights
+        return weights.to(_floating(net, weights))  # the network computes in its own dtype
 
     def __del__(self) -> None:
         try:

@@ -20,11 +20,11 @@ import torch
 from torch import nn
 
 from eant_torch.tasks.base import BuiltFromArguments
-from eant_torch.tasks.cartpole_physics import DOUBLE_POLE, SINGLE_POLE, CartPoleParams, failed, simulate
+from eant_torch.tasks.cartpole_physics import DOUBLE_POLE, SINGLE_POLE, CartPoleParams, simulate
 
 __all__ = [
     "PoleTask", "PoleVariant", "VARIANTS", "simulate", "generalisation_starts", "gruau_fitness", "jiggle",
-    "SOLVE_STEPS", "GENERALISATION_STEPS", "GENERALISATION_SOLVED", "JIGGLE_WINDOW",
+    "SOLVE_STEPS", "GENERALISATION_STEPS", "GENERALISATION_SOLVED", "JIGGLE_WINDOW", "TRACK_LIMIT",
 ]
 
 #: Steps a controller must balance to count as solved (all variants).
@@ -35,7 +35,11 @@ GENERALISATION_SOLVED = 200
 #: Gruau's anti-jiggle term looks at the last this many balanced steps.
 JIGGLE_WINDOW = 100
 
+#: Failure when the cart is further than this from the centre (metres).
+TRACK_LIMIT = 2.4
+
 _DEG = math.pi / 180.0
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 _FORCE_MAPS = ("logistic", "clip")
 
 
@@ -135,8 +139,12 @@ class PoleTask(BuiltFromArguments):
         self.seed = int(seed)
         self.n_inputs = len(self.variant.columns)
         self.n_outputs = 1
-        self._columns = np.array(self.variant.columns)
+        c = self.variant.columns  # an arithmetic progression, so a slice (a view, no copy)
+        self._inputs = slice(c[0], c[-1] + 1, c[1] - c[0] if len(c) > 1 else 1)
         self._scales = np.array(self.variant.scales, dtype=np.float64)
+        n_poles = self.variant.params.n_poles
+        self._bounded = slice(0, 2 + 2 * n_poles, 2)  # x, then each pole's angle
+        self._limits = np.array([TRACK_LIMIT] + [self.variant.angle_limit] * n_poles)
 
     # --------------------------------------------------------------- protocol
     def evaluate(self, net: nn.Module, weights: torch.Tensor) -> torch.Tensor:
@@ -234,21 +242,26 @@ class PoleTask(BuiltFromArguments):
         """
         P, B = weights.shape[0], starts.shape[0]
         N = P * B
-        variant, params = self.variant, self.variant.params
+        params = self.variant.params
         state = np.tile(np.asarray(starts, dtype=np.float64), (P, 1))
         steps = np.zeros(N, dtype=np.int64)
         rows = np.arange(N)  # the episodes still running
         ring = np.zeros((JIGGLE_WINDOW, N)) if track_jiggle else None
-        dtype, columns, inverse_scales = weights.dtype, self._columns, 1.0 / self._scales
+        dtype, inputs, inverse_scales = weights.dtype, self._inputs, 1.0 / self._scales
+        as_numpy = _NUMPY_DTYPES.get(dtype)  # build x in the net's dtype directly where numpy has it
+        bounded, limits = self._bounded, self._limits
         hidden = None
         with torch.no_grad():
             for t in range(max_steps):
-                x = torch.from_numpy(state[:, columns] * inverse_scales).to(dtype).view(P, B, -1)
-                y, hidden = net.step(x, hidden, weights=weights)
-                force = self._force(y.reshape(N, -1)[:, 0].to(torch.float64).numpy())
+                if as_numpy is None:
+                    x = torch.from_numpy(state[:, inputs] * inverse_scales).to(dtype)
+                else:
+                    x = torch.from_numpy(np.multiply(state[:, inputs], inverse_scales, dtype=as_numpy))
+                y, hidden = net.step(x.view(P, B, -1), hidden, weights=weights)
+                force = self._force(y.reshape(N).numpy().astype(np.float64))  # n_outputs == 1
                 everyone = len(rows) == N
                 new = simulate(state if everyone else state[rows], force if everyone else force[rows], params)
-                ok = ~failed(new, n_poles=params.n_poles, angle_limit=variant.angle_limit)
+                ok = (np.abs(new[:, bounded]) <= limits).all(axis=1)  # NaN fails too
                 if everyone:
                     state = new
                 else:
@@ -261,7 +274,7 @@ class PoleTask(BuiltFromArguments):
                         break
                 steps[rows] += 1
                 if ring is not None:
-                    ring[t % JIGGLE_WINDOW, rows] = jiggle(new)
+                    ring[t % JIGGLE_WINDOW, rows] = np.abs(new[:, :4]).sum(axis=1)  # jiggle()
         jiggle_sum = None if ring is None else ring.sum(axis=0).reshape(P, B)
         return steps.reshape(P, B), jiggle_sum
 
@@ -276,7 +289,7 @@ class PoleTask(BuiltFromArguments):
             raise ValueError(f"weights must have shape [P, {n_weights or 'L'}] with P >= 1, got {list(weights.shape)}")
         if not weights.is_floating_point():
             raise ValueError(f"weights must be a floating-point tensor, got {weights.dtype}")
-        return weights
+        return weights.to(_net_dtype(net, weights))  # the network computes in its own dtype
 
     def _one(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray) -> torch.Tensor:
         """A single weight vector ``[L]`` (or an already batched ``[1, L]``) as ``[1, L]`` in the net's dtype."""
