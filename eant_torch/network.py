@@ -208,9 +208,9 @@ class CompiledNetwork(nn.Module):
         self._rec = (plan.rec_lo, plan.rec_hi, plan.rec_offset)
         self._out_offset = plan.output_offset
         self.register_buffer("genome_weights", torch.tensor(genome.weights, dtype=dtype))
-        self.register_buffer("_slots", torch.from_numpy(plan.slots), persistent=False)
-        self.register_buffer("_state_columns", torch.from_numpy(plan.state_columns), persistent=False)
-        self.register_buffer("_output_columns", torch.from_numpy(plan.output_columns), persistent=False)
+        self.register_buffer("_slots", torch.tensor(plan.slots, dtype=torch.long), persistent=False)
+        self.register_buffer("_state_columns", torch.tensor(plan.state_columns, dtype=torch.long), persistent=False)
+        self.register_buffer("_output_columns", torch.tensor(plan.output_columns, dtype=torch.long), persistent=False)
 
     @property
     def dtype(self) -> torch.dtype:
@@ -312,15 +312,22 @@ def compile_genome(genome: Genome, *, dtype: torch.dtype = torch.float32) -> Com
 
 
 class _Controller(nn.Module):
-    """The trained controller as a plain module: the genome's own weights, one step."""
+    """The trained controller as a plain module: the genome's own weights, ``x -> y``."""
 
     def __init__(self, net: CompiledNetwork):
         super().__init__()
         self.net = net
 
-    def forward(self, x: torch.Tensor, state: torch.Tensor | None = None):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).contiguous()
+
+
+class _RecurrentController(_Controller):
+    """The trained controller with recurrent state: ``(x, state) -> (y, state)``."""
+
+    def forward(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[override]
         y, new_state = self.net.step(x, state)
-        return y.contiguous() if new_state is None else (y.contiguous(), new_state.contiguous())
+        return y.contiguous(), new_state.contiguous()
 
 
 def export_network(net: CompiledNetwork, path: str | os.PathLike) -> None:
@@ -341,12 +348,11 @@ def export_network(net: CompiledNetwork, path: str | os.PathLike) -> None:
         raise ValueError(f"net must be a CompiledNetwork, got {type(net).__name__}")
     batch = torch.export.Dim("batch")
     x = torch.zeros(3, net.n_inputs, dtype=net.dtype, device=net.genome_weights.device)
-    controller = _Controller(net).eval()
     if net.has_recurrence:
         state = torch.zeros(net.n_state, 3, dtype=net.dtype, device=x.device)
         program = torch.export.export(
-            controller, (x, state), dynamic_shapes={"x": {0: batch}, "state": {1: batch}}
+            _RecurrentController(net).eval(), (x, state), dynamic_shapes={"x": {0: batch}, "state": {1: batch}}
         )
     else:
-        program = torch.export.export(controller, (x,), dynamic_shapes={"x": {0: batch}, "state": None})
+        program = torch.export.export(_Controller(net).eval(), (x,), dynamic_shapes={"x": {0: batch}})
     torch.export.save(program, os.fspath(path))

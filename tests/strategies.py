@@ -83,8 +83,9 @@ def build_genome(
         k = choose(0, min(max_arity, budget)) if budget else 0
         arity[gene] = k
         for _ in range(k):
-            child = choose(0, 2) if depth < max_depth and len(kind) < max_genes else choose(0, 1)
-            if child == 2:
+            # 0: input, 1: jumper slot, 2-3: hidden neuron (about one new neuron per neuron: sizes vary widely)
+            child = choose(0, 3) if depth < max_depth and len(kind) < max_genes else choose(0, 1)
+            if child >= 2:
                 grow(depth + 1, gene)
             else:
                 kind.append(INPUT if child == 0 else _SLOT)
