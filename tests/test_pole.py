@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pickle
 
 import numpy as np
 import pytest
 import torch
-from torch import nn
 
+from eant_torch.genome import Genome, minimal
+from eant_torch.network import compile_genome
 from eant_torch.tasks import cartpole_physics as cp
 from eant_torch.tasks import pole
 from eant_torch.tasks.pole import PoleTask, generalisation_starts, gruau_fitness, jiggle
@@ -22,32 +24,38 @@ DEG = math.pi / 180
 LQR_K = np.array([2.50334105, 6.34889207, 139.43816057, 36.05306963, -83.68345009, -7.02556941])
 
 
-class DelayLinearNet(nn.Module):
-    """A contract-following network: ``y_t = a . x_t + b . x_{t-1}`` (``x_{-1} = 0``), ``W = [a, b]``."""
+def controller(a, b=None, *, dtype=torch.float64):
+    """A compiled genome computing ``y_t = a . x_t`` (+ ``b . x_{t-1}``) and its weights ``[1, L]``.
 
-    def __init__(self, n_inputs: int):
-        super().__init__()
-        self.n_inputs, self.n_outputs, self.n_weights = n_inputs, 1, 2 * n_inputs
+    Without ``b``: the minimal genome ``N0 I0 I1 ...``. With ``b``: each input
+    ``j`` feeds a linear hidden neuron ``N(j+1)`` (gene weight ``a_j``) that a
+    recurrent jumper (weight ``b_j``) reads one step later.
+    """
+    a = [float(v) for v in a]
+    if b is None:
+        genome = minimal(len(a), 1).with_weights([1.0, *a])
+    else:
+        genes = [{"kind": "neuron", "id": 0, "inputs": 2 * len(a), "weight": 1.0, "activation": "linear"}]
+        for j, weight in enumerate(a):
+            genes += [{"kind": "neuron", "id": j + 1, "inputs": 1, "weight": weight, "activation": "linear"},
+                      {"kind": "input", "input": j, "weight": 1.0}]
+        genes += [{"kind": "jumper_recurrent", "source": j + 1, "weight": float(w)} for j, w in enumerate(b)]
+        genome = Genome.from_genes(genes, n_inputs=len(a), n_outputs=1)
+    return compile_genome(genome, dtype=dtype), torch.tensor(genome.weights, dtype=dtype)[None]
 
-    def step(self, x, state=None, weights=None):
-        previous = torch.zeros_like(x) if state is None else state
-        a, b = weights[:, None, : self.n_inputs], weights[:, None, self.n_inputs:]
-        return ((a * x).sum(-1) + (b * previous).sum(-1))[..., None], x
 
+def lqr_controller(task: PoleTask, *, dtype=torch.float64):
+    """The LQR force ``-K s`` as a network output ``y = -K s / 5`` (the force is ~5 y near 0).
 
-def lqr_weights(task: PoleTask, *, estimate_velocities: bool) -> torch.Tensor:
-    """Weights for DelayLinearNet: the LQR force ``-K s`` as output ``y = -K s / 5`` (force ~ 5 y).
-
-    Without velocity inputs, velocities come from finite differences of the
-    positions: ``v ~ (s_t - s_{t-1}) / 0.02``.
+    Without velocity inputs (DPNV) the velocities come from finite differences
+    of the positions, ``v ~ (s_t - s_{t-1}) / 0.02``, through recurrent jumpers.
     """
     scales = np.array(task.variant.scales)
     gains = -LQR_K / 5.0
-    if not estimate_velocities:
-        a = gains[list(task.variant.columns)] * scales
-        return torch.tensor(np.concatenate([a, np.zeros_like(a)]))[None]
-    pos, vel = gains[0::2] * scales, gains[1::2] * scales / 0.02  # columns x, theta1, theta2
-    return torch.tensor(np.concatenate([pos + vel, -vel]))[None]
+    if task.n_inputs != 3:
+        return controller(gains[list(task.variant.columns)] * scales, dtype=dtype)
+    pos, vel = gains[0::2] * scales, gains[1::2] * scales / 0.02  # inputs x, theta1, theta2
+    return controller(pos + vel, -vel, dtype=dtype)
 
 
 # ------------------------------------------------------------------ physics
@@ -165,15 +173,13 @@ def test_failure_bounds():
 # ----------------------------------------------------------------- episodes
 def test_episode_ends_when_the_cart_or_a_pole_crosses_the_bound():
     task = PoleTask(variant="double_pole")
-    net = DelayLinearNet(task.n_inputs)
-    weights = torch.zeros(1, net.n_weights, dtype=torch.float64)
-    weights[0, 0] = 1000.0  # y = 1000 x / 4.8: a hard push once the cart moves
+    net, weights = controller([1000.0, 0, 0, 0, 0, 0])  # y = 1000 x / 4.8: a hard push once the cart moves
     steps = int(task.balanced_steps(net, weights, max_steps=1000)[0])
     trajectory = task.trajectory(net, weights[0], max_steps=1000)
     assert 0 < steps < 1000 and len(trajectory) == steps + 2
     bad = cp.failed(trajectory, n_poles=2, angle_limit=36 * DEG)
     assert not bad[:-1].any() and bad[-1]
-    # replaying the recorded forces by hand gives the same states
+    # replaying the network's forces by hand gives the same states
     state = trajectory[:1]
     for t in range(steps + 1):
         y = 1000.0 * state[0, 0] / 4.8
@@ -183,11 +189,10 @@ def test_episode_ends_when_the_cart_or_a_pole_crosses_the_bound():
 
 def test_zero_controller_drops_the_poles_and_lqr_balances():
     task = PoleTask(variant="double_pole", max_steps=3000)
-    net = DelayLinearNet(task.n_inputs)
-    zero = torch.zeros(1, net.n_weights, dtype=torch.float64)
-    fallen = int(task.evaluate(net, zero)[0])
+    net, weights = lqr_controller(task)
+    fallen = int(task.evaluate(net, torch.zeros_like(weights))[0])
     assert 10 < fallen < 200  # the long pole falls from 1 degree within a few seconds
-    assert float(task.evaluate(net, lqr_weights(task, estimate_velocities=False))[0]) == 3000
+    assert float(task.evaluate(net, weights)[0]) == 3000
 
 
 def test_generalisation_grid_is_the_standard_625_starts():
@@ -209,11 +214,10 @@ def test_generalisation_grid_is_the_standard_625_starts():
 
 def test_batched_episodes_equal_one_at_a_time():
     task = PoleTask(variant="double_pole_nv")
-    net = DelayLinearNet(task.n_inputs)
-    base = lqr_weights(task, estimate_velocities=True)
+    net, base = lqr_controller(task)
     rng = np.random.default_rng(4)
-    weights = torch.cat([base * torch.tensor(1 + 0.3 * rng.normal(size=(1, 6))) for _ in range(12)]
-                        + [torch.zeros(1, 6, dtype=torch.float64)])
+    weights = torch.cat([base * torch.tensor(1 + 0.3 * rng.normal(size=base.shape)) for _ in range(12)]
+                        + [torch.zeros_like(base)])
     batched = task.evaluate(net, weights)
     single = torch.cat([task.evaluate(net, weights[i:i + 1]) for i in range(len(weights))])
     torch.testing.assert_close(batched, single, rtol=1e-12, atol=0)
@@ -237,10 +241,9 @@ def test_gruau_fitness_formula_on_a_hand_made_trajectory():
 
 def test_gruau_fitness_of_an_episode_matches_its_trajectory():
     task = PoleTask(variant="double_pole_nv")
-    net = DelayLinearNet(task.n_inputs)
-    good = lqr_weights(task, estimate_velocities=True)
+    net, good = lqr_controller(task)
     drifting = good.clone()
-    drifting[0, [0, 3]] = 0  # no cart-position feedback: leaves the track after a few hundred steps
+    drifting[0, [1, 7]] = 0  # no cart-position feedback: leaves the track after a few hundred steps
     for weights in (good, drifting):
         trajectory = task.trajectory(net, weights[0])
         balanced = len(trajectory) - 1 - int(cp.failed(trajectory[-1:], n_poles=2, angle_limit=36 * DEG)[0])
@@ -251,16 +254,16 @@ def test_gruau_fitness_of_an_episode_matches_its_trajectory():
 
 
 def test_dpnv_solved_with_recurrent_velocity_estimates(monkeypatch):
-    monkeypatch.setattr(pole, "SOLVE_STEPS", 5000)  # the real 100,000 steps take seconds
+    monkeypatch.setattr(pole, "SOLVE_STEPS", 5000)  # the real 100,000 steps take ~15 s
     task = PoleTask(variant="double_pole_nv")
-    net = DelayLinearNet(task.n_inputs)
-    weights = lqr_weights(task, estimate_velocities=True)[0]
+    net, weights = lqr_controller(task)
+    weights = weights[0]
     score = task.generalisation_score(net, weights)
     assert 200 <= score <= 625
     assert task.is_solved(net, weights)
-    assert not task.is_solved(net, torch.zeros(6, dtype=torch.float64))
+    assert not task.is_solved(net, torch.zeros_like(weights))
     static = weights.clone()
-    static[3:] = 0  # no memory: cannot balance without velocities
+    static[7:] = 0  # no recurrent jumpers, no memory: cannot balance without velocities
     assert not task.is_solved(net, static)
     report = task.report(net, weights)
     assert report["generalisation"] == score and report["balanced_steps"] == 1000
@@ -271,14 +274,13 @@ def test_single_pole_and_double_pole_solve_criterion(monkeypatch):
     monkeypatch.setattr(pole, "SOLVE_STEPS", 2000)
     for variant in ("single_pole", "double_pole"):
         task = PoleTask(variant=variant)
-        net = DelayLinearNet(task.n_inputs)
         if variant == "double_pole":
-            weights = lqr_weights(task, estimate_velocities=False)[0]
+            net, weights = lqr_controller(task)
         else:  # a PD controller: push towards the side the pole leans to
-            weights = torch.tensor([0.5, 1.0, 20.0, 5.0, 0, 0, 0, 0], dtype=torch.float64)
-        assert task.is_solved(net, weights)
-        assert int(task.balanced_steps(net, weights[None], max_steps=2000)[0]) == 2000
-        assert not task.is_solved(net, torch.zeros_like(weights))
+            net, weights = controller([0.5, 1.0, 20.0, 5.0])
+        assert task.is_solved(net, weights[0])
+        assert int(task.balanced_steps(net, weights, max_steps=2000)[0]) == 2000
+        assert not task.is_solved(net, torch.zeros_like(weights[0]))
 
 
 def test_force_maps():
@@ -291,13 +293,12 @@ def test_force_maps():
 
 def test_float32_network_and_numpy_weights():
     task = PoleTask(variant="double_pole", max_steps=300)
-    net = DelayLinearNet(task.n_inputs)
-    w64 = lqr_weights(task, estimate_velocities=False)
-    w32 = w64.to(torch.float32)
-    assert int(task.balanced_steps(net, w32, max_steps=300)[0]) == 300
-    assert task.evaluate(net, w32).dtype == torch.float64
-    from_numpy = task.report(net, w64[0].numpy())
-    assert from_numpy == task.report(net, w64[0])
+    net32, w32 = lqr_controller(task, dtype=torch.float32)
+    assert int(task.balanced_steps(net32, w32, max_steps=300)[0]) == 300
+    assert task.evaluate(net32, w32).dtype == torch.float64
+    torch.testing.assert_close(task.evaluate(net32, w32.double()), task.evaluate(net32, w32))  # cast to the net's
+    from_numpy = task.report(net32, w32[0].double().numpy())
+    assert from_numpy == task.report(net32, w32[0])
     assert from_numpy["balanced_steps"] == 300 and from_numpy["fitness"] == 300.0
 
 
@@ -310,10 +311,19 @@ def test_bad_arguments_are_refused():
         PoleTask(variant="double_pole_nv", max_steps=50)
     with pytest.raises(ValueError, match="force_map"):
         PoleTask(force_map="sign")
+    with pytest.raises(TypeError, match="keyword"):
+        PoleTask("double_pole")
     task = PoleTask(variant="double_pole")
     with pytest.raises(ValueError, match="n_inputs"):
-        task.evaluate(DelayLinearNet(3), torch.zeros(2, 6))
+        task.evaluate(controller([0.0] * 3)[0], torch.zeros(2, 4))
+    net, _ = controller([0.0] * 6)
     with pytest.raises(ValueError, match="weights"):
-        task.evaluate(DelayLinearNet(6), torch.zeros(2, 7))
+        task.evaluate(net, torch.zeros(2, 8))
     with pytest.raises(ValueError, match="weights_1d"):
-        task.generalisation_score(DelayLinearNet(6), torch.zeros(2, 12))
+        task.generalisation_score(net, torch.zeros(2, 7))
+
+
+def test_pickles_as_its_arguments():
+    task = PoleTask(variant="single_pole", max_steps=500)
+    clone = pickle.loads(pickle.dumps(task))
+    assert (clone.variant.name, clone.max_steps, clone.n_inputs) == ("single_pole", 500, 4)
