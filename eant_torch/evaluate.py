@@ -27,7 +27,7 @@ def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed
         raise ValueError(f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs; task "
                          f"{task_name!r} needs {task.n_inputs} and {task.n_outputs}")
     net = compile_genome(genome)
-    weights = torch.as_tensor(genome.weights, dtype=torch.float32)
+    weights = torch.tensor(genome.weights, dtype=torch.float32)
     with torch.inference_mode():
         result: dict[str, Any] = {"task": task_name, "weights": len(genome), "hidden": genome.n_hidden,
                                   "jumpers": genome.n_jumpers, "fitness": float(task.evaluate(net, weights[None])[0])}

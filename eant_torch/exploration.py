@@ -148,7 +148,7 @@ def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring) -> list[
 def evaluate_genome(task: Task, genome: Genome) -> float:
     """Fitness of a genome's own weights on ``task``."""
     net = compile_genome(genome)
-    weights = torch.as_tensor(genome.weights, dtype=torch.float32)[None]
+    weights = torch.tensor(genome.weights, dtype=torch.float32)[None]
     with torch.inference_mode():
         return float(task.evaluate(net, weights)[0])
 
