@@ -1,0 +1,129 @@
+"""The exploration loop on a small regression task: selection, records, RNG rules, checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from eant_torch.checkpoint import CheckpointError, check_fingerprint, load_checkpoint, save_checkpoint
+from eant_torch.crossover import crossover
+from eant_torch.executor import SerialExecutor
+from eant_torch.exploitation.cmaes import CMAES
+from eant_torch.exploitation.es import EvolutionStrategy
+from eant_torch.exploration import Exploration, ExplorationError, ExplorationState
+from eant_torch.mutation import StructuralMutation
+from eant_torch.tasks.regression import RegressionTask
+
+TASK = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)
+TEST = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)
+
+
+def exploration(**overrides) -> Exploration:
+    options = dict(
+        task=TASK, test_task=TEST, exploiter=CMAES(max_generations=15), executor=SerialExecutor(), seed=7,
+        population=4, mutation=StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
+                                                  input_fraction=0.5),
+    )
+    options.update(overrides)
+    return Exploration(**options)
+
+
+def stable(history):
+    return [{k: v for k, v in row.items() if k not in ("wall_seconds", "fevals_per_second")} for row in history]
+
+
+def test_best_never_gets_worse_and_population_is_capped() -> None:
+    state = exploration().run(3)
+    best = [row["best_train"] for row in state.history]
+    assert [row["generation"] for row in state.history] == [0, 1, 2, 3]
+    assert all(b >= a for a, b in zip(best, best[1:]))
+    assert len(state.population) == 4
+    fitness = [m.fitness for m in state.population]
+    assert fitness == sorted(fitness, reverse=True)
+    assert state.history[-1]["fevals"] == sum(r["fevals"] for r in state.lineage)
+
+
+def test_every_member_is_recorded_with_lineage_and_test_fitness() -> None:
+    state = exploration().run(2)
+    ids = [r["id"] for r in state.lineage]
+    assert ids == list(range(len(ids)))
+    assert state.lineage[0]["parent"] is None and state.lineage[0]["origin"] == "minimal"
+    for record in state.lineage[1:]:
+        if record["born"] > 0:
+            assert record["parent"] in ids[: record["id"]]
+    assert all(r["test_fitness"] is not None for r in state.lineage)
+    grown = [r for r in state.lineage if r["origin"].startswith("add")]
+    assert grown, "no structural mutation happened"
+    assert all(r["weights"] >= 6 for r in state.lineage)
+
+
+def test_same_seed_same_run_other_seed_other_run() -> None:
+    a, b, c = exploration().run(2), exploration().run(2), exploration(seed=8).run(2)
+    assert stable(a.history) == stable(b.history)
+    assert a.best.genome == b.best.genome
+    assert stable(a.history) != stable(c.history)
+
+
+def test_resuming_from_a_saved_state_gives_the_same_run(tmp_path) -> None:
+    whole = exploration().run(3)
+    partial = exploration().run(1)
+    save_checkpoint(tmp_path, partial, fingerprint={"seed": 7})
+    state, fingerprint = load_checkpoint(tmp_path)
+    assert fingerprint == {"seed": 7}
+    resumed = exploration().run(3, state)
+    assert stable(resumed.history) == stable(whole.history)
+    assert resumed.best.genome == whole.best.genome
+    assert json.dumps(ExplorationState.from_dict(whole.to_dict()).to_dict()) == json.dumps(whole.to_dict())
+
+
+def test_checkpoint_problems_are_named(tmp_path) -> None:
+    assert load_checkpoint(tmp_path) is None
+    (tmp_path / "checkpoint.json").write_text("{broken")
+    with pytest.raises(CheckpointError, match="corrupt checkpoint"):
+        load_checkpoint(tmp_path)
+    (tmp_path / "checkpoint.json").write_text('{"format": "eant-checkpoint/1", "state": {"generation": 1}}')
+    with pytest.raises(CheckpointError, match="corrupt checkpoint"):
+        load_checkpoint(tmp_path)
+    with pytest.raises(CheckpointError, match="seed: was 1, now 2"):
+        check_fingerprint(tmp_path, {"seed": 1}, {"seed": 2})
+
+
+def test_es_exploitation_and_crossover_run() -> None:
+    state = exploration(exploiter=EvolutionStrategy(max_generations=3), crossover=crossover,
+                        crossover_probability=1.0).run(2)
+    assert any("crossover" in r["origin"] for r in state.lineage)
+    assert state.history[-1]["best_train"] >= state.history[0]["best_train"]
+
+
+class Exploding:
+    keep = 1
+
+    def n_runs(self, *, boost: bool = False) -> int:
+        return 1
+
+    def run_batch(self, genome, task, seeds, *, boost=False, progress=None):
+        raise FloatingPointError("the optimiser diverged")
+
+
+def test_a_failing_job_names_the_individual() -> None:
+    with pytest.raises(ExplorationError, match="generation 0: exploitation of the minimal network .*diverged"):
+        exploration(exploiter=Exploding()).run(1)
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(ValueError, match="population"):
+        exploration(population=0)
+    with pytest.raises(ValueError, match="structural_mutation_probability"):
+        exploration(structural_mutation_probability=2.0)
+    with pytest.raises(ValueError, match="crossover operator"):
+        exploration(crossover_probability=0.5)
+
+
+def test_seeds_depend_only_on_the_place_in_the_run() -> None:
+    e = exploration()
+    a = e._seeds(3, 2, False)
+    b = exploration()._seeds(3, 2, False)
+    assert [s.generate_state(2).tolist() for s in a] == [s.generate_state(2).tolist() for s in b]
+    assert len({tuple(s.generate_state(2)) for s in a + e._seeds(3, 1, False)}) == 2 * len(a)
