@@ -171,7 +171,7 @@ class RayExecutor(_Executor):
                     try:
                         result = ray.get(ref)
                     except ray.exceptions.RayTaskError as error:
-                        cause = error.as_instanceof_cause()
+                        cause = error.cause if isinstance(error.cause, BaseException) else error
                         raise JobError(index, cause) from None
                     yield index, result
         finally:
