@@ -1,0 +1,252 @@
+"""Eye-in-hand pinhole camera geometry: rigid moves, projection, badness, Image Jacobian.
+
+Frames and units (``docs/servo.md``): the camera frame has x right, y down and
+z along the optical axis; lengths are mm, angles rad. The sensor is
+``8/3 mm x 2 mm`` with its origin at the centre. A pose change of the camera
+is ``(t, R)``: the new camera origin is ``t`` and its axes are the columns of
+``R``, both expressed in the old camera frame, so a point ``P`` seen by the
+old camera is ``R^T (P - t)`` for the new one. ``R = R_y(yaw) R_x(pitch)
+R_z(roll)`` (yaw about the camera's y axis, then pitch about the new x axis,
+then roll about the new z axis).
+
+Every function here is batched over leading dimensions and stays finite for
+finite input: depths are clamped before dividing and image coordinates are
+clamped to a box twice the sensor's size.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+SENSOR_WIDTH = 8.0 / 3.0  # mm
+SENSOR_HEIGHT = 2.0  # mm
+HALF_WIDTH = SENSOR_WIDTH / 2.0
+HALF_HEIGHT = SENSOR_HEIGHT / 2.0
+FOCAL_LENGTH = 4.0  # mm: horizontal field of view 2 atan(4/3 / 4) = 36.9 deg
+
+MIN_DEPTH = 1.0  # mm: a marker with z below this is behind the camera
+FEATURE_LIMIT_X = 2.0 * HALF_WIDTH  # reported image coordinates are clamped to +-this
+FEATURE_LIMIT_Y = 2.0 * HALF_HEIGHT
+SAFETY_DISTANCE = 50.0  # mm: the camera must stay this far from every marker
+
+# Badness (mm^2, added to the mean squared marker error of a task; docs/servo.md).
+OFF_SENSOR_PENALTY = 0.25  # per marker outside the sensor, plus its distance outside (mm)
+BEHIND_PENALTY = 1.0  # per marker behind the camera, plus depth behind / BADNESS_DEPTH_UNIT
+CLOSE_PENALTY = 1.0  # camera too close, plus (SAFETY_DISTANCE - distance) / BADNESS_DEPTH_UNIT
+BADNESS_DEPTH_UNIT = 25.0  # mm per mm^2 of graded badness
+
+
+def rotation_matrix(yaw: Tensor, pitch: Tensor, roll: Tensor) -> Tensor:
+    """``R_y(yaw) @ R_x(pitch) @ R_z(roll)``, shape ``[..., 3, 3]``."""
+    cy, sy = torch.cos(yaw), torch.sin(yaw)
+    cp, sp = torch.cos(pitch), torch.sin(pitch)
+    cr, sr = torch.cos(roll), torch.sin(roll)
+    rows = (
+        (cy * cr + sy * sp * sr, -cy * sr + sy * sp * cr, sy * cp),
+        (cp * sr, cp * cr, -sp),
+        (-sy * cr + cy * sp * sr, sy * sr + cy * sp * cr, cy * cp),
+    )
+    return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+
+
+def euler_angles(rotation: Tensor) -> Tensor:
+    """Inverse of :func:`rotation_matrix`: ``[..., 3]`` = (yaw, pitch, roll), pitch in [-pi/2, pi/2]."""
+    yaw = torch.atan2(rotation[..., 0, 2], rotation[..., 2, 2])
+    pitch = torch.asin((-rotation[..., 1, 2]).clamp(-1.0, 1.0))
+    roll = torch.atan2(rotation[..., 1, 0], rotation[..., 1, 1])
+    return torch.stack((yaw, pitch, roll), dim=-1)
+
+
+def wrap_angle(angle: Tensor) -> Tensor:
+    """Angles mapped into ``[-pi, pi)`` (finite for every finite input)."""
+    return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+
+
+def move_points(points: Tensor, motion: Tensor) -> Tensor:
+    """Points ``[..., M, 3]`` seen from the camera after the relative move ``motion``.
+
+    ``motion [..., 3]`` is a translation ``(dx, dy, dz)``; ``[..., 6]`` adds
+    ``(dyaw, dpitch, droll)``. Leading dimensions broadcast.
+    """
+    moved = points - motion[..., None, :3]
+    if motion.shape[-1] == 3:
+        return moved
+    if motion.shape[-1] != 6:
+        raise ValueError(f"motion must have 3 or 6 components, got {motion.shape[-1]}")
+    rotation = rotation_matrix(motion[..., 3], motion[..., 4], motion[..., 5])
+    return moved @ rotation  # row vectors: (R^T p)^T = p^T R
+
+
+def project(points: Tensor, focal_length: float = FOCAL_LENGTH) -> Tensor:
+    """Image features ``[..., 2M]`` (x1, y1, x2, ...) in mm of points ``[..., M, 3]``.
+
+    Depths below :data:`MIN_DEPTH` are clamped to it and the result to
+    ``+-FEATURE_LIMIT``, so the output is finite and continuous everywhere.
+    """
+    depth = points[..., 2:3].clamp_min(MIN_DEPTH)
+    image = focal_length * points[..., :2] / depth
+    image = torch.stack(
+        (image[..., 0].clamp(-FEATURE_LIMIT_X, FEATURE_LIMIT_X), image[..., 1].clamp(-FEATURE_LIMIT_Y, FEATURE_LIMIT_Y)),
+        dim=-1,
+    )
+    return image.flatten(-2)
+
+
+def badness(points: Tensor, features: Tensor) -> Tensor:
+    """The graded badness ``b >= 0`` (mm^2) of each camera pose, shape ``[...]``.
+
+    Sums, over markers: off the sensor (in front of the camera) ``0.25 + o``
+    with ``o`` the distance outside in mm (from the clamped features); behind
+    the camera ``1 + (MIN_DEPTH - z) / 25 mm``; and once per pose, closer than
+    :data:`SAFETY_DISTANCE` to the nearest marker ``1 + (50 mm - d) / 25 mm``.
+    Exactly 0 when every marker is on the sensor, in front, and far enough.
+    """
+    z = points[..., 2]
+    image = features.unflatten(-1, (-1, 2))
+    outside_x = (image[..., 0].abs() - HALF_WIDTH).clamp_min(0.0)
+    outside_y = (image[..., 1].abs() - HALF_HEIGHT).clamp_min(0.0)
+    outside = torch.sqrt(outside_x.square() + outside_y.square())
+    in_front = z >= MIN_DEPTH
+    off = in_front & (outside > 0.0)
+    behind = (MIN_DEPTH - z).clamp_min(0.0)
+    total = torch.where(off, OFF_SENSOR_PENALTY + outside, 0.0)
+    total = total + torch.where(in_front, 0.0, BEHIND_PENALTY + behind / BADNESS_DEPTH_UNIT)
+    distance = torch.linalg.vector_norm(points, dim=-1).amin(dim=-1)
+    close = torch.where(
+        distance < SAFETY_DISTANCE, CLOSE_PENALTY + (SAFETY_DISTANCE - distance) / BADNESS_DEPTH_UNIT, 0.0
+    )
+    return total.sum(dim=-1) + close
+
+
+def image_jacobian(points: Tensor, dof: int, focal_length: float = FOCAL_LENGTH) -> Tensor:
+    """``d features / d motion`` at motion 0 with exact depths, shape ``[..., 2M, dof]``.
+
+    Columns are (dx, dy, dz) mm for ``dof=3`` and additionally (dyaw, dpitch,
+    droll) rad for ``dof=6``.
+    """
+    if dof not in (3, 6):
+        raise ValueError(f"dof must be 3 or 6, got {dof}")
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    inv = 1.0 / z.clamp_min(MIN_DEPTH)
+    u, v = x * inv, y * inv  # normalised image coordinates
+    zero = torch.zeros_like(u)
+    # Translation t moves a point by -t: du/dt = (-1/z, 0, u/z), dv/dt = (0, -1/z, v/z).
+    rows_u = [-inv, zero, u * inv]
+    rows_v = [zero, -inv, v * inv]
+    if dof == 6:
+        # Small rotation w = (pitch, yaw, roll) about (x, y, z) moves a point by -w x P.
+        # yaw (about y): dP = (-z, 0, x); pitch (about x): dP = (0, z, -y); roll (about z): dP = (y, -x, 0).
+        rows_u += [-(1.0 + u * u), u * v, v]
+        rows_v += [-u * v, 1.0 + v * v, -u]
+    jac_u = torch.stack(rows_u, dim=-1)
+    jac_v = torch.stack(rows_v, dim=-1)
+    return focal_length * torch.stack((jac_u, jac_v), dim=-2).flatten(-3, -2)
+
+
+def pose_errors(points: Tensor, desired: Tensor, focal_length: float = FOCAL_LENGTH) -> Tensor:
+    """``mean_j d_j^2 + b`` (mm^2) of poses ``points [..., M, 3]`` against ``desired [..., 2M]``."""
+    features = project(points, focal_length)
+    squared = (features - desired).square().unflatten(-1, (-1, 2)).sum(-1).mean(-1)
+    return squared + badness(points, features)
+
+
+class FrontoParallelErrors:
+    """Fast :func:`pose_errors` after pure translations of poses whose markers share one depth.
+
+    With every marker at depth ``Z``, the image after a translation ``t`` has
+    the common denominator ``Z - t_z``, so ``sum_j d_j^2`` is a quadratic in
+    ``t`` over ``(Z - t_z)^2`` with 7 coefficients per pose. A cheap bounding
+    box test finds the moves that may have badness (or clamped features);
+    only those are recomputed with :func:`pose_errors`.
+    """
+
+    def __init__(self, points: Tensor, desired: Tensor, focal_length: float = FOCAL_LENGTH):
+        depth = points[..., 2]
+        if not bool((depth == depth[..., :1]).all()):
+            raise ValueError("points: every pose needs all its markers at one depth")
+        f = focal_length
+        target = desired.unflatten(-1, (-1, 2))  # [s, M, 2]
+        a = f * points[..., :2] - target * depth[..., None]
+        self.points, self.desired, self.f, self.depth = points, desired, f, depth[..., 0]
+        self.k0 = a.square().sum((-1, -2))
+        self.ax, self.ay = a[..., 0].sum(-1), a[..., 1].sum(-1)
+        self.az2 = 2.0 * (a * target).sum((-1, -2))
+        self.sx2, self.sy2 = 2.0 * target[..., 0].sum(-1), 2.0 * target[..., 1].sum(-1)
+        self.syy = target.square().sum((-1, -2))
+        self.scale = 1.0 / target.shape[-2]
+        fx, fy = f * points[..., 0], f * points[..., 1]
+        self.x_max, self.x_min = fx.amax(-1), fx.amin(-1)
+        self.y_max, self.y_min = fy.amax(-1), fy.amin(-1)
+
+    def __call__(self, translation: Tensor, cols: slice = slice(None)) -> Tensor:
+        """Errors ``[..., n]`` for ``translation [..., n, 3]`` (mm) of the poses ``cols``."""
+        gx, gy, tz = translation.movedim(-1, 0).contiguous().unbind(0)
+        gx, gy = gx * self.f, gy * self.f
+        depth = self.depth[cols] - tz
+        q = self.k0[cols] + gx * (4.0 * gx - 2.0 * self.ax[cols] - self.sx2[cols] * tz)
+        q = q + gy * (4.0 * gy - 2.0 * self.ay[cols] - self.sy2[cols] * tz) + tz * (self.az2[cols] + self.syy[cols] * tz)
+        errors = q.clamp_min(0.0) / depth.square() * self.scale
+        hx, hy = HALF_WIDTH * depth, HALF_HEIGHT * depth
+        maybe_bad = (depth < SAFETY_DISTANCE) | (self.x_max[cols] - gx > hx) | (gx - self.x_min[cols] > hx)
+        maybe_bad |= (self.y_max[cols] - gy > hy) | (gy - self.y_min[cols] > hy)
+        where = maybe_bad.nonzero(as_tuple=True)
+        if len(where[0]):
+            task = torch.arange(len(self.depth))[cols][where[-1]]
+            moved = self.points[task] - translation[where][:, None, :]
+            errors = errors.index_put(where, pose_errors(moved, self.desired[task], self.f))
+        return errors
+
+
+class RigidErrors:
+    """Fast :func:`pose_errors` after rigid camera moves ``[..., n, 6]`` (or ``3``) of poses ``cols``.
+
+    Works on per-coordinate arrays laid out ``[marker, candidate, pose]`` so
+    every step is one vectorised elementwise op over a whole chunk and the
+    sums over markers run along the outer axis. Moves that may have badness
+    (or clamped features) are recomputed with :func:`pose_errors`.
+    """
+
+    def __init__(self, points: Tensor, desired: Tensor, focal_length: float = FOCAL_LENGTH):
+        self.points, self.desired = points, desired
+        self.xyz = points.permute(2, 1, 0).unsqueeze(2).contiguous()  # [3, M, 1, s]
+        self.target = desired.unflatten(-1, (-1, 2)).permute(2, 1, 0).unsqueeze(2).contiguous()  # [2, M, 1, s]
+        self.f, self.scale = focal_length, 1.0 / points.shape[-2]
+
+    def __call__(self, motion: Tensor, cols: slice = slice(None)) -> Tensor:
+        """Errors ``[..., n]`` for ``motion [..., n, dof]`` (mm, rad) of the poses ``cols``."""
+        lead = motion.shape[:-2]
+        m = motion.reshape(-1, *motion.shape[-2:]).movedim(-1, 0).contiguous()  # [dof, P, n]
+        px, py, pz = (self.xyz[i, ..., cols] for i in range(3))  # [M, 1, n]
+        if m.shape[0] == 6:
+            cos, sin = torch.cos(m[3:]), torch.sin(m[3:])
+            cy, cp, cr = cos.unbind(0)
+            sy, sp, sr = sin.unbind(0)
+            sy_sp, cy_sp = sy * sp, cy * sp
+            # p' = R^T (p - t) with R = R_y R_x R_z: row i of R^T is column i of R.
+            axes = (
+                (cy * cr + sy_sp * sr, cp * sr, cy_sp * sr - sy * cr),
+                (sy_sp * cr - cy * sr, cp * cr, sy * sr + cy_sp * cr),
+                (sy * cp, -sp, cy * cp),
+            )
+            x, y, z = (
+                torch.addcmul(torch.addcmul(torch.addcmul(-(a * m[0] + b * m[1] + c * m[2]), a, px), b, py), c, pz)
+                for a, b, c in axes
+            )
+        elif m.shape[0] == 3:
+            x, y, z = px - m[0], py - m[1], pz - m[2]
+        else:
+            raise ValueError(f"motion must have 3 or 6 components, got {m.shape[0]}")
+        inv = self.f / z.clamp_min(MIN_DEPTH)
+        u, v = x * inv, y * inv  # [M, P, n]
+        du, dv = u - self.target[0, ..., cols], v - self.target[1, ..., cols]
+        errors = torch.addcmul(du.square(), dv, dv).sum(0) * self.scale
+        maybe_bad = (z.amin(0) < SAFETY_DISTANCE) | (u.abs().amax(0) > HALF_WIDTH) | (v.abs().amax(0) > HALF_HEIGHT)
+        where = maybe_bad.nonzero(as_tuple=True)
+        if len(where[0]):
+            task = torch.arange(self.xyz.shape[-1])[cols][where[-1]]
+            moved = torch.stack([c[:, where[0], where[1]] for c in (x, y, z)], dim=-1).transpose(0, 1)
+            errors = errors.index_put(where, pose_errors(moved, self.desired[task], self.f))
+        return errors.reshape(*lead, -1)
