@@ -6,8 +6,10 @@ training set (1023 tasks; the regression stand-in with the same shapes if
 ``ServoTask`` is not available), for 1 run, 3 lockstep runs (one batched
 evaluation per generation) and 3 runs one after another. Then pycma's own
 cost per generation (ask, tell, stop, no evaluation) for n = 33, 54, 200
-weights, with numpy's BLAS at its default thread count and at 1 thread
-(``OPENBLAS_NUM_THREADS=1`` in a child process).
+weights. Every measurement runs in a fresh child process, once with numpy's
+BLAS at its default thread count and once at 1 thread
+(``OPENBLAS_NUM_THREADS=1``): on a small machine OpenBLAS's spinning worker
+threads compete with torch's for the cores.
 """
 
 from __future__ import annotations
@@ -20,13 +22,14 @@ import time
 from typing import Any
 
 import numpy as np
+import torch
 
 from bench.common import ROOT, markdown_table, write_result
 from eant_torch.exploitation import CMAES
 from eant_torch.genome import Genome
 from eant_torch.tasks.regression import RegressionTask
 
-GENERATIONS = 300
+GENERATIONS = 200
 REPEATS = 3
 
 
@@ -100,45 +103,64 @@ def pycma_cost(n: int, generations: int = 300) -> dict[str, float]:
     return out
 
 
-def pycma_cost_one_thread(n: int) -> dict[str, float]:
-    """:func:`pycma_cost` in a child process whose BLAS uses one thread."""
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    code = f"import json; from bench.bench_cmaes import pycma_cost; print(json.dumps(pycma_cost({n})))"
-    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+def in_child(expression: str, *, one_thread: bool) -> Any:
+    """Evaluate ``expression`` (JSON-able) in a fresh ``python`` whose BLAS uses 1 or the default threads."""
+    env = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}
+    if one_thread:
+        env.update(dict.fromkeys(_THREAD_VARS, "1"))
+    code = f"import json, bench.bench_cmaes as b; print(json.dumps({expression}))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(f"benchmark child failed:\n{out.stderr}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def main() -> None:
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS",)  # numpy's BLAS only; torch (MKL/OpenMP) keeps its pool
+_CASES = (("1 run", 1, True), ("3 runs, lockstep", 3, True), ("3 runs, one after another", 3, False))
+
+
+def speed_rows() -> list[dict[str, Any]]:
+    """The lockstep speed cases in this process (run by :func:`main` in a child per BLAS setting)."""
     genome = genome_54(np.random.default_rng(0))
     task, task_name = servo_task()
-    rows, table = [], []
-    for label, n_runs, lockstep in (("1 run", 1, True), ("3 runs, lockstep", 3, True),
-                                    ("3 runs, one after another", 3, False)):
+    rows = []
+    for label, n_runs, lockstep in _CASES:
         t = time_runs(genome, task, n_runs, lockstep=lockstep)
         run_gens = n_runs * GENERATIONS
-        row = {"case": label, "n_weights": len(genome), "runs": n_runs, "generations": GENERATIONS,
-               "wall_s": t["wall_s"], "cpu_s": t["cpu_s"], "run_generations_per_s": run_gens / t["wall_s"],
-               "pycma_share": t["cma_s"] / t["wall_s"], "eval_share": t["eval_s"] / t["wall_s"],
-               "eval_ms_per_run_generation": 1e3 * t["eval_s"] / run_gens,
-               "pycma_ms_per_run_generation": 1e3 * t["cma_s"] / run_gens}
-        rows.append(row)
-        table.append([label, row["run_generations_per_s"], row["eval_ms_per_run_generation"],
-                      row["pycma_ms_per_run_generation"], f"{100 * row['pycma_share']:.0f} %",
-                      f"{100 * row['eval_share']:.0f} %"])
-    speed = markdown_table(["CMA-ES, 54 weights", "run-generations/s", "eval ms/run-gen", "pycma ms/run-gen",
-                            "wall in pycma", "wall in evaluation"], table)
-    cost_table = []
+        rows.append({"case": label, "task": task_name, "torch_threads": torch.get_num_threads(),
+                     "n_weights": len(genome), "runs": n_runs,
+                     "generations": GENERATIONS, "wall_s": t["wall_s"], "cpu_s": t["cpu_s"],
+                     "run_generations_per_s": run_gens / t["wall_s"],
+                     "pycma_share": t["cma_s"] / t["wall_s"], "eval_share": t["eval_s"] / t["wall_s"],
+                     "eval_ms_per_run_generation": 1e3 * t["eval_s"] / run_gens,
+                     "pycma_ms_per_run_generation": 1e3 * t["cma_s"] / run_gens})
+    return rows
+
+
+def main() -> None:
+    rows, table, cost_table = [], [], []
+    for threads, one in (("default", False), ("1", True)):
+        for row in in_child("b.speed_rows()", one_thread=one):
+            rows.append({**row, "blas_threads": threads})
+            table.append([row["case"], threads, row["run_generations_per_s"], row["eval_ms_per_run_generation"],
+                          row["pycma_ms_per_run_generation"], f"{100 * row['pycma_share']:.0f} %",
+                          f"{100 * row['eval_share']:.0f} %"])
     for n in (33, 54, 200):
-        for threads, cost in (("default", pycma_cost(n)), ("1", pycma_cost_one_thread(n))):
-            rows.append({"case": f"pycma only, n={n}, BLAS threads {threads}", "n_weights": n, **cost})
+        for threads, one in (("default", False), ("1", True)):
+            cost = in_child(f"b.pycma_cost({n})", one_thread=one)
+            rows.append({"case": f"pycma only, n={n}", "blas_threads": threads, "n_weights": n, **cost})
             cost_table.append([n, cost["popsize"], threads, cost["ask"], cost["tell"], cost["stop"],
                                cost["ask"] + cost["tell"] + cost["stop"], cost["cpu"]])
+    speed = markdown_table(["CMA-ES, 54 weights", "BLAS threads", "run-generations/s", "eval ms/run-gen",
+                            "pycma ms/run-gen", "wall in pycma", "wall in evaluation"], table)
     overhead = markdown_table(["n", "popsize", "BLAS threads", "ask ms", "tell ms", "stop ms",
                                "total ms/gen", "CPU ms/gen"], cost_table)
-    notes = (f"Task: {task_name}. Best of {REPEATS} repeats of {GENERATIONS} generations, pycma's default "
-             "population (15 for 54 weights); stop criteria off. 'pycma' is ask + tell + the stop checks; "
-             "'evaluation' is task.evaluate on the batched weights; the rest is glue. The second table is "
-             "pycma alone on a sphere function (no network).")
+    notes = (f"Task: {rows[0]['task']}. Best of {REPEATS} repeats of {GENERATIONS} generations, pycma's default "
+             "population (15 for 54 weights), stop criteria off. 'pycma' is ask + tell + the stop checks, "
+             "'evaluation' is task.evaluate on the batched weights, the rest is glue. Each setting runs in a "
+             "fresh process: 'default' leaves numpy's OpenBLAS at its default thread count, '1' sets "
+             "OPENBLAS_NUM_THREADS=1 (torch keeps its own thread pool). The second "
+             "table is pycma alone on a sphere function (no network, no torch work in between).")
     write_result("cmaes", title="CMA-ES exploitation: generations per second", command="python -m bench cmaes",
                  rows=rows, markdown=speed + "\n\n" + overhead, notes=notes)
 

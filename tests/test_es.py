@@ -181,7 +181,7 @@ def test_regression_task_fitness_is_minus_rmse(genome):
 
     net = compile_genome(genome)
     w = torch.zeros(2, len(genome))  # zero input weights: the tanh network outputs 0
-    w[1] = torch.as_tensor(genome.weights, dtype=torch.float32)
+    w[1] = torch.from_numpy(genome.weights.copy()).float()
     f = task.evaluate(net, w)
     expected = -task.targets.square().mean().sqrt()
     assert f.shape == (2,) and torch.allclose(f, expected.expand(2))
