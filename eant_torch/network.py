@@ -15,17 +15,21 @@ a precomputed slot in a flat per-candidate buffer ``F [P, n_slots]`` filled by
 one ``index_add_`` (genes that share a slot, e.g. two input genes of one neuron
 reading the same input, add up); slices of ``F`` viewed as dense matrices give
 
-- the input weights ``[P, n_neurons, n_inputs]``: one batched matmul with
-  ``x`` gives every neuron's input contribution;
+- the input weights ``[P, n_neurons, n_inputs]``: one matmul with ``x``
+  gives every neuron's input contribution (a single ``[P * n_neurons, n_inputs]
+  @ [n_inputs, B]`` GEMM when ``x`` is shared by all candidates);
 - the recurrent weights: one batched matmul with the previous state;
 - per level, the weights from lower-level neurons: one batched matmul
   ``[P, m, k] @ N[:, lo:start]`` added into the level's slice, then the
   activations in place.
 
 Python work per pass is therefore proportional to the number of levels, not
-to the genome's size, and there is no loop over ``P`` or ``B``. This dense
-form was about 10x faster on a 2-core CPU than per-edge ``index_select`` /
-``index_add_`` gathers (see ``bench/bench_network.py``).
+to the genome's size, and there is no loop over ``P`` or ``B``. Slices are
+taken with ``narrow`` (``tensor[:, a:b]`` costs microseconds per call). On the
+2-core CPU this dense form ran the 54-weight design network (P=15, B=1023)
+about 10x faster than per-edge ``index_select`` / ``index_add_`` gathers; a
+hybrid that gathers only the sparse levels showed no gain beyond timing noise
+(``bench/bench_network.py`` has the comparison).
 
 Non-finite inputs: a NaN or infinite input value makes the outputs that depend
 on it NaN (or inf), and may make every output of that sample NaN, because the
@@ -38,6 +42,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -50,16 +55,24 @@ __all__ = ["CompiledNetwork", "compile_genome", "export_network"]
 _LINEAR, _TANH, _SIGMOID = 0, 1, 2
 
 
-@dataclass(frozen=True)
-class _Level:
-    """One level of the DAG: neuron columns ``[start, end)`` and its weight block."""
+class _Level(NamedTuple):
+    """One level of the DAG, as the plain ints the forward pass reads.
+
+    Neuron columns ``[start, start + m)``: linear first, then ``n_tanh`` tanh
+    neurons from ``tanh``, then ``n_sigmoid`` sigmoid neurons from ``sigmoid``.
+    Inputs from lower-level neurons: the weight block ``F[:, offset:offset + m * k]``
+    viewed ``[m, k]`` times neuron columns ``[lo, lo + k)`` (``k == 0``: none).
+    """
 
     start: int
-    tanh: int  # first tanh column (linear neurons are [start, tanh))
-    sigmoid: int  # first sigmoid column; sigmoid neurons are [sigmoid, end)
-    end: int
-    lo: int  # the level reads lower-level neuron columns [lo, start); lo == start: none
-    offset: int  # where its [end - start, start - lo] block starts in F
+    m: int
+    tanh: int
+    n_tanh: int
+    sigmoid: int
+    n_sigmoid: int
+    lo: int
+    k: int
+    offset: int
 
 
 @dataclass(frozen=True)
@@ -137,16 +150,16 @@ def _plan(genome: Genome) -> _Plan:
     levels = []
     for lv in range(n_levels):
         members = [g for g in order if level[g] == lv]
-        start, end = column[members[0]], column[members[-1]] + 1
+        start, m = column[members[0]], len(members)
         acts = [int(genome.activation[g]) for g in members]
         tanh = start + acts.count(_LINEAR)
         sigmoid = tanh + acts.count(_TANH)
         lo = min((source_column(i) for i in groups[lv]), default=start)
-        width = start - lo
+        k = start - lo
         for i in groups[lv]:
-            slots[i] = offset + (column[int(parent[i])] - start) * width + source_column(i) - lo
-        levels.append(_Level(start, tanh, sigmoid, end, lo, offset))
-        offset += (end - start) * width
+            slots[i] = offset + (column[int(parent[i])] - start) * k + source_column(i) - lo
+        levels.append(_Level(start, m, tanh, sigmoid - tanh, sigmoid, start + m - sigmoid, lo, k, offset))
+        offset += m * k
     outputs = genome.output_genes()
     slots[outputs] = offset + np.arange(len(outputs))
     return _Plan(
@@ -205,12 +218,12 @@ class CompiledNetwork(nn.Module):
         self.has_recurrence = genome.has_recurrence
         self._levels = plan.levels
         self._n_slots = plan.n_slots
-        self._rec = (plan.rec_lo, plan.rec_hi, plan.rec_offset)
+        self._rec = (plan.rec_lo, plan.rec_hi - plan.rec_lo, plan.rec_offset)
         self._out_offset = plan.output_offset
         self.register_buffer("genome_weights", torch.tensor(genome.weights, dtype=dtype))
-        self.register_buffer("_slots", torch.tensor(plan.slots, dtype=torch.long), persistent=False)
-        self.register_buffer("_state_columns", torch.tensor(plan.state_columns, dtype=torch.long), persistent=False)
-        self.register_buffer("_output_columns", torch.tensor(plan.output_columns, dtype=torch.long), persistent=False)
+        # (torch.tensor copies: buffers made by torch.from_numpy broke torch.export.save.)
+        for name in ("slots", "state_columns", "output_columns"):
+            self.register_buffer(f"_{name}", torch.tensor(getattr(plan, name), dtype=torch.long), persistent=False)
 
     @property
     def dtype(self) -> torch.dtype:
@@ -249,29 +262,28 @@ class CompiledNetwork(nn.Module):
     def _run(
         self, x: torch.Tensor, state: torch.Tensor | None, weights: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        # narrow() rather than [:, a:b]: tensor indexing costs several microseconds a call.
         population, batch = weights.shape[0], x.shape[-2]
-        slots = weights.new_zeros(population, self._n_slots).index_add_(1, self._slots, weights)
         n, n_in = self.n_neurons, self.n_inputs
-        w_in = slots[:, : n * n_in].view(population, n, n_in)
-        xt = x.transpose(-1, -2)
-        if x.dim() == 2:
-            xt = xt.expand(population, n_in, batch)
-        acts = torch.bmm(w_in, xt)  # [P, n_neurons, B]: every neuron's input contribution
+        slots = weights.new_zeros(population, self._n_slots).index_add_(1, self._slots, weights)
+        w_in = slots.narrow(1, 0, n * n_in)
+        if x.dim() == 2:  # one GEMM for all candidates: [P * n, n_in] @ [n_in, B]
+            acts = torch.mm(w_in.reshape(population * n, n_in), x.t()).view(population, n, batch)
+        else:
+            acts = torch.bmm(w_in.view(population, n, n_in), x.transpose(1, 2))
         if state is not None and self.n_state:
-            lo, hi, offset = self._rec
-            w_rec = slots[:, offset : offset + (hi - lo) * self.n_state].view(population, hi - lo, self.n_state)
-            acts[:, lo:hi].add_(torch.bmm(w_rec, state))
-        for level in self._levels:
-            block = acts[:, level.start : level.end]
-            if level.lo < level.start:
-                m, k = level.end - level.start, level.start - level.lo
-                w = slots[:, level.offset : level.offset + m * k].view(population, m, k)
-                block += torch.bmm(w, acts[:, level.lo : level.start])
-            if level.tanh < level.sigmoid:
-                acts[:, level.tanh : level.sigmoid].tanh_()
-            if level.sigmoid < level.end:
-                acts[:, level.sigmoid : level.end].sigmoid_()
-        out_w = slots[:, self._out_offset : self._out_offset + self.n_outputs].unsqueeze(-1)
+            lo, rows, offset = self._rec
+            w_rec = slots.narrow(1, offset, rows * self.n_state).view(population, rows, self.n_state)
+            acts.narrow(1, lo, rows).add_(torch.bmm(w_rec, state))
+        for start, m, tanh, n_tanh, sigmoid, n_sigmoid, lo, k, offset in self._levels:
+            if k:
+                w = slots.narrow(1, offset, m * k).view(population, m, k)
+                acts.narrow(1, start, m).add_(torch.bmm(w, acts.narrow(1, lo, k)))
+            if n_tanh:
+                acts.narrow(1, tanh, n_tanh).tanh_()
+            if n_sigmoid:
+                acts.narrow(1, sigmoid, n_sigmoid).sigmoid_()
+        out_w = slots.narrow(1, self._out_offset, self.n_outputs).unsqueeze(-1)
         y = acts.index_select(1, self._output_columns).mul_(out_w)
         new_state = acts.index_select(1, self._state_columns) if self.has_recurrence else None
         return y.transpose(1, 2), new_state
@@ -307,7 +319,7 @@ class CompiledNetwork(nn.Module):
 
 
 def compile_genome(genome: Genome, *, dtype: torch.dtype = torch.float32) -> CompiledNetwork:
-    """Compile ``genome`` (all index tensors are precomputed here, none per pass)."""
+    """Compile ``genome``; all index tensors are precomputed here, none per pass."""
     return CompiledNetwork(genome=genome, dtype=dtype)
 
 
