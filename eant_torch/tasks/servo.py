@@ -40,18 +40,22 @@ FAST_CHUNK = 16_384  # candidate-task pairs per chunk of the fast fitness path (
 class SceneParams:
     """The start/teach pose distribution; the defaults are the calibrated scene of docs/servo.md.
 
-    A start is its teach pose moved by a translation (and, for 6 DOF, a
-    rotation): ``log(start depth / teach depth)`` is uniform in
-    ``+-log_depth_range``; the lateral move shifts the image by a normal
-    offset whose standard deviation is ``lateral_spread`` times the sensor's
-    half-size per axis. For 3 DOF with ``no_move_rms`` set, ``lateral_spread``
-    is instead solved per split by bisection so that the no-move RMS error is
-    ``no_move_rms`` mm. 6 DOF start rotations are uniform in ``+-rotation_range``.
+    A start is its teach pose moved by a translation (6 DOF: and a rotation);
+    ``log(start depth / teach depth)`` is uniform in ``+-log_depth_range``.
+    3 DOF lateral move: the start image's position is blended, by the factor
+    ``lateral_mix``, from where the depth move alone puts it to a position
+    uniform over all that keep every marker on the sensor; with
+    ``no_move_rms`` set, ``lateral_mix`` is solved per split by bisection so
+    that the no-move RMS error is ``no_move_rms`` mm. 6 DOF lateral move: a
+    normal image shift with standard deviation ``lateral_spread`` times the
+    sensor's half-size per axis; start rotations are uniform in
+    ``+-rotation_range``; the whole move is shrunk until every marker is visible.
     """
 
-    teach_depth: tuple[float, float] = (400.0, 800.0)  # mm, geometric spread over the 29 poses
+    teach_depth: tuple[float, float] = (500.0, 1000.0)  # mm, geometric spread over the 29 poses
     log_depth_range: float = 0.485  # start/teach depth ratio in [0.616, 1.624]
-    lateral_spread: float = 0.75  # 6 DOF (3 DOF: solved, about 0.77)
+    lateral_mix: float = 1.0  # 3 DOF (solved when no_move_rms is set: about 0.96)
+    lateral_spread: float = 0.75  # 6 DOF
     teach_tilt: float = 0.35  # rad, 6 DOF: max object tilt about the camera's x and y axes
     teach_spin: float = 0.5  # rad, 6 DOF: max object rotation about the optical axis
     rotation_range: tuple[float, float, float] = (0.1, 0.1, 0.3)  # rad, 6 DOF start (yaw, pitch, roll)
@@ -71,7 +75,7 @@ class Scene:
     start_points: Tensor  # [s, 4, 3]
     teach_points: Tensor  # [s, 4, 3]
     teach_index: Tensor  # [s] which of the 29 teach poses
-    lateral_spread: float  # the value used (solved for 3 DOF)
+    lateral: float  # 3 DOF: the lateral_mix used (solved); 6 DOF: lateral_spread
 
 
 def _r2(n: int, dim: int) -> np.ndarray:
@@ -124,48 +128,50 @@ def _visible(points: Tensor, margin: float, min_distance: float = 0.0) -> Tensor
 
 
 def _draws(dof: int, split: str, seed: int) -> Tensor:
-    """Latin-hypercube draws ``[s, dof]`` for one split, from its own child stream of ``seed``.
+    """Latin-hypercube draws in (0, 1), ``[s, dof]``, for one split from its own child stream of ``seed``.
 
     Every column is stratified (each of the ``s`` equal-probability strata
     is hit once, in random order), which keeps each split's statistics close
-    to the distribution's. Columns: lateral x, y (standard normal), log depth
-    ratio (uniform in [-1, 1]) and, for 6 DOF, yaw, pitch, roll (uniform in [-1, 1]).
+    to the distribution's. Columns: lateral x, y, log depth ratio and, for
+    6 DOF, yaw, pitch, roll.
     """
     sequence = np.random.SeedSequence(entropy=seed, spawn_key=(dof, SPLITS.index(split)))
     rng = np.random.default_rng(sequence)
     n = N_TASKS[dof, split]
     strata = np.stack([rng.permutation(n) for _ in range(dof)], axis=1)
-    unit = torch.from_numpy((strata + rng.random((n, dof))) / n)
-    return torch.cat([torch.special.ndtri(unit[:, :2]), 2.0 * unit[:, 2:] - 1.0], dim=1)
+    return torch.from_numpy((strata + rng.random((n, dof))) / n)
 
 
-def _starts_3dof(teach: Tensor, draws: Tensor, lateral_spread: float, params: SceneParams) -> Tensor:
+def _starts_3dof(teach: Tensor, draws: Tensor, mix: float, params: SceneParams) -> Tensor:
     """3 DOF start points: each fronto-parallel teach pose moved by a translation.
 
     The depth changes first (raised where the pattern would not fit on the
-    sensor), then the lateral move shifts the image, clamped so that every
-    marker stays ``start_margin`` inside the sensor: continuous in the spread.
+    sensor); then the image of marker 1 moves ``mix`` of the way to a point
+    uniform over the range that keeps all markers ``start_margin`` inside the
+    sensor (continuous in ``mix``; every start is visible by construction).
     """
     pattern = teach[:, :, :2] - teach[:, :1, :2]  # marker offsets from marker 1, in mm
-    depth = teach[:, 0, 2] * torch.exp(params.log_depth_range * draws[:, 2])
+    depth = teach[:, 0, 2] * torch.exp(params.log_depth_range * (2.0 * draws[:, 2] - 1.0))
     half = _HALF_SENSOR - params.start_margin
     extent = pattern.amax(dim=1) - pattern.amin(dim=1)
     fit = (camera.FOCAL_LENGTH * extent / (2.0 * half)).amax(dim=-1) * (1.0 + 1e-9)
     depth = torch.maximum(depth, fit.clamp_min(params.min_start_distance * 1.01))
     ratio = (camera.FOCAL_LENGTH / depth)[:, None]
+    low, high = -half - ratio * pattern.amin(dim=1), half - ratio * pattern.amax(dim=1)
     first = camera.FOCAL_LENGTH * teach[:, 0, :2] / depth[:, None]  # image of marker 1 after the depth move
-    first = first + lateral_spread * draws[:, :2] * _HALF_SENSOR
-    first = torch.minimum(torch.maximum(first, -half - ratio * pattern.amin(dim=1)), half - ratio * pattern.amax(dim=1))
+    first = torch.minimum(torch.maximum(first, low), high)
+    first = first + mix * (low + draws[:, :2] * (high - low) - first)
     lateral = first[:, None, :] / ratio[..., None] + pattern
     return torch.cat([lateral, depth[:, None, None].expand(-1, 4, 1)], dim=-1)
 
 
-def _starts_6dof(teach: Tensor, draws: Tensor, lateral_spread: float, params: SceneParams) -> Tensor:
+def _starts_6dof(teach: Tensor, draws: Tensor, params: SceneParams) -> Tensor:
     """6 DOF start points: teach poses moved by a translation and a rotation, shrunk until visible."""
     depth = teach[:, :, 2].mean(dim=1, keepdim=True)
-    lateral = draws[:, :2] * _HALF_SENSOR * (lateral_spread / camera.FOCAL_LENGTH) * depth
-    dz = depth * (1.0 - torch.exp(params.log_depth_range * draws[:, 2:3]))
-    rotation = draws[:, 3:] * torch.tensor(params.rotation_range, dtype=teach.dtype)
+    shift = torch.special.ndtri(draws[:, :2]) * _HALF_SENSOR * params.lateral_spread  # mm on the sensor
+    lateral = shift * depth / camera.FOCAL_LENGTH
+    dz = depth * (1.0 - torch.exp(params.log_depth_range * (2.0 * draws[:, 2:3] - 1.0)))
+    rotation = (2.0 * draws[:, 3:] - 1.0) * torch.tensor(params.rotation_range, dtype=teach.dtype)
     motion = torch.cat([lateral, dz, rotation], dim=-1)
     start = teach.clone()
     pending = torch.arange(len(teach))
@@ -185,13 +191,13 @@ def rms_error(features: Tensor, desired: Tensor) -> Tensor:
 
 
 def build_scene(dof: int, split: str, seed: int, params: SceneParams = DEFAULT_PARAMS) -> Scene:
-    """Generate one split deterministically, without files (3 DOF: bisection on the lateral spread)."""
+    """Generate one split deterministically, without files (3 DOF: bisection on ``lateral_mix``)."""
     index = torch.arange(N_TASKS[dof, split]) % N_TEACH
     teach = teach_points(dof, params)[index]
     draws = _draws(dof, split, seed)
     if dof == 6:
-        return Scene(_starts_6dof(teach, draws, params.lateral_spread, params), teach, index, params.lateral_spread)
-    spread = params.lateral_spread
+        return Scene(_starts_6dof(teach, draws, params), teach, index, params.lateral_spread)
+    mix = params.lateral_mix
     if params.no_move_rms is not None:
         desired = camera.project(teach)
 
@@ -199,16 +205,17 @@ def build_scene(dof: int, split: str, seed: int, params: SceneParams = DEFAULT_P
             features = camera.project(_starts_3dof(teach, draws, value, params))
             return float(rms_error(features, desired).square().mean().sqrt())
 
+        if not no_move(0.0) <= params.no_move_rms <= no_move(1.0):
+            raise ValueError(
+                f"no_move_rms={params.no_move_rms} is out of reach for this scene "
+                f"({no_move(0.0):.3f} to {no_move(1.0):.3f} mm)"
+            )
         low, high = 0.0, 1.0
-        while no_move(high) < params.no_move_rms:
-            low, high = high, 2.0 * high
-            if high > 64.0:
-                raise ValueError(f"no_move_rms={params.no_move_rms} is out of reach for this scene")
         for _ in range(50):
-            spread = 0.5 * (low + high)
-            low, high = (spread, high) if no_move(spread) < params.no_move_rms else (low, spread)
-        spread = 0.5 * (low + high)
-    return Scene(_starts_3dof(teach, draws, spread, params), teach, index, spread)
+            mix = 0.5 * (low + high)
+            low, high = (mix, high) if no_move(mix) < params.no_move_rms else (low, mix)
+        mix = 0.5 * (low + high)
+    return Scene(_starts_3dof(teach, draws, mix, params), teach, index, mix)
 
 
 _SCENES: dict[tuple[int, str, int, SceneParams], Scene] = {}
@@ -249,7 +256,7 @@ class ServoTask(BuiltFromArguments):
         self.dof, self.split, self.seed, self.dtype, self.params = dof, split, int(seed), dtype, params
         self.n_inputs, self.n_outputs = (10, 3) if dof == 3 else (16, 6)
         self.n_tasks = len(data.start_points)
-        self.lateral_spread = data.lateral_spread
+        self.lateral = data.lateral
         self.focal_length = camera.FOCAL_LENGTH
         self.output_scale = torch.tensor([TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3), dtype=dtype)
         self._high = torch.tensor([MAX_TRANSLATION] * 3 + [MAX_ANGLE] * (dof - 3), dtype=dtype)

@@ -1,0 +1,104 @@
+"""Visual-servoing fitness speed: fevals/s on 3 DOF and ms per 6 DOF evaluation.
+
+``python -m bench servo``. ``task.evaluate(net, W)`` with ``P = 15`` weight
+rows (one CMA-ES generation's worth): the network pass plus the batched
+simulation of all tasks. 3 DOF: a 54-weight network (the minimal 10 -> 3
+structure plus two hidden tanh neurons) on the 1023 training tasks; 6 DOF:
+the minimal 16 -> 6 network (102 weights) on the 58,677 training tasks (the
+paper needed about 1 s per 6 DOF evaluation on a 3 GHz CPU, section 4.1).
+Each is timed with torch at 2 threads and at 1, for the simulation's float64
+(default) and float32; "sim only" is ``fitness_of_motion`` on precomputed
+outputs. A reference op (adding two 131,072-element float64 tensors, about
+15 us on an idle core here) is timed with each row: larger values mean the
+machine was busy.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import torch
+
+from bench.common import markdown_table, timeit, write_result
+from eant_torch.genome import Genome, minimal
+from eant_torch.network import compile_genome
+from eant_torch.tasks.servo import ServoTask, build_scene
+
+P = 15
+PAPER_6DOF_MS = 1000.0
+TARGET_3DOF_FEVALS = 20_000
+TARGET_6DOF_MS = 5.0
+
+
+def genome_54() -> Genome:
+    """Minimal 10 -> 3 network (33 genes) plus hidden tanh neurons on outputs 0 and 1 (54 genes)."""
+    genes: list[dict[str, Any]] = []
+    hidden = {0: 10, 1: 9}
+    for j in range(3):
+        genes.append({"kind": "neuron", "id": j, "inputs": 10 + (j in hidden), "activation": "linear", "weight": 1.0})
+        if j in hidden:
+            genes.append({"kind": "neuron", "id": 3 + j, "inputs": hidden[j], "activation": "tanh", "weight": 0.1})
+            genes += [{"kind": "input", "input": i, "weight": 0.1} for i in range(hidden[j])]
+        genes += [{"kind": "input", "input": i, "weight": 0.01} for i in range(10)]
+    genome = Genome.from_genes(genes, n_inputs=10, n_outputs=3)
+    assert len(genome) == 54
+    return genome
+
+
+def reference_us() -> float:
+    a, b = torch.randn(131_072, dtype=torch.float64), torch.randn(131_072, dtype=torch.float64)
+    return 1e6 * timeit(lambda: torch.add(a, b), min_time=0.05, repeats=5)
+
+
+def measure(dof: int, dtype: torch.dtype, threads: int) -> dict[str, Any]:
+    torch.set_num_threads(threads)
+    task = ServoTask(dof=dof, split="train", dtype=dtype)
+    genome = genome_54() if dof == 3 else minimal(16, 6, weight=0.01)
+    net = compile_genome(genome)
+    generator = torch.Generator().manual_seed(0)
+    weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.02 * torch.randn(
+        P, len(genome), generator=generator
+    )
+    outputs = net(task.inputs, weights=weights).contiguous()
+    min_time = 0.3 if dof == 3 else 1.0
+    total = timeit(lambda: task.evaluate(net, weights), min_time=min_time, repeats=5)
+    sim = timeit(lambda: task.fitness_of_motion(outputs), min_time=min_time, repeats=5)
+    row = {"task": f"servo{dof}dof", "tasks": task.n_tasks, "weights": len(genome), "P": P,
+           "sim_dtype": str(dtype).removeprefix("torch."), "threads": threads,
+           "fevals_per_s": P / total, "ms_per_feval": 1e3 * total / P, "sim_ms_per_feval": 1e3 * sim / P,
+           "reference_us": reference_us()}
+    print(f"  {row['task']} {row['sim_dtype']} {threads} thread(s): {row['fevals_per_s']:.0f} fevals/s, "
+          f"{row['ms_per_feval']:.3f} ms/feval (sim {row['sim_ms_per_feval']:.3f}), "
+          f"reference op {row['reference_us']:.0f} us", flush=True)
+    return row
+
+
+def main() -> None:
+    default_threads = torch.get_num_threads()
+    start = time.perf_counter()
+    build_scene(6, "train", 0)
+    generation_s = time.perf_counter() - start
+    rows = [measure(dof, dtype, threads) for dof in (3, 6) for dtype in (torch.float64, torch.float32)
+            for threads in sorted({default_threads, 1}, reverse=True)]
+    torch.set_num_threads(default_threads)
+    table = markdown_table(
+        ["task", "tasks", "weights", "sim dtype", "threads", "fevals/s", "ms/feval", "sim only ms/feval",
+         "reference op us"],
+        [[r["task"], r["tasks"], r["weights"], r["sim_dtype"], r["threads"], round(r["fevals_per_s"]),
+          r["ms_per_feval"], r["sim_ms_per_feval"], round(r["reference_us"])] for r in rows],
+    )
+    best3 = max(r["fevals_per_s"] for r in rows if r["task"] == "servo3dof" and r["sim_dtype"] == "float64")
+    best6 = min(r["ms_per_feval"] for r in rows if r["task"] == "servo6dof" and r["sim_dtype"] == "float64")
+    notes = (f"P = {P} weight rows per call. Targets: >= {TARGET_3DOF_FEVALS:,} fevals/s on 3 DOF "
+             f"(best float64: {best3:,.0f}), < {TARGET_6DOF_MS} ms per 6 DOF evaluation (best float64: "
+             f"{best6:.2f} ms; the paper: about {PAPER_6DOF_MS:.0f} ms). Generating the 6 DOF training set "
+             f"(58,677 tasks): {generation_s:.2f} s. Load average at the end: "
+             f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}.")
+    write_result("servo", title="Visual-servoing fitness evaluation", command="python -m bench servo",
+                 rows=rows, markdown=table, notes=notes)
+
+
+if __name__ == "__main__":
+    main()
