@@ -30,8 +30,7 @@ MARKERS = np.array([[-50.0, -30.0], [40.0, -35.0], [45.0, 25.0], [-35.0, 30.0]])
 INPUT_SCALE = 1.0  # network inputs are image quantities in mm times this
 TRANSLATION_SCALE = 50.0  # mm of camera movement per unit of network output
 ROTATION_SCALE = 0.25  # rad per unit of network output (6 DOF)
-MAX_TRANSLATION = 2000.0  # mm: the robot clamps each commanded translation to +-this
-MAX_ANGLE = 1e6  # rad: commanded angles are clamped to +-this (keeps cos/sin finite for inf)
+MAX_MOVE = 2000.0  # the robot clamps each commanded component to +-this (mm; rad, before wrapping)
 INVALID_PENALTY = 1000.0  # mm^2 of badness for a command with a NaN component (not executed)
 FAST_CHUNK = 16_384  # candidate-task pairs per chunk of the fast fitness path (keeps it in cache)
 
@@ -259,8 +258,6 @@ class ServoTask(BuiltFromArguments):
         self.lateral = data.lateral
         self.focal_length = camera.FOCAL_LENGTH
         self.output_scale = torch.tensor([TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3), dtype=dtype)
-        self._high = torch.tensor([MAX_TRANSLATION] * 3 + [MAX_ANGLE] * (dof - 3), dtype=dtype)
-        self._low = -self._high
         self.teach_index = data.teach_index
         self.marker_points = data.start_points.to(dtype)
         self.teach_points = data.teach_points.to(dtype)
@@ -291,8 +288,8 @@ class ServoTask(BuiltFromArguments):
     def motion(self, u: Tensor) -> tuple[Tensor, Tensor]:
         """Physical camera moves ``[..., s, dof]`` (mm, rad) for outputs ``u``, and which had a NaN.
 
-        The robot clamps translations to +-MAX_TRANSLATION (``inf`` included)
-        and wraps angles to [-pi, pi); a command with a NaN component is not
+        The robot clamps every component to +-MAX_MOVE (``inf`` included) and
+        wraps angles to [-pi, pi); a command with a NaN component is not
         executed (zero move) and marked invalid.
         """
         u = torch.as_tensor(u, dtype=self.dtype)
@@ -305,7 +302,7 @@ class ServoTask(BuiltFromArguments):
 
     def _sanitise(self, u: Tensor) -> tuple[Tensor, Tensor | None]:
         """Scaled, clamped moves (angles unwrapped) and the NaN mask (None: no NaN); NaN rows become 0."""
-        moves = torch.clamp(u * self.output_scale, self._low, self._high)  # +-inf is clamped too
+        moves = (u * self.output_scale).clamp_(-MAX_MOVE, MAX_MOVE)  # +-inf is clamped too
         if not torch.isnan(moves.sum()):
             return moves, None
         invalid = torch.isnan(moves).any(dim=-1)
