@@ -196,7 +196,8 @@ class CompiledNetwork(nn.Module):
 
     Outputs may be non-contiguous views (the kernel works in ``[P, n_outputs, B]``);
     call ``.contiguous()`` before ``.view``. ``x``, ``W`` and ``state`` must have
-    the network's dtype (:attr:`dtype`).
+    the network's dtype (:attr:`dtype`). The kernel works in place and is not
+    differentiable (EANT needs no gradients); run it under ``torch.inference_mode()``.
     """
 
     genome_weights: torch.Tensor
