@@ -10,7 +10,7 @@ unknown key or a bad value into one :class:`ConfigError` naming the key.
 from __future__ import annotations
 
 import inspect
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
@@ -67,6 +67,10 @@ def check_run_config(cfg: DictConfig) -> None:
         if not 0.0 <= value <= 1.0:
             raise ConfigError(f"{key} must be a probability in [0, 1], got {value}")
 
+    known = {f.name for f in fields(RunConfig)}
+    for key in cfg:
+        if key not in known:
+            raise ConfigError(f"{key}: unknown top-level key (known: {', '.join(sorted(known))})")
     positive("population", cfg.population)
     if cfg.generations < 0:
         raise ConfigError(f"generations must be >= 0, got {cfg.generations}")

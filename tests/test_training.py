@@ -131,7 +131,9 @@ def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, mes
     assert not (tmp_path / "run" / "history.jsonl").exists()
 
 
-def test_unknown_top_level_key_is_refused_by_hydra(tmp_path: Path) -> None:
-    result = train(tmp_path / "run", "+colour=red", check=False, timeout=120)
+@pytest.mark.parametrize(("override", "message"), [("+colour=red", "colour: unknown top-level key"),
+                                                   ("colour=red", "colour")])
+def test_unknown_top_level_key_is_refused(tmp_path: Path, override: str, message: str) -> None:
+    result = train(tmp_path / "run", override, check=False, timeout=120)
     assert result.returncode != 0
-    assert "colour" in result.stderr
+    assert message in result.stderr
