@@ -147,7 +147,7 @@ class ClosedLoopResult:
     steps: int
     threshold: float
     success_rate: float
-    mean_steps: float
+    mean_steps: float | None  # None when nothing succeeded
     final_rms: float
     bad_rate: float
     fitness: list[float]
@@ -190,7 +190,7 @@ def closed_loop(
     n_success = int(success.sum())
     return ClosedLoopResult(
         steps=steps, threshold=threshold, success_rate=n_success / task.n_tasks,
-        mean_steps=float(first[success].double().mean()) if n_success else float("nan"),
+        mean_steps=float(first[success].double().mean()) if n_success else None,
         final_rms=float(error.square().mean().sqrt()), bad_rate=float(ever_bad.double().mean()), fitness=fitness,
     )
 
@@ -229,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  Image Jacobian (undamped)    {result['image_jacobian']:.4f}")
     print(f"  Image Jacobian, alpha={result['alpha']:.3f}   {result['image_jacobian_damped']:.4f}  (alpha from train)")
     for controller, loop in loops.items():
+        steps = "-" if loop.mean_steps is None else f"{loop.mean_steps:.2f}"
         print(f"closed loop, {controller}, {loop.steps} steps: success {100 * loop.success_rate:.1f}% "
-              f"(RMS < {loop.threshold} mm, no badness), mean steps {loop.mean_steps:.2f}, "
+              f"(RMS < {loop.threshold} mm, no badness), mean steps {steps}, "
               f"final RMS {loop.final_rms:.4f} mm, badness on the way {100 * loop.bad_rate:.1f}%")
     return 0
 

@@ -91,10 +91,10 @@ def test_closed_loop_of_the_zero_network_never_moves(task6_test: ServoTask) -> N
     net = compile_genome(genome)
     controller = NetworkController(net=net, weights=torch.tensor(genome.weights, dtype=torch.float32))
     result = closed_loop(task6_test, controller, steps=2)
-    assert result.success_rate == 0.0 and result.bad_rate == 0.0
+    assert result.success_rate == 0.0 and result.bad_rate == 0.0 and result.mean_steps is None
     assert result.fitness == pytest.approx([task6_test.no_move_fitness()] * 3)
     report = closed_loop_report(task6_test, net, torch.tensor(genome.weights, dtype=torch.float32), steps=2)
-    assert report["success_rate"] == 0.0 and json.dumps(report)
+    assert report["success_rate"] == 0.0 and json.loads(json.dumps(report, allow_nan=False)) == report
     with pytest.raises(ValueError, match="steps"):
         closed_loop(task6_test, controller, steps=0)
 
