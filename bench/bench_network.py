@@ -47,9 +47,11 @@ def grown_genome(rng: np.random.Generator, n_weights: int, *, n_inputs: int = 10
             return False
         return True
 
-    while len(genes) < n_weights:
+    n_jumpers = max(2, n_weights // jumper_every)
+    while len(genes) < n_weights - n_jumpers + jumpers or jumpers < n_jumpers:
         neurons = [i for i, g in enumerate(genes) if g["kind"] == "neuron"]
-        if jumpers < max(2, n_weights // jumper_every) and len(neurons) > n_outputs + 1 and rng.random() < 0.3:
+        grown = len(genes) >= n_weights - n_jumpers + jumpers  # only jumpers are missing
+        if jumpers < n_jumpers and len(neurons) > n_outputs + 1 and (grown or rng.random() < 0.3):
             at, source = rng.choice(neurons, 2, replace=False)
             new = [{"kind": "jumper_forward", "source": genes[source]["id"], "weight": 0.0}]
         else:
@@ -234,7 +236,7 @@ def _measure() -> None:
         "1 torch thread: one evaluation job per worker process). "
         "Networks: EANT-grown from the minimal 10-input/3-output start (tanh hidden neurons on random input subsets, "
         f"a few forward jumpers). neat-python: `FeedForwardNetwork` with the same topology and weights, timed on "
-        f"{NEAT_SAMPLES} samples and scaled to B. Design point (54 weights, P=15, B=1023): "
+        f"{NEAT_SAMPLES} samples and scaled to B. Design point ({design['weights']} weights, P=15, B=1023): "
         f"{design['ms_per_pass']:.3f} ms/pass (target < 0.3), {design['speedup']:.0f}x neat-python (target >= 100x). "
         f"1-minute load average at the start: {load:.1f} (the 2 cores are shared with other jobs).\n\n"
         "Kernel choice (same run): dense per-level batched matmuls vs per-edge gathers.\n\n" + kernels

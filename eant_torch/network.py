@@ -26,10 +26,11 @@ reading the same input, add up); slices of ``F`` viewed as dense matrices give
 Python work per pass is therefore proportional to the number of levels, not
 to the genome's size, and there is no loop over ``P`` or ``B``. Slices are
 taken with ``narrow`` (``tensor[:, a:b]`` costs microseconds per call). On the
-2-core CPU this dense form ran the 54-weight design network (P=15, B=1023)
-about 10x faster than per-edge ``index_select`` / ``index_add_`` gathers; a
-hybrid that gathers only the sparse levels showed no gain beyond timing noise
-(``bench/bench_network.py`` has the comparison).
+2-core CPU this dense form ran EANT-grown networks of 55 and 202 weights
+(P=15, B=1023) 2.5-3.5x faster than per-edge ``index_select`` / ``index_add_``
+gathers in the same layout (about 14x faster than gathers in a ``[P, B, columns]``
+layout); a hybrid that gathers only the sparse levels showed no gain beyond
+timing noise. ``bench/bench_network.py`` has the comparison.
 
 Non-finite inputs: a NaN or infinite input value makes the outputs that depend
 on it NaN (or inf), and may make every output of that sample NaN, because the
