@@ -16,6 +16,7 @@ crossover_probability: 0.0    # off in the paper's experiments
 output_activation: linear     # activation of the output neurons of the minimal network
 resume: null                  # a run directory to continue from its last complete generation
 progress: true
+torch_threads: 1              # torch threads in this process (1: as in pool workers, same floats; null: torch's default)
 export: true                  # also save the best network as a torch.export program
 experiment: custom
 

@@ -38,6 +38,7 @@ class RunConfig:
     executor: Any = None
     resume: Any = None
     progress: bool = True
+    torch_threads: Any = 1
     export: bool = True
     experiment: str = "custom"
 
@@ -74,6 +75,8 @@ def check_run_config(cfg: DictConfig) -> None:
     positive("population", cfg.population)
     if cfg.generations < 0:
         raise ConfigError(f"generations must be >= 0, got {cfg.generations}")
+    if cfg.torch_threads is not None and (not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 1):
+        raise ConfigError(f"torch_threads must be null or an integer >= 1, got {cfg.torch_threads!r}")
     if cfg.seed < 0:
         raise ConfigError(f"seed must be >= 0, got {cfg.seed}")
     probability("structural_mutation_probability", cfg.structural_mutation_probability)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from eant_torch.checkpoint import check_fingerprint, load_checkpoint
@@ -72,6 +73,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     built = build(cfg)
+    if cfg.torch_threads is not None:
+        torch.set_num_threads(cfg.torch_threads)
     saved = load_checkpoint(run_dir)
     state = None
     if saved is not None:
