@@ -6,9 +6,9 @@ training set (1023 tasks; the regression stand-in with the same shapes if
 ``ServoTask`` is not available), for 1 run, 3 lockstep runs (one batched
 evaluation per generation) and 3 runs one after another. Then pycma's own
 cost per generation (ask, tell, stop, no evaluation) for n = 33, 54, 200
-weights. Every measurement runs in a fresh child process, once with numpy's
-BLAS at its default thread count and once at 1 thread
-(``OPENBLAS_NUM_THREADS=1``): on a small machine OpenBLAS's spinning worker
+weights. Every measurement runs in a fresh child process, with numpy's BLAS
+and torch at their default thread counts, with ``OPENBLAS_NUM_THREADS=1``,
+and with both at one thread: on a small machine OpenBLAS's spinning worker
 threads compete with torch's for the cores.
 """
 
@@ -29,8 +29,8 @@ from eant_torch.exploitation import CMAES
 from eant_torch.genome import Genome
 from eant_torch.tasks.regression import RegressionTask
 
-GENERATIONS = 200
-REPEATS = 3
+GENERATIONS = 100
+REPEATS = 2
 
 
 def genome_54(rng: np.random.Generator) -> Genome:
@@ -80,10 +80,15 @@ def time_runs(genome: Genome, task: Any, n_runs: int, *, lockstep: bool) -> dict
     return best
 
 
-def pycma_cost(n: int, generations: int = 300) -> dict[str, float]:
-    """pycma's milliseconds per generation (ask, tell, stop) on a sphere, no network evaluation."""
+def pycma_cost(n: int, generations: int = 300, gap_factor: float = 1.0) -> dict[str, float]:
+    """pycma's milliseconds per generation (ask, tell, stop) on a sphere, no network evaluation.
+
+    ``gap_factor`` multiplies pycma's lazy eigendecomposition gap (1: pycma's
+    default, ``1 / (10 n (c1 + cmu))`` generations; larger changes the algorithm).
+    """
     cma = CMAES()
     es = cma.strategy(np.zeros(n), np.random.default_rng(0))
+    es.sm.lazy_update_gap *= gap_factor
     parts = {"ask": 0.0, "tell": 0.0, "stop": 0.0}
     cpu = time.process_time()
     for _ in range(generations):
@@ -100,27 +105,30 @@ def pycma_cost(n: int, generations: int = 300) -> dict[str, float]:
     out = {k: 1e3 * v / generations for k, v in parts.items()}
     out["cpu"] = 1e3 * (time.process_time() - cpu) / generations
     out["popsize"] = int(es.popsize)
+    out["eigendecompositions"] = int(es.sm.count_eigen)
     return out
 
 
-def in_child(expression: str, *, one_thread: bool) -> Any:
-    """Evaluate ``expression`` (JSON-able) in a fresh ``python`` whose BLAS uses 1 or the default threads."""
-    env = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}
-    if one_thread:
-        env.update(dict.fromkeys(_THREAD_VARS, "1"))
-    code = f"import json, bench.bench_cmaes as b; print(json.dumps({expression}))"
+def in_child(expression: str, *, blas_threads: int | None, torch_threads: int | None) -> Any:
+    """Evaluate ``expression`` (JSON-able) in a fresh ``python`` with the given thread counts (None: default)."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if blas_threads is not None:
+        env["OPENBLAS_NUM_THREADS"] = str(blas_threads)  # numpy's BLAS; torch uses MKL and its own pool
+    setup = "" if torch_threads is None else f"import torch; torch.set_num_threads({torch_threads}); "
+    code = f"{setup}import json, bench.bench_cmaes as b; print(json.dumps({expression}))"
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True)
     if out.returncode:
         raise RuntimeError(f"benchmark child failed:\n{out.stderr}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-_THREAD_VARS = ("OPENBLAS_NUM_THREADS",)  # numpy's BLAS only; torch (MKL/OpenMP) keeps its pool
 _CASES = (("1 run", 1, True), ("3 runs, lockstep", 3, True), ("3 runs, one after another", 3, False))
+# (numpy BLAS threads, torch threads); None: the library default (one per core)
+_SETTINGS = ((None, None), (1, None), (1, 1))
 
 
 def speed_rows() -> list[dict[str, Any]]:
-    """The lockstep speed cases in this process (run by :func:`main` in a child per BLAS setting)."""
+    """The speed cases in this process (:func:`main` runs them in a child per thread setting)."""
     genome = genome_54(np.random.default_rng(0))
     task, task_name = servo_task()
     rows = []
@@ -133,34 +141,45 @@ def speed_rows() -> list[dict[str, Any]]:
                      "run_generations_per_s": run_gens / t["wall_s"],
                      "pycma_share": t["cma_s"] / t["wall_s"], "eval_share": t["eval_s"] / t["wall_s"],
                      "eval_ms_per_run_generation": 1e3 * t["eval_s"] / run_gens,
-                     "pycma_ms_per_run_generation": 1e3 * t["cma_s"] / run_gens})
+                     "pycma_ms_per_run_generation": 1e3 * t["cma_s"] / run_gens,
+                     "cpu_ms_per_run_generation": 1e3 * t["cpu_s"] / run_gens})
     return rows
+
+
+def _label(threads: int | None) -> str:
+    return "default" if threads is None else str(threads)
 
 
 def main() -> None:
     rows, table, cost_table = [], [], []
-    for threads, one in (("default", False), ("1", True)):
-        for row in in_child("b.speed_rows()", one_thread=one):
-            rows.append({**row, "blas_threads": threads})
-            table.append([row["case"], threads, row["run_generations_per_s"], row["eval_ms_per_run_generation"],
-                          row["pycma_ms_per_run_generation"], f"{100 * row['pycma_share']:.0f} %",
+    for blas, threads in _SETTINGS:
+        for row in in_child("b.speed_rows()", blas_threads=blas, torch_threads=threads):
+            rows.append({**row, "blas_threads": _label(blas)})
+            table.append([row["case"], _label(blas), row["torch_threads"], row["run_generations_per_s"],
+                          row["eval_ms_per_run_generation"], row["pycma_ms_per_run_generation"],
+                          row["cpu_ms_per_run_generation"], f"{100 * row['pycma_share']:.0f} %",
                           f"{100 * row['eval_share']:.0f} %"])
     for n in (33, 54, 200):
-        for threads, one in (("default", False), ("1", True)):
-            cost = in_child(f"b.pycma_cost({n})", one_thread=one)
-            rows.append({"case": f"pycma only, n={n}", "blas_threads": threads, "n_weights": n, **cost})
-            cost_table.append([n, cost["popsize"], threads, cost["ask"], cost["tell"], cost["stop"],
-                               cost["ask"] + cost["tell"] + cost["stop"], cost["cpu"]])
-    speed = markdown_table(["CMA-ES, 54 weights", "BLAS threads", "run-generations/s", "eval ms/run-gen",
-                            "pycma ms/run-gen", "wall in pycma", "wall in evaluation"], table)
-    overhead = markdown_table(["n", "popsize", "BLAS threads", "ask ms", "tell ms", "stop ms",
-                               "total ms/gen", "CPU ms/gen"], cost_table)
+        for blas, gap in ((None, 1), (1, 1), (1, 10)):
+            cost = in_child(f"b.pycma_cost({n}, gap_factor={gap})", blas_threads=blas, torch_threads=None)
+            rows.append({"case": f"pycma only, n={n}", "blas_threads": _label(blas), "lazy_gap_factor": gap,
+                         "n_weights": n, **cost})
+            cost_table.append([n, cost["popsize"], _label(blas), gap, cost["eigendecompositions"], cost["ask"],
+                               cost["tell"], cost["stop"], cost["ask"] + cost["tell"] + cost["stop"], cost["cpu"]])
+    speed = markdown_table(["CMA-ES, 54 weights", "BLAS threads", "torch threads", "run-generations/s",
+                            "eval ms/run-gen", "pycma ms/run-gen", "CPU ms/run-gen", "wall in pycma",
+                            "wall in evaluation"], table)
+    overhead = markdown_table(["n", "popsize", "BLAS threads", "eigen gap x", "eigendecompositions / 300 gens",
+                               "ask ms", "tell ms", "stop ms", "total ms/gen", "CPU ms/gen"], cost_table)
     notes = (f"Task: {rows[0]['task']}. Best of {REPEATS} repeats of {GENERATIONS} generations, pycma's default "
-             "population (15 for 54 weights), stop criteria off. 'pycma' is ask + tell + the stop checks, "
-             "'evaluation' is task.evaluate on the batched weights, the rest is glue. Each setting runs in a "
-             "fresh process: 'default' leaves numpy's OpenBLAS at its default thread count, '1' sets "
-             "OPENBLAS_NUM_THREADS=1 (torch keeps its own thread pool). The second "
-             "table is pycma alone on a sphere function (no network, no torch work in between).")
+             "population (15 for 54 weights), stop criteria off; a run-generation is one generation of one run. "
+             "'pycma' is ask + tell + the stop checks, 'evaluation' is task.evaluate on the batched weights, "
+             "the rest is glue. Each thread setting runs in a fresh process: 'BLAS threads' is numpy's "
+             "OpenBLAS (OPENBLAS_NUM_THREADS), 'torch threads' torch's intra-op pool. Timings on a shared "
+             "machine vary with its load; the one-thread settings vary least. The second table is pycma "
+             "alone on a sphere function (no network, no torch work in between); 'eigen gap x10' stretches "
+             "pycma's lazy eigendecomposition gap tenfold, for comparison only (it changes the algorithm, so "
+             "the exploiter keeps pycma's default).")
     write_result("cmaes", title="CMA-ES exploitation: generations per second", command="python -m bench cmaes",
                  rows=rows, markdown=speed + "\n\n" + overhead, notes=notes)
 
