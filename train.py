@@ -1,12 +1,17 @@
 """Hydra entry point: ``python train.py +experiment=cmaes_few`` (see README and conf/)."""
 
+import os
 import sys
 
-import hydra
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+# numpy's BLAS (used inside pycma) with several threads is about 5x slower for
+# CMA-ES-sized matrices on a small machine; set before numpy is imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from eant_torch.config import register_resolvers, register_schema
+import hydra  # noqa: E402
+from hydra.core.hydra_config import HydraConfig  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from eant_torch.config import register_resolvers, register_schema  # noqa: E402
 
 register_schema()
 register_resolvers()

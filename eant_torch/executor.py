@@ -48,6 +48,8 @@ class _Executor:
 class SerialExecutor(_Executor):
     """Runs jobs one after another in this process (the default; what tests use)."""
 
+    in_process = True  # jobs may report progress through callbacks
+
     def run(self, fn: Callable[..., Any], jobs: Sequence[tuple]) -> Iterator[tuple[int, Any]]:
         for index, args in enumerate(jobs):
             try:

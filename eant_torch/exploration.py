@@ -19,7 +19,7 @@ executor and after a resume.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from eant_torch.executor import JobError
+from eant_torch.exploitation.base import Exploiter, best_first
 from eant_torch.genome import Genome, minimal
 from eant_torch.individual import Individual
 from eant_torch.network import compile_genome
@@ -112,15 +113,6 @@ class ExplorationState:
         )
 
 
-class Exploiter(Protocol):
-    keep: int
-
-    def n_runs(self, *, boost: bool = False) -> int: ...
-
-    def run_batch(self, genome: Genome, task: Task, seeds: Sequence[np.random.SeedSequence], *,
-                  boost: bool = False, progress: Callable | None = None) -> list[Individual]: ...
-
-
 class Mutator(Protocol):
     """``mutate`` returns an object with ``genome``, ``next_id`` and ``description``."""
 
@@ -139,10 +131,20 @@ class Offspring:
     seeds: tuple[np.random.SeedSequence, ...]
 
 
-def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring) -> list[Individual]:
-    """Run one offspring's optimisations; the best ``exploiter.keep`` results, best first."""
-    results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost)
-    return sorted(results, key=lambda r: -r.fitness)[: exploiter.keep]
+@dataclass(frozen=True)
+class JobResult:
+    """The results of one offspring's optimisations that may stay, and the fevals of all of them."""
+
+    kept: list[Individual]
+    fevals: int
+
+
+def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring,
+                progress: Callable[[Mapping[str, float]], None] | None = None) -> JobResult:
+    """Run one offspring's optimisations; keep the best ``exploiter.keep`` results, best first."""
+    results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost,
+                                  progress=progress)
+    return JobResult(kept=best_first(results, exploiter.keep), fevals=sum(r.fevals for r in results))
 
 
 def evaluate_genome(task: Task, genome: Genome) -> float:
@@ -170,7 +172,6 @@ class Exploration:
         crossover: Callable[[Genome, Genome, np.random.Generator], Genome] | None = None,
         test_task: Task | None = None,
         output_activation: str = "linear",
-        improvement_threshold: float = 0.05,
         reporters: Sequence[Any] = (),
     ):
         if population < 1:
@@ -189,7 +190,6 @@ class Exploration:
         self.p_crossover = crossover_probability
         self.crossover = crossover
         self.output_activation = output_activation
-        self.improvement_threshold = improvement_threshold
         self.reporters = list(reporters)
 
     # ------------------------------------------------------------ randomness
@@ -226,6 +226,7 @@ class Exploration:
     def _generation(self, state: ExplorationState) -> ExplorationState:
         generation = state.generation + 1
         next_id = state.next_neuron_id
+        needs_boost = getattr(self.exploiter, "needs_boost", None)
         jobs = []
         for slot, parent in enumerate(state.population):
             genome, origin = parent.genome, "copy"
@@ -238,7 +239,7 @@ class Exploration:
                 mutated = self.mutation.mutate(genome, rng, next_id=next_id)
                 genome, next_id = mutated.genome, mutated.next_id
                 origin = mutated.description if origin == "copy" else f"{origin} + {mutated.description}"
-            boost = parent.stats.get("improvement", 1.0) < self.improvement_threshold
+            boost = bool(needs_boost(parent.stats)) if needs_boost else False
             jobs.append(Offspring(slot=slot, parent=parent.id, genome=genome, origin=origin, boost=boost,
                                   seeds=self._seeds(generation, slot, boost)))
         return self._exploit_and_select(state, generation, jobs, next_id)
@@ -247,11 +248,14 @@ class Exploration:
                             next_neuron_id: int) -> ExplorationState:
         start = time.perf_counter()
         self._emit("on_generation_start", generation, len(jobs))
-        results: list[list[Individual] | None] = [None] * len(jobs)
+        results: list[JobResult | None] = [None] * len(jobs)
+        in_process = getattr(self.executor, "in_process", False)
+        arguments = [(self.exploiter, self.task, job, self._progress(generation, job) if in_process else None)
+                     for job in jobs]
         try:
-            for index, individuals in self.executor.run(exploit_job, [(self.exploiter, self.task, j) for j in jobs]):
-                results[index] = individuals
-                self._emit("on_job_done", generation, jobs[index], individuals)
+            for index, result in self.executor.run(exploit_job, arguments):
+                results[index] = result
+                self._emit("on_job_done", generation, jobs[index], result.kept)
         except JobError as error:
             job = jobs[error.index]
             who = "the minimal network" if job.parent is None else f"the offspring of member {job.parent}"
@@ -260,8 +264,8 @@ class Exploration:
                 f"{type(error.error).__name__}: {error.error}"
             ) from error.error
         newborn, member_id, fevals = [], state.next_member_id, state.fevals
-        for job, individuals in zip(jobs, results):
-            for individual in individuals:  # job order, then rank: deterministic ids
+        for job, result in zip(jobs, results):
+            for individual in result.kept:  # job order, then rank: deterministic ids
                 test = evaluate_genome(self.test_task, individual.genome) if self.test_task else None
                 newborn.append(Member(
                     id=member_id, genome=individual.genome, fitness=float(individual.fitness),
@@ -269,7 +273,7 @@ class Exploration:
                     fevals=individual.fevals, stats=dict(individual.stats),
                 ))
                 member_id += 1
-            fevals += sum(i.fevals for i in individuals)
+            fevals += result.fevals
         combined = sorted(state.population + newborn, key=lambda m: (-m.fitness, m.id))
         survivors = combined[: self.population]
         wall = state.wall_seconds + (time.perf_counter() - start)
@@ -281,6 +285,13 @@ class Exploration:
         new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
         self._emit("on_generation_end", new_state, newborn)
         return new_state
+
+    def _progress(self, generation: int, job: Offspring) -> Callable[[Mapping[str, float]], None]:
+        """A callback for in-process exploitations: reporters' ``on_exploitation_progress``."""
+        def report(info: Mapping[str, float]) -> None:
+            self._emit("on_exploitation_progress", generation, job, info)
+
+        return report
 
     def _emit(self, event: str, *args: Any) -> None:
         for reporter in self.reporters:

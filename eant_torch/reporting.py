@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -132,16 +132,20 @@ class TensorBoardReporter:
 
 
 class Progress:
-    """A progress bar per exploration generation (jobs done, best fitness, ETA).
+    """Progress bars per exploration generation (jobs done, best fitness, ETA) and per exploitation.
 
-    On a terminal it is a tqdm bar; otherwise (CI, logs, pipes) one plain line
-    per finished generation, so the output stays readable.
+    On a terminal they are tqdm bars (the exploitation bar, with fevals and
+    best fitness, only for in-process executors); otherwise (CI, logs, pipes)
+    one plain line per finished generation, so the output stays readable.
     """
 
-    def __init__(self, *, generations: int, stream: Any = None, enabled: bool = True):
+    def __init__(self, *, generations: int, exploitation_budget: int | None = None, stream: Any = None,
+                 enabled: bool = True):
         self.generations, self.stream, self.enabled = generations, stream or sys.stderr, enabled
+        self.exploitation_budget = exploitation_budget  # generations of one exploitation at most (for the ETA)
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.bar, self.best, self.started = None, None, 0.0
+        self.job_bar, self.job_slot = None, None
 
     def on_start(self, state: ExplorationState | None) -> None:
         if state is not None:
@@ -156,7 +160,27 @@ class Progress:
             self.bar = tqdm(total=n_jobs, desc=f"generation {generation}/{self.generations}", unit="job",
                             file=self.stream, leave=False, dynamic_ncols=True)
 
+    def on_exploitation_progress(self, generation: int, offspring: Any, info: Mapping[str, float]) -> None:
+        """A bar for the running exploitation (in-process executors only)."""
+        if not (self.enabled and self.tty):
+            return
+        if self.job_bar is None or self.job_slot != offspring.slot:
+            self._close_job_bar()
+            from tqdm import tqdm
+
+            self.job_slot = offspring.slot
+            self.job_bar = tqdm(total=self.exploitation_budget, desc=f"  exploiting slot {offspring.slot}",
+                                unit="gen", file=self.stream, leave=False, dynamic_ncols=True)
+        self.job_bar.set_postfix(fevals=f"{int(info['fevals']):,}", best=f"{info['best']:.4f}", refresh=False)
+        self.job_bar.update(int(info["generation"]) - self.job_bar.n)
+
+    def _close_job_bar(self) -> None:
+        if self.job_bar is not None:
+            self.job_bar.close()
+            self.job_bar = None
+
     def on_job_done(self, generation: int, offspring: Any, individuals: Sequence[Any]) -> None:
+        self._close_job_bar()
         if individuals:
             top = max(i.fitness for i in individuals)
             self.best = top if self.best is None else max(self.best, top)

@@ -58,6 +58,14 @@ def build(cfg: DictConfig) -> Built:
     return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor)
 
 
+def exploitation_budget(exploiter: Any) -> int | None:
+    """The most generations one exploitation may take, for progress ETAs."""
+    cap = getattr(exploiter, "max_generations", None)
+    planned = getattr(exploiter, "boost_generations", None)
+    values = [v for v in (cap, planned) if v]
+    return min(values) if values else None
+
+
 def crossover_operator():
     from eant_torch.crossover import crossover
 
@@ -91,7 +99,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
         TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=optimiser, input_names=input_names),
         BestWriter(run_dir=run_dir, export=cfg.export, input_names=input_names),
         CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
-        Progress(generations=cfg.generations, enabled=cfg.progress),
+        Progress(generations=cfg.generations, enabled=cfg.progress,
+                 exploitation_budget=exploitation_budget(built.exploiter)),
     ]
     exploration = Exploration(
         task=built.task, test_task=built.test_task, exploiter=built.exploiter, mutation=built.mutation,

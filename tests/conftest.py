@@ -2,6 +2,8 @@
 
 import os
 
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as train.py: single-threaded BLAS for pycma
+
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(

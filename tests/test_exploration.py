@@ -42,7 +42,8 @@ def test_best_never_gets_worse_and_population_is_capped() -> None:
     assert len(state.population) == 4
     fitness = [m.fitness for m in state.population]
     assert fitness == sorted(fitness, reverse=True)
-    assert state.history[-1]["fevals"] == sum(r["fevals"] for r in state.lineage)
+    # fevals count every optimisation run, also the third CMA-ES run whose result is not kept
+    assert state.history[-1]["fevals"] > sum(r["fevals"] for r in state.lineage)
 
 
 def test_every_member_is_recorded_with_lineage_and_test_fitness() -> None:
