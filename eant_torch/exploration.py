@@ -8,7 +8,9 @@ with another member first. Every offspring is exploited (``n_runs``
 independent optimisations, of which the best ``keep`` survive), and the best
 ``population`` of parents and offspring form the next generation (the paper's
 "first half of the population" once it is full). Parents are kept with their
-fitness, so the best train fitness never gets worse.
+fitness, so the best train fitness never gets worse. For tasks that can be
+solved (pole balancing), the run stops after the generation in which an
+exploitation first solved it (``solved_by``).
 
 Randomness: one ``SeedSequence`` from the run's seed; every mutation and every
 exploitation run draws from a child keyed by its place in the run
@@ -90,6 +92,7 @@ class ExplorationState:
     wall_seconds: float
     history: list[dict[str, Any]]
     lineage: list[dict[str, Any]] = field(default_factory=list)  # a record of every member ever made
+    solved_by: int | None = None  # id of the first member that solved the task (tasks that can be solved)
 
     @property
     def best(self) -> Member:
@@ -100,7 +103,7 @@ class ExplorationState:
             "generation": self.generation, "population": [m.to_dict() for m in self.population],
             "next_member_id": self.next_member_id, "next_neuron_id": self.next_neuron_id,
             "fevals": self.fevals, "wall_seconds": self.wall_seconds, "history": self.history,
-            "lineage": self.lineage,
+            "lineage": self.lineage, "solved_by": self.solved_by,
         }
 
     @classmethod
@@ -109,7 +112,7 @@ class ExplorationState:
             generation=data["generation"], population=[Member.from_dict(m) for m in data["population"]],
             next_member_id=data["next_member_id"], next_neuron_id=data["next_neuron_id"],
             fevals=data["fevals"], wall_seconds=data["wall_seconds"], history=data["history"],
-            lineage=data.get("lineage", []),
+            lineage=data.get("lineage", []), solved_by=data.get("solved_by"),
         )
 
 
@@ -209,7 +212,7 @@ class Exploration:
         self._emit("on_start", state)
         if state is None:
             state = self._initial()
-        while state.generation < generations:
+        while state.generation < generations and state.solved_by is None:
             state = self._generation(state)
         self._emit("on_end", state)
         return state
@@ -281,6 +284,7 @@ class Exploration:
             generation=generation, population=survivors, next_member_id=member_id,
             next_neuron_id=next_neuron_id, fevals=fevals, wall_seconds=wall, history=list(state.history),
             lineage=state.lineage + [m.record() for m in newborn],
+            solved_by=next((m.id for m in newborn if m.stats.get("stop") == "solved"), None),
         )
         new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
         self._emit("on_generation_end", new_state, newborn)
@@ -319,5 +323,6 @@ def history_row(state: ExplorationState, newborn: Sequence[Member], seconds: flo
         "fevals": state.fevals,
         "wall_seconds": round(state.wall_seconds, 3),
         "fevals_per_second": round(new_fevals / seconds, 1) if seconds > 0 else None,
+        "solved_by": state.solved_by,
     }
 
