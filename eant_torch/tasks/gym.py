@@ -37,6 +37,8 @@ except ImportError:  # pragma: no cover - exercised only without the extra
 
 #: Seed streams (SeedSequence spawn keys) for training episodes and for fresh check episodes.
 _TRAIN, _CHECK = 0, 1
+#: Fresh episodes a candidate must average ``solve_return`` over (Gymnasium's convention for CartPole).
+SOLVE_EPISODES = 100
 
 
 class GymTask(BuiltFromArguments):
@@ -46,10 +48,14 @@ class GymTask(BuiltFromArguments):
     seeds (drawn from ``seed``) at every :meth:`evaluate` call, so fitness is
     deterministic and candidates meet the same start states.
     ``max_episode_steps`` overrides the registered time limit; an environment
-    with none needs it.
+    with none needs it. ``solve_return`` (e.g. 475 for CartPole-v1, its
+    registered ``reward_threshold``) turns on solve-and-count: a new best
+    candidate whose training return reaches it is checked on 100 fresh
+    episodes (:meth:`is_solved`), and the run stops once one passes.
     """
 
-    def __init__(self, *, env_id: str, episodes: int = 5, max_episode_steps: int | None = None, seed: int = 0):
+    def __init__(self, *, env_id: str, episodes: int = 5, max_episode_steps: int | None = None,
+                 solve_return: float | None = None, seed: int = 0):
         if gymnasium is None:
             raise ValueError("GymTask needs the gym extra: pip install 'eant-torch[gym]'")
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -63,7 +69,12 @@ class GymTask(BuiltFromArguments):
             raise ValueError(f"unknown env_id {env_id!r} ({error})") from None
         if max_episode_steps is None and spec.max_episode_steps is None:
             raise ValueError(f"env_id {env_id!r} has no time limit; pass max_episode_steps")
+        if solve_return is not None and (isinstance(solve_return, bool) or not isinstance(solve_return, (int, float))
+                                         or not np.isfinite(solve_return)):
+            raise ValueError(f"solve_return must be a finite number or None, got {solve_return!r}")
         self.env_id, self.episodes, self.max_episode_steps, self.seed = env_id, episodes, max_episode_steps, int(seed)
+        #: Fitness at which the exploiters ask :meth:`is_solved` (None: never solved).
+        self.solve_threshold = None if solve_return is None else float(solve_return)
         probe = self._make(1)
         try:
             self.observation_space, self.action_space = probe.single_observation_space, probe.single_action_space
@@ -98,6 +109,12 @@ class GymTask(BuiltFromArguments):
         weights = self._check(net, weights[None].to(_floating(net, weights)))
         seeds = self.episode_seeds(episodes, stream=_CHECK, seed=seed)
         return float(self._returns(net, weights, seeds).mean())
+
+    def is_solved(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray) -> bool:
+        """Mean return on 100 fresh episodes (:meth:`mean_return`) at least ``solve_return``."""
+        if self.solve_threshold is None:
+            return False
+        return self.mean_return(net, weights_1d, episodes=SOLVE_EPISODES) >= self.solve_threshold
 
     def episode_seeds(self, episodes: int, *, stream: int = _TRAIN, seed: int | None = None) -> list[int]:
         """``episodes`` reset seeds from ``SeedSequence(seed or self.seed, spawn_key=(stream,))``."""

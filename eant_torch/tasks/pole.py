@@ -12,6 +12,7 @@ reached the step limit.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -120,13 +121,18 @@ class PoleTask(BuiltFromArguments):
     (``force_map="logistic"``) or ``a = clip(y, 0, 1)`` (``"clip"``, for an
     output neuron that already squashes), and the force is ``(a - 0.5) * 20`` N.
 
+    Solve-and-count (:attr:`solve_threshold`, :meth:`is_solved`): the
+    exploiters ask :meth:`is_solved` only for a new best candidate whose
+    fitness is at least :attr:`solve_threshold`; ``solve_steps`` (default
+    :data:`SOLVE_STEPS`, 100,000) is the balance the criterion demands.
+
     The standard tasks are deterministic; ``seed`` is recorded (in
     :meth:`report`) so all tasks share one constructor convention. Tasks
     pickle as their constructor arguments (:class:`BuiltFromArguments`).
     """
 
     def __init__(self, *, variant: str = "double_pole_nv", max_steps: int | None = None,
-                 force_map: str = "logistic", seed: int = 0):
+                 force_map: str = "logistic", solve_steps: int | None = None, seed: int = 0):
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose one of {tuple(VARIANTS)}")
         if force_map not in _FORCE_MAPS:
@@ -136,6 +142,7 @@ class PoleTask(BuiltFromArguments):
         if self.variant.fitness == "gruau" and self.max_steps < JIGGLE_WINDOW:
             raise ValueError(f"max_steps must be >= {JIGGLE_WINDOW} for Gruau's fitness, got {self.max_steps}")
         self.force_map = force_map
+        self._solve_steps = None if solve_steps is None else _positive_int("solve_steps", solve_steps)
         self.seed = int(seed)
         self.n_inputs = len(self.variant.columns)
         self.n_outputs = 1
@@ -145,6 +152,26 @@ class PoleTask(BuiltFromArguments):
         n_poles = self.variant.params.n_poles
         self._bounded = slice(0, 2 + 2 * n_poles, 2)  # x, then each pole's angle
         self._limits = np.array([TRACK_LIMIT] + [self.variant.angle_limit] * n_poles)
+        # The rows of the last evaluate() that balanced the whole fitness episode (see _proven_steps).
+        self._full_episode: tuple[weakref.ref | None, frozenset[bytes]] = (None, frozenset())
+
+    @property
+    def solve_steps(self) -> int:
+        """Steps from the start that :meth:`is_solved` demands (default :data:`SOLVE_STEPS`)."""
+        return SOLVE_STEPS if self._solve_steps is None else self._solve_steps
+
+    @property
+    def solve_threshold(self) -> float:
+        """The lowest fitness of a candidate that balanced the whole fitness episode.
+
+        Steps fitness: ``max_steps`` (only a capped episode reaches it). Gruau's
+        fitness: ``0.1``, since ``0.1 * t / max_steps + 0.9 * f2`` with
+        ``f2 > 0`` exceeds 0.1 for every full episode ``t = max_steps``. A
+        failed episode can exceed 0.1 too (``f2`` ignores the short pole, which
+        may fall while cart and long pole are calm); :meth:`is_solved` rejects
+        those after re-running at most ``max_steps`` steps.
+        """
+        return float(self.max_steps) if self.variant.fitness == "steps" else 0.1
 
     # --------------------------------------------------------------- protocol
     def evaluate(self, net: nn.Module, weights: torch.Tensor) -> torch.Tensor:
@@ -152,6 +179,8 @@ class PoleTask(BuiltFromArguments):
         weights = self._check(net, weights)
         steps, jiggle_sum = self._run(net, weights, self.start()[None], self.max_steps,
                                       track_jiggle=self.variant.fitness == "gruau")
+        full = np.flatnonzero(steps[:, 0] >= self.max_steps)
+        self._full_episode = (weakref.ref(net), frozenset(_key(weights[i]) for i in full))
         if self.variant.fitness == "steps":
             return torch.from_numpy(steps[:, 0].astype(np.float64))
         return torch.from_numpy(gruau_fitness(steps[:, 0], jiggle_sum[:, 0], max_steps=self.max_steps))
@@ -184,11 +213,23 @@ class PoleTask(BuiltFromArguments):
         return int(np.count_nonzero(steps[0] >= GENERALISATION_STEPS))
 
     def is_solved(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray) -> bool:
-        """100,000 steps balanced from the start; for DPNV also >= 200 of 625 generalisation starts."""
+        """``solve_steps`` balanced from the start; for DPNV also >= 200 of 625 generalisation starts.
+
+        Cheapest test first: for DPNV, 1000 steps from the start (skipped if
+        the last :meth:`evaluate` saw these weights balance its whole episode),
+        then the generalisation test (about 1 s), then the long episode
+        (about 15 s for 100,000 steps; skipped when the last :meth:`evaluate`
+        already balanced ``max_steps >= solve_steps`` steps with these weights).
+        """
         weights = self._one(net, weights_1d)
-        if int(self.balanced_steps(net, weights, max_steps=SOLVE_STEPS)[0]) < SOLVE_STEPS:
-            return False
-        return not self.variant.needs_generalisation or self.generalisation_score(net, weights) >= GENERALISATION_SOLVED
+        proven, needed = self._proven_steps(net, weights), self.solve_steps
+        if self.variant.needs_generalisation:
+            short = min(needed, GENERALISATION_STEPS)
+            if proven < short and int(self.balanced_steps(net, weights, max_steps=short)[0]) < short:
+                return False
+            if self.generalisation_score(net, weights) < GENERALISATION_SOLVED:
+                return False
+        return proven >= needed or int(self.balanced_steps(net, weights, max_steps=needed)[0]) >= needed
 
     def trajectory(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray, *,
                    max_steps: int | None = None, start: np.ndarray | None = None) -> np.ndarray:
@@ -228,6 +269,13 @@ class PoleTask(BuiltFromArguments):
         return result
 
     # -------------------------------------------------------------- internals
+    def _proven_steps(self, net: nn.Module, weights: torch.Tensor) -> int:
+        """``max_steps`` if the last :meth:`evaluate` on ``net`` balanced these exact weights ``[1, L]``, else 0."""
+        ref, rows = self._full_episode
+        if ref is not None and ref() is net and _key(weights[0]) in rows:
+            return self.max_steps
+        return 0
+
     def _force(self, y: np.ndarray) -> np.ndarray:
         if self.force_map == "logistic":
             return 10.0 * np.tanh(0.5 * y)  # == (1 / (1 + exp(-y)) - 0.5) * 20, without overflow
@@ -310,6 +358,11 @@ def _net_dtype(net: nn.Module, weights: torch.Tensor) -> torch.dtype:
         if tensor.is_floating_point():
             return tensor.dtype
     return weights.dtype if weights.is_floating_point() else torch.get_default_dtype()
+
+
+def _key(row: torch.Tensor) -> bytes:
+    """The exact bytes of one weight row (dtype included by length), to recognise it again."""
+    return row.detach().cpu().contiguous().numpy().tobytes()
 
 
 def _positive_int(name: str, value: Any) -> int:
