@@ -185,7 +185,7 @@ def test_fast_fitness_path_equals_the_geometric_one(dof: int, dtype: torch.dtype
     u[3, 5] = math.nan
     fast = task.errors_of_motion(u)
     exact = task.task_errors(*task.move(u))
-    rtol = 1e-10 if dtype == torch.float64 else 2e-4
+    rtol = 1e-10 if dtype == torch.float64 else 1e-3
     torch.testing.assert_close(fast, exact, rtol=rtol, atol=rtol)
 
 

@@ -38,6 +38,9 @@ BEHIND_PENALTY = 1.0  # per marker behind the camera, plus depth behind / BADNES
 CLOSE_PENALTY = 1.0  # camera too close, plus (SAFETY_DISTANCE - distance) / BADNESS_DEPTH_UNIT
 BADNESS_DEPTH_UNIT = 25.0  # mm per mm^2 of graded badness
 
+_HALF_SENSOR = torch.tensor([HALF_WIDTH, HALF_HEIGHT], dtype=torch.float64)
+_FEATURE_LIMIT = torch.tensor([FEATURE_LIMIT_X, FEATURE_LIMIT_Y], dtype=torch.float64)
+
 
 def rotation_matrix(yaw: Tensor, pitch: Tensor, roll: Tensor) -> Tensor:
     """``R_y(yaw) @ R_x(pitch) @ R_z(roll)``, shape ``[..., 3, 3]``."""
@@ -86,13 +89,9 @@ def project(points: Tensor, focal_length: float = FOCAL_LENGTH) -> Tensor:
     Depths below :data:`MIN_DEPTH` are clamped to it and the result to
     ``+-FEATURE_LIMIT``, so the output is finite and continuous everywhere.
     """
-    depth = points[..., 2:3].clamp_min(MIN_DEPTH)
-    image = focal_length * points[..., :2] / depth
-    image = torch.stack(
-        (image[..., 0].clamp(-FEATURE_LIMIT_X, FEATURE_LIMIT_X), image[..., 1].clamp(-FEATURE_LIMIT_Y, FEATURE_LIMIT_Y)),
-        dim=-1,
-    )
-    return image.flatten(-2)
+    image = points[..., :2] * (focal_length / points[..., 2:3].clamp_min(MIN_DEPTH))
+    limit = _FEATURE_LIMIT.to(points.dtype)
+    return torch.clamp(image, -limit, limit).flatten(-2)
 
 
 def badness(points: Tensor, features: Tensor) -> Tensor:
@@ -105,20 +104,15 @@ def badness(points: Tensor, features: Tensor) -> Tensor:
     Exactly 0 when every marker is on the sensor, in front, and far enough.
     """
     z = points[..., 2]
-    image = features.unflatten(-1, (-1, 2))
-    outside_x = (image[..., 0].abs() - HALF_WIDTH).clamp_min(0.0)
-    outside_y = (image[..., 1].abs() - HALF_HEIGHT).clamp_min(0.0)
-    outside = torch.sqrt(outside_x.square() + outside_y.square())
-    in_front = z >= MIN_DEPTH
-    off = in_front & (outside > 0.0)
-    behind = (MIN_DEPTH - z).clamp_min(0.0)
-    total = torch.where(off, OFF_SENSOR_PENALTY + outside, 0.0)
-    total = total + torch.where(in_front, 0.0, BEHIND_PENALTY + behind / BADNESS_DEPTH_UNIT)
+    excess = features.unflatten(-1, (-1, 2)).abs() - _HALF_SENSOR.to(features.dtype)
+    outside = torch.linalg.vector_norm(excess.clamp_min(0.0), dim=-1)
+    per_marker = torch.where(outside > 0.0, OFF_SENSOR_PENALTY + outside, 0.0)
+    per_marker = torch.where(z >= MIN_DEPTH, per_marker, BEHIND_PENALTY + (MIN_DEPTH - z) / BADNESS_DEPTH_UNIT)
     distance = torch.linalg.vector_norm(points, dim=-1).amin(dim=-1)
     close = torch.where(
         distance < SAFETY_DISTANCE, CLOSE_PENALTY + (SAFETY_DISTANCE - distance) / BADNESS_DEPTH_UNIT, 0.0
     )
-    return total.sum(dim=-1) + close
+    return per_marker.sum(dim=-1) + close
 
 
 def image_jacobian(points: Tensor, dof: int, focal_length: float = FOCAL_LENGTH) -> Tensor:
@@ -157,44 +151,46 @@ class FrontoParallelErrors:
     """Fast :func:`pose_errors` after pure translations of poses whose markers share one depth.
 
     With every marker at depth ``Z``, the image after a translation ``t`` has
-    the common denominator ``Z - t_z``, so ``sum_j d_j^2`` is a quadratic in
-    ``t`` over ``(Z - t_z)^2`` with 7 coefficients per pose. A cheap bounding
-    box test finds the moves that may have badness (or clamped features);
-    only those are recomputed with :func:`pose_errors`.
+    the common denominator ``Z - t_z``, so ``mean_j d_j^2`` is a quadratic in
+    ``t`` over ``(Z - t_z)^2`` with 7 coefficients per pose. A bounding-box
+    test (two extreme markers per axis) finds the moves that may have badness
+    or clamped features; only those are recomputed with :func:`pose_errors`.
     """
 
     def __init__(self, points: Tensor, desired: Tensor, focal_length: float = FOCAL_LENGTH):
         depth = points[..., 2]
         if not bool((depth == depth[..., :1]).all()):
             raise ValueError("points: every pose needs all its markers at one depth")
-        f = focal_length
+        f, w = focal_length, 1.0 / points.shape[-2]
         target = desired.unflatten(-1, (-1, 2))  # [s, M, 2]
-        a = f * points[..., :2] - target * depth[..., None]
+        a = f * points[..., :2] - target * depth[..., None]  # numerators at t = 0
         self.points, self.desired, self.f, self.depth = points, desired, f, depth[..., 0]
-        self.k0 = a.square().sum((-1, -2))
-        self.ax, self.ay = a[..., 0].sum(-1), a[..., 1].sum(-1)
-        self.az2 = 2.0 * (a * target).sum((-1, -2))
-        self.sx2, self.sy2 = 2.0 * target[..., 0].sum(-1), 2.0 * target[..., 1].sum(-1)
-        self.syy = target.square().sum((-1, -2))
-        self.scale = 1.0 / target.shape[-2]
-        fx, fy = f * points[..., 0], f * points[..., 1]
-        self.x_max, self.x_min = fx.amax(-1), fx.amin(-1)
-        self.y_max, self.y_min = fy.amax(-1), fy.amin(-1)
+        # mean_j d_j^2 (Z - tz)^2 = k0 + tx (a1 tx + bx + cx tz) + ty (a1 ty + by + cy tz) + tz (az + czz tz)
+        self.k0 = w * a.square().sum((-1, -2))
+        self.a1 = w * 4.0 * f * f
+        self.bx, self.by = (-2.0 * w * f) * a[..., 0].sum(-1), (-2.0 * w * f) * a[..., 1].sum(-1)
+        self.cx, self.cy = (-2.0 * w * f) * target[..., 0].sum(-1), (-2.0 * w * f) * target[..., 1].sum(-1)
+        self.az, self.czz = 2.0 * w * (a * target).sum((-1, -2)), w * target.square().sum((-1, -2))
+        # On the sensor iff |t_x - mid_x| <= (HALF_WIDTH / f) (Z - t_z) - half_x (same for y).
+        x, y = points[..., 0], points[..., 1]
+        self.mid_x, self.half_x = (x.amax(-1) + x.amin(-1)) / 2.0, (x.amax(-1) - x.amin(-1)) / 2.0
+        self.mid_y, self.half_y = (y.amax(-1) + y.amin(-1)) / 2.0, (y.amax(-1) - y.amin(-1)) / 2.0
 
     def __call__(self, translation: Tensor, cols: slice = slice(None)) -> Tensor:
         """Errors ``[..., n]`` for ``translation [..., n, 3]`` (mm) of the poses ``cols``."""
-        gx, gy, tz = translation.movedim(-1, 0).contiguous().unbind(0)
-        gx, gy = gx * self.f, gy * self.f
-        depth = self.depth[cols] - tz
-        q = self.k0[cols] + gx * (4.0 * gx - 2.0 * self.ax[cols] - self.sx2[cols] * tz)
-        q = q + gy * (4.0 * gy - 2.0 * self.ay[cols] - self.sy2[cols] * tz) + tz * (self.az2[cols] + self.syy[cols] * tz)
-        errors = q.clamp_min(0.0) / depth.square() * self.scale
-        hx, hy = HALF_WIDTH * depth, HALF_HEIGHT * depth
-        maybe_bad = (depth < SAFETY_DISTANCE) | (self.x_max[cols] - gx > hx) | (gx - self.x_min[cols] > hx)
-        maybe_bad |= (self.y_max[cols] - gy > hy) | (gy - self.y_min[cols] > hy)
+        tx, ty, tz = translation.movedim(-1, 0).contiguous().unbind(0)
+        q = torch.addcmul(self.bx[cols], self.cx[cols], tz).add_(tx, alpha=self.a1)
+        q = torch.addcmul(self.k0[cols], tx, q)
+        q2 = torch.addcmul(self.by[cols], self.cy[cols], tz).add_(ty, alpha=self.a1)
+        q.addcmul_(ty, q2).addcmul_(tz, torch.addcmul(self.az[cols], self.czz[cols], tz))
+        depth = torch.sub(self.depth[cols], tz)
+        errors = q.clamp_min_(0.0).div_(depth.square())
+        maybe_bad = depth < SAFETY_DISTANCE
+        for t, mid, half, limit in ((tx, self.mid_x, self.half_x, HALF_WIDTH), (ty, self.mid_y, self.half_y, HALF_HEIGHT)):
+            maybe_bad |= torch.sub(t, mid[cols]).abs_() > torch.add(-half[cols], depth, alpha=limit / self.f)
         where = maybe_bad.nonzero(as_tuple=True)
         if len(where[0]):
-            task = torch.arange(len(self.depth))[cols][where[-1]]
+            task = where[-1] + (cols.start or 0)
             moved = self.points[task] - translation[where][:, None, :]
             errors = errors.index_put(where, pose_errors(moved, self.desired[task], self.f))
         return errors
@@ -246,7 +242,7 @@ class RigidErrors:
         maybe_bad = (z.amin(0) < SAFETY_DISTANCE) | (u.abs().amax(0) > HALF_WIDTH) | (v.abs().amax(0) > HALF_HEIGHT)
         where = maybe_bad.nonzero(as_tuple=True)
         if len(where[0]):
-            task = torch.arange(self.xyz.shape[-1])[cols][where[-1]]
+            task = where[-1] + (cols.start or 0)
             moved = torch.stack([c[:, where[0], where[1]] for c in (x, y, z)], dim=-1).transpose(0, 1)
             errors = errors.index_put(where, pose_errors(moved, self.desired[task], self.f))
         return errors.reshape(*lead, -1)
