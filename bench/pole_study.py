@@ -1,0 +1,112 @@
+"""Evaluations to solve pole balancing over many seeds (docs/results/pole.md).
+
+``python bench/pole_study.py --task double_pole_nv --seeds 0-9 [override ...]``
+runs ``train.py +experiment=pole task=<task> seed=<s>`` once per seed, one
+after another, each under a wall limit (``--timeout``; a run cut off, or one
+that ends unsolved, counts as a failure), and writes per-seed rows and a
+summary to ``docs/results/pole/<task>.json``. For each solved run: the loop's
+fitness evaluations (every candidate the optimisers evaluated, the whole
+solving generation included), generations, the solving member's network size
+and its generalisation score (of 625 starts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from eant_torch.exploration import Member  # noqa: E402
+from eant_torch.network import compile_genome  # noqa: E402
+from eant_torch.tasks.pole import PoleTask  # noqa: E402
+
+
+def seeds(text: str) -> list[int]:
+    """``"0-9"`` or ``"0,3,5"`` -> seed list."""
+    if "-" in text:
+        low, high = (int(v) for v in text.split("-"))
+        return list(range(low, high + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def one_run(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: float) -> dict[str, Any]:
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=pole",
+               f"task={task}", f"seed={seed}", "progress=false", "export=false", *overrides]
+    start = time.perf_counter()
+    try:
+        result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        status = "ok" if result.returncode == 0 else f"exit {result.returncode}"
+    except subprocess.TimeoutExpired:
+        status = "timeout"
+    row: dict[str, Any] = {"seed": seed, "status": status, "wall_s": round(time.perf_counter() - start, 1),
+                           "solved": False}
+    history = run_dir / "history.jsonl"
+    if history.exists() and history.read_text().strip():
+        last = json.loads(history.read_text().splitlines()[-1])
+        row.update(generations=last["generation"], fevals=last["fevals"])
+        if status == "ok" and last["solved_by"] is not None:
+            state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
+            solver = next(Member.from_dict(m) for m in state["population"] if m["id"] == last["solved_by"])
+            pole = PoleTask(variant=task)
+            net = compile_genome(solver.genome)
+            weights = torch.tensor(solver.genome.weights, dtype=torch.float32)
+            row.update(solved=True, generalisation=pole.generalisation_score(net, weights),
+                       weights=len(solver.genome), hidden=solver.genome.n_hidden, jumpers=solver.genome.n_jumpers,
+                       network=solver.genome.render())
+    return row
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    solved = [r for r in rows if r["solved"]]
+    fevals = np.array([r["fevals"] for r in solved], dtype=np.float64)
+    out: dict[str, Any] = {"runs": len(rows), "solved": len(solved)}
+    if len(solved):
+        out.update(mean=float(fevals.mean()), median=float(np.median(fevals)), std=float(fevals.std(ddof=0)),
+                   min=int(fevals.min()), max=int(fevals.max()),
+                   generalisation_mean=float(np.mean([r["generalisation"] for r in solved])),
+                   generalisation_min=int(min(r["generalisation"] for r in solved)),
+                   weights_mean=float(np.mean([r["weights"] for r in solved])),
+                   hidden_mean=float(np.mean([r["hidden"] for r in solved])),
+                   wall_s_mean=float(np.mean([r["wall_s"] for r in solved])))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True, choices=("single_pole", "double_pole", "double_pole_nv"))
+    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--timeout", type=float, default=300.0, help="wall limit per run, seconds")
+    parser.add_argument("--runs-dir", default=str(ROOT / "outputs" / "pole_study"))
+    parser.add_argument("--out", default=None, help="JSON result (default docs/results/pole/<task>.json)")
+    parser.add_argument("overrides", nargs="*", help="extra train.py overrides")
+    args = parser.parse_args()
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    torch.set_num_threads(1)
+    rows = []
+    for seed in seeds(args.seeds):
+        row = one_run(args.task, seed, Path(args.runs_dir) / args.task / f"seed{seed}", args.overrides, args.timeout)
+        rows.append(row)
+        print(json.dumps({k: v for k, v in row.items() if k != "network"}), flush=True)
+    result = {"task": args.task, "overrides": args.overrides, "timeout_s": args.timeout,
+              "command": " ".join(["python bench/pole_study.py", f"--task {args.task}", f"--seeds {args.seeds}",
+                                   f"--timeout {args.timeout:g}", *args.overrides]),
+              "summary": summary(rows), "rows": rows}
+    out = Path(args.out) if args.out else ROOT / "docs" / "results" / "pole" / f"{args.task}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result["summary"]))
+
+
+if __name__ == "__main__":
+    main()
