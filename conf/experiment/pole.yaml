@@ -7,9 +7,9 @@
 defaults:
   - override /exploitation: cmaes_few
 experiment: pole
-population: 10                # small: each structure is cheap to explore, few fevals per generation
+population: 10                # 5 converged on one non-generalising DPNV structure (docs/results/pole.md)
 generations: 30               # a cap; runs that solve stop long before
-structural_mutation_probability: 0.5
+structural_mutation_probability: 1.0  # every offspring tries a new structure (copies only re-ran CMA-ES)
 crossover_probability: 0.0
 mutation:
   p_add_subnetwork: 1.0
@@ -21,8 +21,8 @@ mutation:
   hidden_activation: tanh
 exploitation:
   sigma0: 1.0                 # scaled inputs are O(0.1-1), useful gains are O(1-10)
-  window: 30                  # stop a run whose best fitness gained < tol_improvement in 30 generations
-  tol_improvement: 1.0e-03
+  window: 20                  # stop a run whose best fitness gained < tol_improvement in 20 generations:
+  tol_improvement: 1.0e-04    # a structure that cannot balance stops after ~20 x popsize fevals
   tol_std: 1.0e-03
   max_generations: 100        # per run: ~9-15 candidates x 100 generations at most
   runs: 3
