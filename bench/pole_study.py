@@ -6,8 +6,10 @@ after another, each under a wall limit (``--timeout``; a run cut off, or one
 that ends unsolved, counts as a failure), and writes per-seed rows and a
 summary to ``docs/results/pole/<task>.json``. For each solved run: the loop's
 fitness evaluations (every candidate the optimisers evaluated, the whole
-solving generation included), generations, the solving member's network size
-and its generalisation score (of 625 starts).
+solving generation included; ``fevals_before``, those of the generations
+before it, is a lower bound), generations, the solving member's network size
+and its generalisation score (of 625 starts). ``--merge A.json B.json``
+combines the rows of earlier invocations (e.g. two halves run side by side).
 """
 
 from __future__ import annotations
@@ -53,8 +55,10 @@ def one_run(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: 
                            "solved": False}
     history = run_dir / "history.jsonl"
     if history.exists() and history.read_text().strip():
-        last = json.loads(history.read_text().splitlines()[-1])
-        row.update(generations=last["generation"], fevals=last["fevals"])
+        lines = [json.loads(line) for line in history.read_text().splitlines()]
+        last = lines[-1]
+        row.update(generations=last["generation"], fevals=last["fevals"],
+                   fevals_before=lines[-2]["fevals"] if len(lines) > 1 else 0)
         if status == "ok" and last["solved_by"] is not None:
             state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
             solver = next(Member.from_dict(m) for m in state["population"] if m["id"] == last["solved_by"])
@@ -72,8 +76,10 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     fevals = np.array([r["fevals"] for r in solved], dtype=np.float64)
     out: dict[str, Any] = {"runs": len(rows), "solved": len(solved)}
     if len(solved):
+        before = np.array([r["fevals_before"] for r in solved], dtype=np.float64)
         out.update(mean=float(fevals.mean()), median=float(np.median(fevals)), std=float(fevals.std(ddof=0)),
-                   min=int(fevals.min()), max=int(fevals.max()),
+                   min=int(fevals.min()), max=int(fevals.max()), mean_before=float(before.mean()),
+                   median_before=float(np.median(before)),
                    generalisation_mean=float(np.mean([r["generalisation"] for r in solved])),
                    generalisation_min=int(min(r["generalisation"] for r in solved)),
                    weights_mean=float(np.mean([r["weights"] for r in solved])),
@@ -89,8 +95,24 @@ def main() -> None:
     parser.add_argument("--timeout", type=float, default=300.0, help="wall limit per run, seconds")
     parser.add_argument("--runs-dir", default=str(ROOT / "outputs" / "pole_study"))
     parser.add_argument("--out", default=None, help="JSON result (default docs/results/pole/<task>.json)")
+    parser.add_argument("--merge", nargs="+", default=None, help="combine these result files instead of running")
     parser.add_argument("overrides", nargs="*", help="extra train.py overrides")
     args = parser.parse_args()
+    out = Path(args.out) if args.out else ROOT / "docs" / "results" / "pole" / f"{args.task}.json"
+    if args.merge:
+        parts = [json.loads(Path(p).read_text()) for p in args.merge]
+        rows = sorted((r for part in parts for r in part["rows"]), key=lambda r: r["seed"])
+        for row in rows:  # rows written before fevals_before was recorded: read it from the run
+            history = Path(args.runs_dir) / args.task / f"seed{row['seed']}" / "history.jsonl"
+            if "fevals_before" not in row and history.exists():
+                lines = history.read_text().splitlines()
+                row["fevals_before"] = json.loads(lines[-2])["fevals"] if len(lines) > 1 else 0
+        merged = {"task": args.task, "overrides": parts[0]["overrides"], "timeout_s": parts[0]["timeout_s"],
+                  "command": [part["command"] for part in parts], "summary": summary(rows), "rows": rows}
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(merged, indent=1) + "\n")
+        print(json.dumps(merged["summary"]))
+        return
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     torch.set_num_threads(1)
     rows = []
@@ -102,7 +124,6 @@ def main() -> None:
               "command": " ".join(["python bench/pole_study.py", f"--task {args.task}", f"--seeds {args.seeds}",
                                    f"--timeout {args.timeout:g}", *args.overrides]),
               "summary": summary(rows), "rows": rows}
-    out = Path(args.out) if args.out else ROOT / "docs" / "results" / "pole" / f"{args.task}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result["summary"]))
