@@ -213,7 +213,7 @@ class Exploration:
         if state is None:
             state = self._initial()
         while state.generation < generations and state.solved_by is None:
-            state = self._generation(state)
+            state = self.next_generation(state)
         self._emit("on_end", state)
         return state
 
@@ -226,7 +226,8 @@ class Exploration:
                                  history=[], lineage=[])
         return self._exploit_and_select(empty, 0, jobs, empty.next_neuron_id)
 
-    def _generation(self, state: ExplorationState) -> ExplorationState:
+    def next_generation(self, state: ExplorationState) -> ExplorationState:
+        """One exploration generation after ``state``: offspring, exploitation, selection."""
         generation = state.generation + 1
         next_id = state.next_neuron_id
         needs_boost = getattr(self.exploiter, "needs_boost", None)

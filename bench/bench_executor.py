@@ -1,0 +1,85 @@
+"""One exploration generation of cmaes_few on the 3 DOF task: serial vs process pool vs Ray.
+
+A population of 8 is grown serially (generations 0-3), then the same next
+generation (8 exploitation jobs of 3 CMA-ES runs each, capped at
+``MAX_GENERATIONS`` CMA-ES generations so the benchmark fits a few minutes)
+is timed on each executor; every executor must give the serial result.
+Workers are started and have built the task before the clock starts.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import time  # noqa: E402
+
+import torch  # noqa: E402
+
+from bench.common import markdown_table, write_result  # noqa: E402
+from eant_torch.executor import ProcessExecutor, RayExecutor, SerialExecutor  # noqa: E402
+from eant_torch.exploitation.cmaes import CMAES  # noqa: E402
+from eant_torch.exploration import Exploration, ExplorationState  # noqa: E402
+from eant_torch.mutation import StructuralMutation  # noqa: E402
+from eant_torch.tasks.servo import ServoTask  # noqa: E402
+
+MAX_GENERATIONS = 300
+POPULATION = 8
+
+
+def _n_inputs(task: ServoTask) -> int:
+    return task.n_inputs
+
+
+def exploration(executor) -> Exploration:
+    return Exploration(
+        task=ServoTask(dof=3, split="train", seed=0), exploiter=CMAES(
+            window=5000, tol_improvement=1e-5, tol_std=5e-4, max_generations=MAX_GENERATIONS),
+        mutation=StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
+                                    input_fraction=0.5),
+        executor=executor, seed=0, population=POPULATION,
+    )
+
+
+def time_generation(executor, state: ExplorationState) -> tuple[float, ExplorationState]:
+    run = exploration(executor)
+    list(executor.run(_n_inputs, [(run.task,)] * (2 * executor.workers)))  # start workers, build the task
+    start = time.perf_counter()
+    new = run.next_generation(state)
+    return time.perf_counter() - start, new
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    state = exploration(SerialExecutor()).run(3)
+    rows, reference = [], None
+    for name, make in [
+        ("serial", SerialExecutor),
+        ("process, 1 worker", lambda: ProcessExecutor(workers=1)),
+        ("process, 2 workers", lambda: ProcessExecutor(workers=2)),
+        ("ray, 1 worker", lambda: RayExecutor(workers=1)),
+        ("ray, 2 workers", lambda: RayExecutor(workers=2)),
+    ]:
+        with make() as executor:
+            seconds, new = time_generation(executor, state)
+        result = (new.history[-1]["best_train"], new.history[-1]["fevals"], new.best.genome.to_dict())
+        reference = reference or result
+        rows.append({"executor": name, "seconds": seconds, "jobs": len(state.population),
+                     "fevals": new.fevals - state.fevals, "same_result_as_serial": result == reference})
+        print(f"{name:<20} {seconds:8.2f} s", flush=True)
+    serial = rows[0]["seconds"]
+    for row in rows:
+        row["speedup"] = serial / row["seconds"]
+    table = markdown_table(
+        ["executor", "jobs", "fevals", "seconds", "speedup vs serial", "same result"],
+        [[r["executor"], r["jobs"], r["fevals"], r["seconds"], r["speedup"], r["same_result_as_serial"]]
+         for r in rows])
+    write_result("executor", title="One cmaes_few exploration generation (3 DOF): executors",
+                 command="python -m bench executor", rows=rows, markdown=table,
+                 notes=f"Population {POPULATION} grown serially first; CMA-ES capped at {MAX_GENERATIONS} "
+                       "generations per run; one torch thread per process; worker start-up not timed.")
+
+
+if __name__ == "__main__":
+    main()
