@@ -217,7 +217,8 @@ class PoleTask(BuiltFromArguments):
 
         Cheapest test first: for DPNV, 1000 steps from the start (skipped if
         the last :meth:`evaluate` saw these weights balance its whole episode),
-        then the generalisation test (about 1 s), then the long episode
+        then the generalisation test (about 1 s at most; it ends as soon as
+        fewer than 200 of the 625 episodes are still balanced), then the long episode
         (about 15 s for 100,000 steps; skipped when the last :meth:`evaluate`
         already balanced ``max_steps >= solve_steps`` steps with these weights).
         """
@@ -227,7 +228,9 @@ class PoleTask(BuiltFromArguments):
             short = min(needed, GENERALISATION_STEPS)
             if proven < short and int(self.balanced_steps(net, weights, max_steps=short)[0]) < short:
                 return False
-            if self.generalisation_score(net, weights) < GENERALISATION_SOLVED:
+            steps, _ = self._run(net, weights, generalisation_starts(), GENERALISATION_STEPS,
+                                 stop_below=GENERALISATION_SOLVED)  # ends once 200 passes are out of reach
+            if np.count_nonzero(steps[0] >= GENERALISATION_STEPS) < GENERALISATION_SOLVED:
                 return False
         return proven >= needed or int(self.balanced_steps(net, weights, max_steps=needed)[0]) >= needed
 
@@ -282,10 +285,13 @@ class PoleTask(BuiltFromArguments):
         return (np.clip(y, 0.0, 1.0) - 0.5) * 20.0
 
     def _run(self, net: nn.Module, weights: torch.Tensor, starts: np.ndarray, max_steps: int, *,
-             track_jiggle: bool = False, record: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+             track_jiggle: bool = False, record: list[np.ndarray] | None = None,
+             stop_below: int = 1) -> tuple[np.ndarray, np.ndarray | None]:
         """Balanced steps ``[P, B]`` and, if asked, the jiggle over the last 100 balanced steps ``[P, B]``.
 
         Row ``p * B + b`` of the batch is candidate ``p`` from start ``b``.
+        The loop ends early once fewer than ``stop_below`` episodes are still
+        running (the steps of those are then undercounted).
         ``record`` (for ``P = B = 1``) collects the state after every action.
         """
         P, B = weights.shape[0], starts.shape[0]
@@ -318,7 +324,7 @@ class PoleTask(BuiltFromArguments):
                     record.append(new[0].copy())
                 if not ok.all():
                     rows, new = rows[ok], new[ok]
-                    if len(rows) == 0:
+                    if len(rows) < stop_below:
                         break
                 steps[rows] += 1
                 if ring is not None:
