@@ -96,7 +96,13 @@ class ExplorationState:
 
     @property
     def best(self) -> Member:
+        """The member with the best train fitness."""
         return self.population[0]
+
+    @property
+    def champion(self) -> Member:
+        """The member that solved the task, if one did; otherwise the best."""
+        return next((m for m in self.population if m.id == self.solved_by), self.best)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -147,7 +153,11 @@ def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring,
     """Run one offspring's optimisations; keep the best ``exploiter.keep`` results, best first."""
     results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost,
                                   progress=progress)
-    return JobResult(kept=best_first(results, exploiter.keep), fevals=sum(r.fevals for r in results))
+    kept = best_first(results, exploiter.keep)
+    solver = next((r for r in results if r.stats.get("stop") == "solved"), None)
+    if solver is not None and all(r is not solver for r in kept):  # a run that solved the task always stays
+        kept = [*kept[:-1], solver]
+    return JobResult(kept=kept, fevals=sum(r.fevals for r in results))
 
 
 def evaluate_genome(task: Task, genome: Genome) -> float:
@@ -280,12 +290,15 @@ class Exploration:
             fevals += result.fevals
         combined = sorted(state.population + newborn, key=lambda m: (-m.fitness, m.id))
         survivors = combined[: self.population]
+        solver = next((m for m in newborn if m.stats.get("stop") == "solved"), None)
+        if solver is not None and all(m.id != solver.id for m in survivors):  # the solver stays
+            survivors = [*survivors[:-1], solver]
         wall = state.wall_seconds + (time.perf_counter() - start)
         new_state = ExplorationState(
             generation=generation, population=survivors, next_member_id=member_id,
             next_neuron_id=next_neuron_id, fevals=fevals, wall_seconds=wall, history=list(state.history),
             lineage=state.lineage + [m.record() for m in newborn],
-            solved_by=next((m.id for m in newborn if m.stats.get("stop") == "solved"), None),
+            solved_by=None if solver is None else solver.id,
         )
         new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
         self._emit("on_generation_end", new_state, newborn)

@@ -62,14 +62,18 @@ class CheckpointWriter:
 
 
 class BestWriter:
-    """``best.json`` (``eant-genome/1`` with its record), the exported module, a topology picture."""
+    """``best.json`` (``eant-genome/1`` with its record), the exported module, a topology picture.
+
+    "Best" is the champion: the member that solved the task, if one did
+    (pole balancing), otherwise the one with the best train fitness.
+    """
 
     def __init__(self, *, run_dir: Path, export: bool = True, input_names: Sequence[str] | None = None):
         self.run_dir, self.export, self.input_names = Path(run_dir), export, input_names
         self._best_id: int | None = None
 
     def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
-        best = state.best
+        best = state.champion
         if best.id == self._best_id and (self.run_dir / BEST).exists():
             return
         self._best_id = best.id

@@ -123,10 +123,10 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
 
 def summary(state: ExplorationState, run_dir: Path, seconds: float) -> str:
     """The short table printed at the end of a run."""
-    best = state.best
+    best = state.champion
     test = "n/a" if best.test_fitness is None else f"{best.test_fitness:.4f}"
     rows = [
-        ("best train fitness", f"{best.fitness:.4f}"),
+        ("best train fitness" if state.solved_by is None else "champion fitness", f"{best.fitness:.4f}"),
         ("its test fitness", test),
         ("size", f"{len(best.genome)} weights, {best.genome.n_hidden} hidden, {best.genome.n_jumpers} jumpers"),
         ("generations", str(state.generation)),
