@@ -55,3 +55,29 @@ class BuiltFromArguments:
 
     def __reduce__(self):
         return _rebuild, (type(self), self._arguments)
+
+
+def network_dtype(net: nn.Module, weights: torch.Tensor) -> torch.dtype:
+    """The floating dtype the network computes in (its ``dtype``, or its first tensor's), else the weights'."""
+    dtype = getattr(net, "dtype", None)
+    if isinstance(dtype, torch.dtype):
+        return dtype
+    for tensor in (*net.parameters(), *net.buffers()):
+        if tensor.is_floating_point():
+            return tensor.dtype
+    return weights.dtype if weights.is_floating_point() else torch.get_default_dtype()
+
+
+def checked_weights(net: nn.Module, weights: Any, *, n_inputs: int, n_outputs: int, task: str) -> torch.Tensor:
+    """``weights [P, L]`` as a tensor in the network's dtype, after checking the network fits ``task``."""
+    for name, needed in (("n_inputs", n_inputs), ("n_outputs", n_outputs)):
+        have = getattr(net, name, None)
+        if have is not None and have != needed:
+            raise ValueError(f"net has {name}={have}, {task} needs {needed}")
+    weights = torch.as_tensor(weights)
+    n_weights = getattr(net, "n_weights", None)
+    if weights.ndim != 2 or weights.shape[0] < 1 or (n_weights is not None and weights.shape[1] != n_weights):
+        raise ValueError(f"weights must have shape [P, {n_weights or 'L'}] with P >= 1, got {list(weights.shape)}")
+    if not weights.is_floating_point():
+        raise ValueError(f"weights must be a floating-point tensor, got {weights.dtype}")
+    return weights.to(network_dtype(net, weights))  # the network computes in its own dtype

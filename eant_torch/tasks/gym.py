@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from eant_torch.tasks.base import BuiltFromArguments
+from eant_torch.tasks.base import BuiltFromArguments, checked_weights, network_dtype
 
 try:
     import gymnasium
@@ -106,7 +106,7 @@ class GymTask(BuiltFromArguments):
             raise ValueError(f"weights_1d must have shape [L], got {list(weights.shape)}")
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
             raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-        weights = self._check(net, weights[None].to(_floating(net, weights)))
+        weights = self._check(net, weights[None].to(network_dtype(net, weights)))
         seeds = self.episode_seeds(episodes, stream=_CHECK, seed=seed)
         return float(self._returns(net, weights, seeds).mean())
 
@@ -124,7 +124,7 @@ class GymTask(BuiltFromArguments):
     def report(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> dict[str, Any]:
         """Mean return on the training episodes and on 100 fresh ones."""
         w = torch.as_tensor(weights)
-        w = w.to(_floating(net, w))
+        w = w.to(network_dtype(net, w))
         return {"env_id": self.env_id, "train_return": float(self.evaluate(net, w[None])[0]),
                 "episodes": self.episodes, "fresh_return_100": self.mean_return(net, w, episodes=100)}
 
@@ -184,17 +184,7 @@ class GymTask(BuiltFromArguments):
         return action.reshape(len(y), *space.shape).astype(space.dtype)
 
     def _check(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> torch.Tensor:
-        for name in ("n_inputs", "n_outputs"):
-            have = getattr(net, name, None)
-            if have is not None and have != getattr(self, name):
-                raise ValueError(f"net has {name}={have}, {self.env_id} needs {getattr(self, name)}")
-        weights = torch.as_tensor(weights)
-        n_weights = getattr(net, "n_weights", None)
-        if weights.ndim != 2 or weights.shape[0] < 1 or (n_weights is not None and weights.shape[1] != n_weights):
-            raise ValueError(f"weights must have shape [P, {n_weights or 'L'}] with P >= 1, got {list(weights.shape)}")
-        if not weights.is_floating_point():
-            raise ValueError(f"weights must be a floating-point tensor, got {weights.dtype}")
-        return weights.to(_floating(net, weights))  # the network computes in its own dtype
+        return checked_weights(net, weights, n_inputs=self.n_inputs, n_outputs=self.n_outputs, task=self.env_id)
 
     def __del__(self) -> None:
         try:
@@ -202,13 +192,3 @@ class GymTask(BuiltFromArguments):
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
 
-
-def _floating(net: nn.Module, weights: torch.Tensor) -> torch.dtype:
-    """The network's floating dtype (its ``dtype`` or first tensor's), else the weights'."""
-    dtype = getattr(net, "dtype", None)
-    if isinstance(dtype, torch.dtype):
-        return dtype
-    for tensor in (*net.parameters(), *net.buffers()):
-        if tensor.is_floating_point():
-            return tensor.dtype
-    return weights.dtype if weights.is_floating_point() else torch.get_default_dtype()

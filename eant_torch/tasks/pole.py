@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from eant_torch.tasks.base import BuiltFromArguments
+from eant_torch.tasks.base import BuiltFromArguments, checked_weights, network_dtype
 from eant_torch.tasks.cartpole_physics import DOUBLE_POLE, SINGLE_POLE, CartPoleParams, simulate
 
 __all__ = [
@@ -333,17 +333,7 @@ class PoleTask(BuiltFromArguments):
         return steps.reshape(P, B), jiggle_sum
 
     def _check(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> torch.Tensor:
-        for name in ("n_inputs", "n_outputs"):
-            have = getattr(net, name, None)
-            if have is not None and have != getattr(self, name):
-                raise ValueError(f"net has {name}={have}, the {self.variant.name} task needs {getattr(self, name)}")
-        weights = torch.as_tensor(weights)
-        n_weights = getattr(net, "n_weights", None)
-        if weights.ndim != 2 or weights.shape[0] < 1 or (n_weights is not None and weights.shape[1] != n_weights):
-            raise ValueError(f"weights must have shape [P, {n_weights or 'L'}] with P >= 1, got {list(weights.shape)}")
-        if not weights.is_floating_point():
-            raise ValueError(f"weights must be a floating-point tensor, got {weights.dtype}")
-        return weights.to(_net_dtype(net, weights))  # the network computes in its own dtype
+        return checked_weights(net, weights, n_inputs=self.n_inputs, n_outputs=self.n_outputs, task=f"the {self.variant.name} task")
 
     def _one(self, net: nn.Module, weights_1d: torch.Tensor | np.ndarray) -> torch.Tensor:
         """A single weight vector ``[L]`` (or an already batched ``[1, L]``) as ``[1, L]`` in the net's dtype."""
@@ -352,18 +342,8 @@ class PoleTask(BuiltFromArguments):
             weights = weights[None]
         if weights.ndim != 2 or weights.shape[0] != 1:
             raise ValueError(f"weights_1d must have shape [L], got {list(torch.as_tensor(weights_1d).shape)}")
-        return self._check(net, weights.to(_net_dtype(net, weights)))
+        return self._check(net, weights.to(network_dtype(net, weights)))
 
-
-def _net_dtype(net: nn.Module, weights: torch.Tensor) -> torch.dtype:
-    """The floating dtype the network computes in (its ``dtype``, or its first tensor's)."""
-    dtype = getattr(net, "dtype", None)
-    if isinstance(dtype, torch.dtype):
-        return dtype
-    for tensor in (*net.parameters(), *net.buffers()):
-        if tensor.is_floating_point():
-            return tensor.dtype
-    return weights.dtype if weights.is_floating_point() else torch.get_default_dtype()
 
 
 def _key(row: torch.Tensor) -> bytes:
