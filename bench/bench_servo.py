@@ -8,9 +8,11 @@ the minimal 16 -> 6 network (102 weights) on the 58,677 training tasks (the
 paper needed about 1 s per 6 DOF evaluation on a 3 GHz CPU, section 4.1).
 Each is timed with torch at 2 threads and at 1, for the simulation's float64
 (default) and float32; "sim only" is ``fitness_of_motion`` on precomputed
-outputs. A reference op (adding two 131,072-element float64 tensors, about
-15 us on an idle core here) is timed with each row: larger values mean the
-machine was busy.
+outputs. Wall time is best-of-5; "cpu ms/feval" is the process CPU time of
+the same best repeat (on a shared machine it stays close to the idle wall
+time for 1 thread, while wall time includes waiting for the cores). A
+reference op (adding two 131,072-element float64 tensors) is timed with each
+row: larger values mean the machine was busy.
 """
 
 from __future__ import annotations
@@ -47,6 +49,21 @@ def genome_54() -> Genome:
     return genome
 
 
+def timed(fn: Any, *, min_time: float) -> tuple[float, float]:
+    """Best-of-5 (wall, cpu) seconds per call, each repeat running for about ``min_time``."""
+    fn()
+    start = time.perf_counter()
+    fn()
+    number = max(1, int(min_time / max(time.perf_counter() - start, 1e-7)))
+    best = (float("inf"), float("inf"))
+    for _ in range(5):
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(number):
+            fn()
+        best = min(best, ((time.perf_counter() - wall) / number, (time.process_time() - cpu) / number))
+    return best
+
+
 def reference_us() -> float:
     a, b = torch.randn(131_072, dtype=torch.float64), torch.randn(131_072, dtype=torch.float64)
     return 1e6 * timeit(lambda: torch.add(a, b), min_time=0.05, repeats=5)
@@ -63,14 +80,15 @@ def measure(dof: int, dtype: torch.dtype, threads: int) -> dict[str, Any]:
     )
     outputs = net(task.inputs, weights=weights).contiguous()
     min_time = 0.3 if dof == 3 else 1.0
-    total = timeit(lambda: task.evaluate(net, weights), min_time=min_time, repeats=5)
-    sim = timeit(lambda: task.fitness_of_motion(outputs), min_time=min_time, repeats=5)
+    total, cpu = timed(lambda: task.evaluate(net, weights), min_time=min_time)
+    sim, _ = timed(lambda: task.fitness_of_motion(outputs), min_time=min_time)
     row = {"task": f"servo{dof}dof", "tasks": task.n_tasks, "weights": len(genome), "P": P,
            "sim_dtype": str(dtype).removeprefix("torch."), "threads": threads,
-           "fevals_per_s": P / total, "ms_per_feval": 1e3 * total / P, "sim_ms_per_feval": 1e3 * sim / P,
+           "fevals_per_s": P / total, "ms_per_feval": 1e3 * total / P, "cpu_ms_per_feval": 1e3 * cpu / P,
+           "sim_ms_per_feval": 1e3 * sim / P,
            "reference_us": reference_us()}
     print(f"  {row['task']} {row['sim_dtype']} {threads} thread(s): {row['fevals_per_s']:.0f} fevals/s, "
-          f"{row['ms_per_feval']:.3f} ms/feval (sim {row['sim_ms_per_feval']:.3f}), "
+          f"{row['ms_per_feval']:.3f} ms/feval (cpu {row['cpu_ms_per_feval']:.3f}, sim {row['sim_ms_per_feval']:.3f}), "
           f"reference op {row['reference_us']:.0f} us", flush=True)
     return row
 
@@ -84,18 +102,20 @@ def main() -> None:
             for threads in sorted({default_threads, 1}, reverse=True)]
     torch.set_num_threads(default_threads)
     table = markdown_table(
-        ["task", "tasks", "weights", "sim dtype", "threads", "fevals/s", "ms/feval", "sim only ms/feval",
-         "reference op us"],
+        ["task", "tasks", "weights", "sim dtype", "threads", "fevals/s", "ms/feval", "cpu ms/feval",
+         "sim only ms/feval", "reference op us"],
         [[r["task"], r["tasks"], r["weights"], r["sim_dtype"], r["threads"], round(r["fevals_per_s"]),
-          r["ms_per_feval"], r["sim_ms_per_feval"], round(r["reference_us"])] for r in rows],
+          r["ms_per_feval"], r["cpu_ms_per_feval"], r["sim_ms_per_feval"], round(r["reference_us"])] for r in rows],
     )
-    best3 = max(r["fevals_per_s"] for r in rows if r["task"] == "servo3dof" and r["sim_dtype"] == "float64")
-    best6 = min(r["ms_per_feval"] for r in rows if r["task"] == "servo6dof" and r["sim_dtype"] == "float64")
-    notes = (f"P = {P} weight rows per call. Targets: >= {TARGET_3DOF_FEVALS:,} fevals/s on 3 DOF "
-             f"(best float64: {best3:,.0f}), < {TARGET_6DOF_MS} ms per 6 DOF evaluation (best float64: "
-             f"{best6:.2f} ms; the paper: about {PAPER_6DOF_MS:.0f} ms). Generating the 6 DOF training set "
-             f"(58,677 tasks): {generation_s:.2f} s. Load average at the end: "
-             f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}.")
+    def best(task: str, key: str) -> float:
+        return min(r[key] for r in rows if r["task"] == task and r["sim_dtype"] == "float64")
+
+    notes = (f"P = {P} weight rows per call. Targets: >= {TARGET_3DOF_FEVALS:,} fevals/s on 3 DOF (best float64: "
+             f"{1e3 / best('servo3dof', 'ms_per_feval'):,.0f} wall, {1e3 / best('servo3dof', 'cpu_ms_per_feval'):,.0f} "
+             f"by CPU time), < {TARGET_6DOF_MS} ms per 6 DOF evaluation (best float64: "
+             f"{best('servo6dof', 'ms_per_feval'):.2f} ms wall, {best('servo6dof', 'cpu_ms_per_feval'):.2f} ms CPU; "
+             f"the paper: about {PAPER_6DOF_MS:.0f} ms). Generating the 6 DOF training set (58,677 tasks): "
+             f"{generation_s:.2f} s. Load average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}.")
     write_result("servo", title="Visual-servoing fitness evaluation", command="python -m bench servo",
                  rows=rows, markdown=table, notes=notes)
 

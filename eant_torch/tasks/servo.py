@@ -32,7 +32,7 @@ TRANSLATION_SCALE = 50.0  # mm of camera movement per unit of network output
 ROTATION_SCALE = 0.25  # rad per unit of network output (6 DOF)
 MAX_MOVE = 2000.0  # the robot clamps each commanded component to +-this (mm; rad, before wrapping)
 INVALID_PENALTY = 1000.0  # mm^2 of badness for a command with a NaN component (not executed)
-FAST_CHUNK = 16_384  # candidate-task pairs per chunk of the fast fitness path (keeps it in cache)
+FAST_CHUNK = 32_768  # candidate-task pairs per chunk of the fast fitness path (keeps it in cache)
 
 
 @dataclass(frozen=True)
