@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from eant_torch.tasks import camera
-from eant_torch.tasks.base import BuiltFromArguments
+from eant_torch.tasks.base import BuiltFromArguments, checked_weights
 
 N_TEACH = 29
 N_TASKS = {(3, "train"): 1023, (3, "test"): 1023, (6, "train"): 58_677, (6, "test"): 1023}
@@ -359,16 +359,11 @@ class ServoTask(BuiltFromArguments):
         Calls ``net(inputs, weights=W)`` once (inputs and ``W`` in the
         network's dtype) and simulates the ``[P, s, dof]`` moves.
         """
-        for name in ("n_inputs", "n_outputs"):
-            have = getattr(net, name, None)
-            if have is not None and have != getattr(self, name):
-                raise ValueError(f"net has {name}={have}, the {self.dof} DOF servo task needs {getattr(self, name)}")
-        weights = torch.as_tensor(weights)
-        if weights.ndim != 2 or weights.shape[0] < 1:
-            raise ValueError(f"weights must have shape [P, n_weights] with P >= 1, got {list(weights.shape)}")
-        dtype = getattr(net, "dtype", weights.dtype if weights.is_floating_point() else torch.float32)
+        weights = checked_weights(net, weights, n_inputs=self.n_inputs, n_outputs=self.n_outputs,
+                                  task=f"the {self.dof} DOF servo task")
+        dtype = weights.dtype
         with torch.no_grad():
-            outputs = net(self.inputs_as(dtype), weights=weights.to(dtype))
+            outputs = net(self.inputs_as(dtype), weights=weights)
         return self.fitness_of_motion(outputs).to(torch.float64)
 
     def inputs_as(self, dtype: torch.dtype) -> Tensor:
