@@ -287,10 +287,14 @@ def test_removal_undoes_an_added_jumper_and_drops_exactly_one(genome: Genome, se
 
 
 def _new_gene(old: Genome, new: Genome) -> int:
-    """Index of the single gene inserted into ``old`` to give ``new``."""
+    """Index of the single gene inserted into ``old`` to give ``new``.
+
+    Arity is compared too: a jumper inserted right after its parent next to an
+    identical gene is told apart by the parent's grown arity.
+    """
     for i in range(len(old)):
-        if (old.kind[i], old.ref[i]) != (new.kind[i], new.ref[i]):
-            return i
+        if (old.kind[i], old.ref[i], old.arity[i]) != (new.kind[i], new.ref[i], new.arity[i]):
+            return i + 1 if old.arity[i] != new.arity[i] else i
     return len(old)
 
 
