@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
-import importlib
-import sys
-from pathlib import Path
+import os
 
-from bench.common import render_benchmarks_md
+# As train.py: single-threaded BLAS for pycma, set before numpy is first imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import importlib  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from bench.common import render_benchmarks_md  # noqa: E402
 
 
 def main(argv: list[str]) -> int:
