@@ -224,6 +224,8 @@ class CompiledNetwork(nn.Module):
         self._out_offset = plan.output_offset
         self.register_buffer("genome_weights", torch.tensor(genome.weights, dtype=dtype))
         # (torch.tensor copies: buffers made by torch.from_numpy broke torch.export.save.)
+        columns = plan.output_columns  # a contiguous block of neuron columns is read with narrow()
+        self._output_start = int(columns[0]) if bool((np.diff(columns) == 1).all()) else None
         for name in ("slots", "state_columns", "output_columns"):
             self.register_buffer(f"_{name}", torch.tensor(getattr(plan, name), dtype=torch.long), persistent=False)
 
@@ -286,7 +288,10 @@ class CompiledNetwork(nn.Module):
             if n_sigmoid:
                 acts.narrow(1, sigmoid, n_sigmoid).sigmoid_()
         out_w = slots.narrow(1, self._out_offset, self.n_outputs).unsqueeze(-1)
-        y = acts.index_select(1, self._output_columns).mul_(out_w)
+        if self._output_start is not None:  # one op instead of a gather (index_select is slow along dim 1)
+            y = acts.narrow(1, self._output_start, self.n_outputs) * out_w
+        else:
+            y = acts.index_select(1, self._output_columns).mul_(out_w)
         new_state = acts.index_select(1, self._state_columns) if self.has_recurrence else None
         return y.transpose(1, 2), new_state
 

@@ -17,6 +17,7 @@ from torch import Tensor, nn
 
 from eant_torch.tasks import camera
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights
+from eant_torch.tasks.servo_kernel import INVALID_PENALTY, MoveErrors, output_scale, sanitise
 
 N_TEACH = 29
 N_TASKS = {(3, "train"): 1023, (3, "test"): 1023, (6, "train"): 58_677, (6, "test"): 1023}
@@ -28,11 +29,7 @@ SPLITS = ("train", "test")
 MARKERS = np.array([[-50.0, -30.0], [40.0, -35.0], [45.0, 25.0], [-35.0, 30.0]])
 
 INPUT_SCALE = 1.0  # network inputs are image quantities in mm times this
-TRANSLATION_SCALE = 50.0  # mm of camera movement per unit of network output
-ROTATION_SCALE = 0.25  # rad per unit of network output (6 DOF)
-MAX_MOVE = 2000.0  # the robot clamps each commanded component to +-this (mm; rad, before wrapping)
-INVALID_PENALTY = 1000.0  # mm^2 of badness for a command with a NaN component (not executed)
-FAST_CHUNK = 32_768  # candidate-task pairs per chunk of the fast fitness path (keeps it in cache)
+# Output scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
 
 @dataclass(frozen=True)
@@ -236,14 +233,17 @@ class ServoTask(BuiltFromArguments):
     (10), 6 DOF ``y* - y`` and ``y`` (16), all in mm times
     :data:`INPUT_SCALE`. A network output ``u [..., s, dof]`` is a relative
     camera movement in units of ``output_scale`` (mm, rad per unit).
-    Simulation tensors (``marker_points`` etc.) use ``dtype``. The task
-    pickles as its arguments (:class:`BuiltFromArguments`); scenes are cached
-    per process, so building the same split twice costs nothing.
+    Simulation tensors (``marker_points`` etc.) use ``dtype``. The fitness
+    runs through the fused kernel of ``servo_kernel.py``, compiled with
+    ``torch.compile`` at the first evaluation in each process (some seconds;
+    ``compiled=False`` runs it eagerly, slower but with no start-up cost).
+    The task pickles as its arguments (:class:`BuiltFromArguments`); scenes
+    are cached per process, so building the same split twice costs nothing.
     """
 
     def __init__(
         self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype = torch.float64,
-        params: SceneParams = DEFAULT_PARAMS,
+        params: SceneParams = DEFAULT_PARAMS, compiled: bool = True,
     ):
         if dof not in (3, 6):
             raise ValueError(f"dof must be 3 or 6, got {dof!r}")
@@ -257,7 +257,7 @@ class ServoTask(BuiltFromArguments):
         self.n_tasks = len(data.start_points)
         self.lateral = data.lateral
         self.focal_length = camera.FOCAL_LENGTH
-        self.output_scale = torch.tensor([TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3), dtype=dtype)
+        self.output_scale = output_scale(dof, dtype)
         self.teach_index = data.teach_index
         self.marker_points = data.start_points.to(dtype)
         self.teach_points = data.teach_points.to(dtype)
@@ -265,11 +265,7 @@ class ServoTask(BuiltFromArguments):
         self.desired_features = camera.project(self.teach_points, self.focal_length)
         self.inputs = self.observe(self.start_features).float()
         self._inputs = {torch.float32: self.inputs}
-        self._fast: camera.FrontoParallelErrors | camera.RigidErrors
-        if dof == 3 and bool((self.marker_points[..., 2] == self.marker_points[..., :1, 2]).all()):
-            self._fast = camera.FrontoParallelErrors(self.marker_points, self.desired_features, self.focal_length)
-        else:
-            self._fast = camera.RigidErrors(self.marker_points, self.desired_features, self.focal_length)
+        self._errors = MoveErrors(points=self.marker_points, desired=self.desired_features, compiled=compiled)
 
     def __repr__(self) -> str:
         return f"ServoTask(dof={self.dof}, split={self.split!r}, seed={self.seed}, n_tasks={self.n_tasks})"
@@ -295,18 +291,10 @@ class ServoTask(BuiltFromArguments):
         u = torch.as_tensor(u, dtype=self.dtype)
         if u.shape[-2:] != (self.n_tasks, self.dof):
             raise ValueError(f"u must have shape [..., {self.n_tasks}, {self.dof}], got {tuple(u.shape)}")
-        moves, invalid = self._sanitise(u)
+        moves, invalid = sanitise(u, self.output_scale)
         if self.dof == 6:
             moves = torch.cat([moves[..., :3], camera.wrap_angle(moves[..., 3:])], dim=-1)
         return moves, torch.zeros(moves.shape[:-1], dtype=torch.bool) if invalid is None else invalid
-
-    def _sanitise(self, u: Tensor) -> tuple[Tensor, Tensor | None]:
-        """Scaled, clamped moves (angles unwrapped) and the NaN mask (None: no NaN); NaN rows become 0."""
-        moves = (u * self.output_scale).clamp_(-MAX_MOVE, MAX_MOVE)  # +-inf is clamped too
-        if not torch.isnan(moves.sum()):
-            return moves, None
-        invalid = torch.isnan(moves).any(dim=-1)
-        return torch.where(invalid[..., None], 0.0, moves), invalid
 
     def step(self, u: Tensor, points: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """Execute ``u`` from ``points`` (default: the start poses): (new points, features, badness)."""
@@ -330,24 +318,14 @@ class ServoTask(BuiltFromArguments):
     def errors_of_motion(self, u: Tensor) -> Tensor:
         """``task_errors`` after executing ``u [..., s, dof]`` from the start poses, shape ``[..., s]``.
 
-        Uses the closed-form fast path (``camera.FrontoParallelErrors`` or
-        ``camera.RigidErrors``) and recomputes exactly, with :meth:`move`'s
-        geometry, the few moves it flags as possibly bad; equal to
-        ``task_errors(*move(u))`` up to rounding.
+        The fused kernel of ``servo_kernel.MoveErrors``: equal to
+        ``task_errors(*move(u))`` up to rounding, many times faster.
         """
-        u = torch.as_tensor(u, dtype=self.dtype)
-        if u.shape[-2:] != (self.n_tasks, self.dof):
-            raise ValueError(f"u must have shape [..., {self.n_tasks}, {self.dof}], got {tuple(u.shape)}")
-        chunk = max(1, FAST_CHUNK // max(1, u[..., 0, 0].numel()))
-        parts = [self._errors_chunk(u[..., i : i + chunk, :], slice(i, i + chunk)) for i in range(0, self.n_tasks, chunk)]
-        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
-
-    def _errors_chunk(self, u: Tensor, cols: slice) -> Tensor:
-        moves, invalid = self._sanitise(u)
-        errors = self._fast(moves, cols)
-        if invalid is not None:
-            errors = errors + INVALID_PENALTY * invalid.to(self.dtype)
-        return errors
+        u = torch.as_tensor(u)
+        if u.shape[-2:] != (self.n_tasks, self.dof) or not u.is_floating_point():
+            raise ValueError(f"u must be a float tensor of shape [..., {self.n_tasks}, {self.dof}], "
+                             f"got {u.dtype} {tuple(u.shape)}")
+        return self._errors(u)
 
     def fitness_of_motion(self, u: Tensor) -> Tensor:
         """Eq. (1) for outputs ``u [..., s, dof]``: ``-sqrt(mean_i(mean_j d_ij^2 + b_i))``, shape ``[...]``."""

@@ -1,0 +1,156 @@
+"""The robot's one-step execution and the fused kernel behind the servo fitness.
+
+A network output ``u [..., s, dof]`` is a command in controller units; the
+robot scales it to a physical camera move (mm, rad), clamps every component
+to ``+-MAX_MOVE`` and does not execute a command with a NaN component (it
+costs ``INVALID_PENALTY`` instead). :class:`MoveErrors` turns commands into
+the per-task summand of eq. (1), ``mean_j d_j^2 + b``, in one fused
+elementwise pass over all candidate-task pairs (``torch.compile``; the same
+code runs eagerly, in cache-sized chunks, where compiling is unavailable or
+switched off). The kernel also flags every pair that may have badness or
+clamped features (a marker nearer than the safety distance in depth, or
+off the sensor); only those few are recomputed with the plain geometry of
+``camera.pose_errors``, so the result equals ``task_errors(*move(u))`` up to
+rounding.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Callable
+
+import torch
+from torch import Tensor
+
+from eant_torch.tasks import camera
+
+TRANSLATION_SCALE = 50.0  # mm of camera movement per unit of network output
+ROTATION_SCALE = 0.25  # rad per unit of network output (6 DOF)
+MAX_MOVE = 2000.0  # the robot clamps each commanded component to +-this (mm; rad, before wrapping)
+INVALID_PENALTY = 1000.0  # mm^2 of badness for a command with a NaN component (not executed)
+EAGER_CHUNK = 32_768  # candidate-task pairs per chunk of the eager kernel (keeps it in cache)
+COMPILE_ENV = "EANT_TORCH_COMPILE"  # set to 0 to run the eager kernel everywhere
+
+
+def output_scale(dof: int, dtype: torch.dtype = torch.float64) -> Tensor:
+    """Physical units per unit of network output, ``[dof]``: mm for translations, rad for rotations."""
+    return torch.tensor([TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3), dtype=dtype)
+
+
+def sanitise(u: Tensor, scale: Tensor) -> tuple[Tensor, Tensor | None]:
+    """Scaled, clamped moves (angles unwrapped) and the NaN mask (None: no NaN); NaN rows become 0."""
+    moves = (u * scale).clamp_(-MAX_MOVE, MAX_MOVE)  # +-inf is clamped too
+    if not torch.isnan(moves.sum()):
+        return moves, None
+    invalid = torch.isnan(moves).any(dim=-1)
+    return torch.where(invalid[..., None], 0.0, moves), invalid
+
+
+def _errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
+    """Per-pair ``mean_j d_j^2 + b`` ``[P, n]`` for ``commands [P, dof, n]`` (controller units).
+
+    ``points [3M, n]`` holds the markers' start coordinates (x1, y1, z1, x2, ...)
+    and ``target [2M, n]`` the desired features, in the simulation dtype. The
+    same geometry as ``camera.move_points``, ``camera.project`` and
+    ``camera.badness``, written as float elementwise ops on ``[P, n]`` planes,
+    marker by marker, so that ``torch.compile`` fuses it into one vectorised
+    loop (boolean outputs and ``isnan`` compile to scalar code here).
+    """
+    dof, n_markers = commands.shape[1], points.shape[0] // 3
+    moves = commands.to(points.dtype)
+    scales = [TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3)
+    parts = [(moves[:, k] * scales[k]).clamp(-MAX_MOVE, MAX_MOVE) for k in range(dof)]
+    invalid = torch.where(parts[0] != parts[0], 1.0, 0.0)  # a NaN component: the command is not executed
+    for part in parts[1:]:
+        invalid = torch.maximum(invalid, torch.where(part != part, 1.0, 0.0))
+    tx, ty, tz, *angles = (torch.where(invalid > 0.0, 0.0, part) for part in parts)
+    if angles:
+        # p' = R^T (p - t) with R = R_y(yaw) R_x(pitch) R_z(roll): row i of R^T is column i of R.
+        yaw, pitch, roll = angles
+        cy, sy, cp, sp = torch.cos(yaw), torch.sin(yaw), torch.cos(pitch), torch.sin(pitch)
+        cr, sr = torch.cos(roll), torch.sin(roll)
+        sy_sp, cy_sp = sy * sp, cy * sp
+        axes = (
+            (cy * cr + sy_sp * sr, cp * sr, cy_sp * sr - sy * cr),
+            (sy_sp * cr - cy * sr, cp * cr, sy * sr + cy_sp * cr),
+            (sy * cp, -sp, cy * cp),
+        )
+    squared = badness = nearest = 0.0
+    for j in range(n_markers):
+        px, py, pz = points[3 * j] - tx, points[3 * j + 1] - ty, points[3 * j + 2] - tz
+        if angles:
+            x, y, z = (a * px + b * py + c * pz for a, b, c in axes)
+        else:
+            x, y, z = px, py, pz
+        inverse = camera.FOCAL_LENGTH / z.clamp_min(camera.MIN_DEPTH)
+        u = (x * inverse).clamp(-camera.FEATURE_LIMIT_X, camera.FEATURE_LIMIT_X)
+        v = (y * inverse).clamp(-camera.FEATURE_LIMIT_Y, camera.FEATURE_LIMIT_Y)
+        du, dv = u - target[2 * j], v - target[2 * j + 1]
+        excess_u = (u.abs() - camera.HALF_WIDTH).clamp_min(0.0)
+        excess_v = (v.abs() - camera.HALF_HEIGHT).clamp_min(0.0)
+        outside = (excess_u * excess_u + excess_v * excess_v).sqrt()
+        marker = torch.where(outside > 0.0, camera.OFF_SENSOR_PENALTY + outside, 0.0)
+        behind = camera.BEHIND_PENALTY + (camera.MIN_DEPTH - z) * (1.0 / camera.BADNESS_DEPTH_UNIT)
+        distance = x * x + y * y + z * z  # squared
+        squared = squared + (du * du + dv * dv)
+        badness = badness + torch.where(z >= camera.MIN_DEPTH, marker, behind)
+        nearest = distance if j == 0 else torch.minimum(nearest, distance)
+    nearest = nearest.sqrt()
+    close = camera.CLOSE_PENALTY + (camera.SAFETY_DISTANCE - nearest) * (1.0 / camera.BADNESS_DEPTH_UNIT)
+    badness = badness + torch.where(nearest < camera.SAFETY_DISTANCE, close, 0.0) + invalid * INVALID_PENALTY
+    return squared * (1.0 / n_markers) + badness
+
+
+_compiled: Callable[[Tensor, Tensor, Tensor], Tensor] | None = None
+_compile_failed = False
+
+
+def compile_enabled() -> bool:
+    """Whether kernels are compiled: not after a failure to compile, nor with ``EANT_TORCH_COMPILE=0``."""
+    return not _compile_failed and os.environ.get(COMPILE_ENV, "1") != "0"
+
+
+def _run(commands: Tensor, points: Tensor, target: Tensor, compiled: bool) -> Tensor:
+    """:func:`_errors`, compiled once per process (dynamic shapes), else eager in cache-sized chunks."""
+    global _compiled, _compile_failed
+    if compiled and compile_enabled():
+        if _compiled is None:
+            _compiled = torch.compile(_errors, dynamic=True, fullgraph=True)
+        try:
+            # Constant floats baked in: as graph inputs they cost ~100 us of tensor creation per call.
+            with torch._dynamo.config.patch(specialize_float=True):
+                return _compiled(commands, points, target)
+        except Exception as error:  # no C++ compiler, unsupported platform, ...
+            _compile_failed = True
+            first_line = (str(error).splitlines() or [""])[0][:200]
+            warnings.warn(f"torch.compile failed ({type(error).__name__}: {first_line}); the servo fitness "
+                          f"runs eagerly (slower). Set {COMPILE_ENV}=0 to skip compiling.", RuntimeWarning, stacklevel=3)
+    chunk = max(1, EAGER_CHUNK // commands.shape[0])  # tasks per chunk: each chunk stays in cache
+    parts = [_errors(commands[..., i : i + chunk], points[:, i : i + chunk], target[:, i : i + chunk])
+             for i in range(0, commands.shape[-1], chunk)]
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+class MoveErrors:
+    """Per-task ``mean_j d_j^2 + b`` (mm^2) after executing commands from fixed start poses.
+
+    ``points [s, M, 3]`` are the markers in the start camera frames and
+    ``desired [s, 2M]`` the taught features, both in the simulation dtype.
+    ``compiled=False`` runs the kernel eagerly (no compile cost at start-up).
+    """
+
+    def __init__(self, *, points: Tensor, desired: Tensor, compiled: bool = True):
+        self.points, self.desired, self.compiled = points, desired, compiled
+        self.rows = points.permute(1, 2, 0).reshape(-1, points.shape[0]).contiguous()  # [3M, s]
+        self.target = desired.t().contiguous()  # [2M, s]
+
+    def __call__(self, u: Tensor) -> Tensor:
+        """Errors ``[..., s]`` for commands ``u [..., s, dof]`` (any float dtype)."""
+        lead, (n, dof) = u.shape[:-2], u.shape[-2:]
+        flat = u.reshape(-1, n, dof)
+        rows = flat.shape[0]
+        if rows == 1:  # a 2-row batch keeps one compiled graph (no size-1 specialisation)
+            flat = flat.expand(2, n, dof)
+        commands = flat.transpose(1, 2).contiguous()  # free for network outputs: they are [P, dof, s] inside
+        return _run(commands, self.rows, self.target, self.compiled)[:rows].reshape(*lead, n)
