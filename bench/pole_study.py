@@ -4,12 +4,13 @@
 runs ``train.py +experiment=pole task=<task> seed=<s>`` once per seed, one
 after another, each under a wall limit (``--timeout``; a run cut off, or one
 that ends unsolved, counts as a failure), and writes per-seed rows and a
-summary to ``docs/results/pole/<task>.json``. For each solved run: the loop's
-fitness evaluations (every candidate the optimisers evaluated, the whole
-solving generation included; ``fevals_before``, those of the generations
-before it, is a lower bound), generations, the solving member's network size
-and its generalisation score (of 625 starts). ``--merge A.json B.json``
-combines the rows of earlier invocations (e.g. two halves run side by side).
+summary to ``docs/results/pole/<task>.json``. For each solved run: the
+evaluations up to and including the solving one (``fevals_at_solve``, as a
+serial run counts them: the literature's measure), all the loop's evaluations
+to the end of the solving generation (``fevals``, the jobs run beside the
+solver's included), generations, the solving member's network size and its
+generalisation score (of 625 starts). ``--merge A.json B.json`` combines the
+rows of earlier invocations (e.g. two halves run side by side).
 """
 
 from __future__ import annotations
@@ -57,8 +58,7 @@ def one_run(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: 
     if history.exists() and history.read_text().strip():
         lines = [json.loads(line) for line in history.read_text().splitlines()]
         last = lines[-1]
-        row.update(generations=last["generation"], fevals=last["fevals"],
-                   fevals_before=lines[-2]["fevals"] if len(lines) > 1 else 0)
+        row.update(generations=last["generation"], fevals=last["fevals"], fevals_at_solve=last.get("fevals_at_solve"))
         if status == "ok" and last["solved_by"] is not None:
             state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
             solver = next(Member.from_dict(m) for m in state["population"] if m["id"] == last["solved_by"])
@@ -73,13 +73,14 @@ def one_run(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: 
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     solved = [r for r in rows if r["solved"]]
-    fevals = np.array([r["fevals"] for r in solved], dtype=np.float64)
     out: dict[str, Any] = {"runs": len(rows), "solved": len(solved)}
     if len(solved):
-        before = np.array([r["fevals_before"] for r in solved], dtype=np.float64)
-        out.update(mean=float(fevals.mean()), median=float(np.median(fevals)), std=float(fevals.std(ddof=0)),
-                   min=int(fevals.min()), max=int(fevals.max()), mean_before=float(before.mean()),
-                   median_before=float(np.median(before)),
+        at_solve = np.array([r["fevals_at_solve"] for r in solved], dtype=np.float64)
+        generation_end = np.array([r["fevals"] for r in solved], dtype=np.float64)
+        out.update(mean=float(at_solve.mean()), median=float(np.median(at_solve)), std=float(at_solve.std(ddof=0)),
+                   min=int(at_solve.min()), max=int(at_solve.max()),
+                   mean_to_generation_end=float(generation_end.mean()),
+                   median_to_generation_end=float(np.median(generation_end)),
                    generalisation_mean=float(np.mean([r["generalisation"] for r in solved])),
                    generalisation_min=int(min(r["generalisation"] for r in solved)),
                    weights_mean=float(np.mean([r["weights"] for r in solved])),
@@ -102,11 +103,6 @@ def main() -> None:
     if args.merge:
         parts = [json.loads(Path(p).read_text()) for p in args.merge]
         rows = sorted((r for part in parts for r in part["rows"]), key=lambda r: r["seed"])
-        for row in rows:  # rows written before fevals_before was recorded: read it from the run
-            history = Path(args.runs_dir) / args.task / f"seed{row['seed']}" / "history.jsonl"
-            if "fevals_before" not in row and history.exists():
-                lines = history.read_text().splitlines()
-                row["fevals_before"] = json.loads(lines[-2])["fevals"] if len(lines) > 1 else 0
         merged = {"task": args.task, "overrides": parts[0]["overrides"], "timeout_s": parts[0]["timeout_s"],
                   "command": [part["command"] for part in parts], "summary": summary(rows), "rows": rows}
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,8 @@ independent optimisations, of which the best ``keep`` survive), and the best
 "first half of the population" once it is full). Parents are kept with their
 fitness, so the best train fitness never gets worse. For tasks that can be
 solved (pole balancing), the run stops after the generation in which an
-exploitation first solved it (``solved_by``).
+exploitation first solved it (``solved_by``; ``fevals_at_solve`` counts the
+evaluations up to the solving one, as the literature does).
 
 Randomness: one ``SeedSequence`` from the run's seed; every mutation and every
 exploitation run draws from a child keyed by its place in the run
@@ -93,6 +94,10 @@ class ExplorationState:
     history: list[dict[str, Any]]
     lineage: list[dict[str, Any]] = field(default_factory=list)  # a record of every member ever made
     solved_by: int | None = None  # id of the first member that solved the task (tasks that can be solved)
+    # Evaluations up to and including the solving one, as a serial run would count them: all earlier
+    # generations, this generation's jobs before the solver's (slot order), and the solver's job up to
+    # its solving candidate (the literature's count; ``fevals`` also counts the jobs run beside it).
+    fevals_at_solve: int | None = None
 
     @property
     def best(self) -> Member:
@@ -109,7 +114,7 @@ class ExplorationState:
             "generation": self.generation, "population": [m.to_dict() for m in self.population],
             "next_member_id": self.next_member_id, "next_neuron_id": self.next_neuron_id,
             "fevals": self.fevals, "wall_seconds": self.wall_seconds, "history": self.history,
-            "lineage": self.lineage, "solved_by": self.solved_by,
+            "lineage": self.lineage, "solved_by": self.solved_by, "fevals_at_solve": self.fevals_at_solve,
         }
 
     @classmethod
@@ -119,6 +124,7 @@ class ExplorationState:
             next_member_id=data["next_member_id"], next_neuron_id=data["next_neuron_id"],
             fevals=data["fevals"], wall_seconds=data["wall_seconds"], history=data["history"],
             lineage=data.get("lineage", []), solved_by=data.get("solved_by"),
+            fevals_at_solve=data.get("fevals_at_solve"),
         )
 
 
@@ -154,7 +160,8 @@ def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring,
     results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost,
                                   progress=progress)
     kept = best_first(results, exploiter.keep)
-    solver = next((r for r in results if r.stats.get("stop") == "solved"), None)
+    solvers = [r for r in results if r.stats.get("stop") == "solved"]
+    solver = min(solvers, key=lambda r: r.stats.get("fevals_at_solve", r.fevals), default=None)
     if solver is not None and all(r is not solver for r in kept):  # a run that solved the task always stays
         kept = [*kept[:-1], solver]
     return JobResult(kept=kept, fevals=sum(r.fevals for r in results))
@@ -278,19 +285,24 @@ class Exploration:
                 f"{type(error.error).__name__}: {error.error}"
             ) from error.error
         newborn, member_id, fevals = [], state.next_member_id, state.fevals
+        solver, fevals_at_solve = None, None
         for job, result in zip(jobs, results):
             for individual in result.kept:  # job order, then rank: deterministic ids
                 test = evaluate_genome(self.test_task, individual.genome) if self.test_task else None
-                newborn.append(Member(
+                member = Member(
                     id=member_id, genome=individual.genome, fitness=float(individual.fitness),
                     test_fitness=test, parent=job.parent, born=generation, origin=job.origin,
                     fevals=individual.fevals, stats=dict(individual.stats),
-                ))
+                )
+                newborn.append(member)
+                if solver is None and individual.stats.get("stop") == "solved":
+                    # What a serial run spends: all earlier jobs, then this one up to its solving candidate.
+                    solver, fevals_at_solve = member, fevals + int(individual.stats.get("fevals_at_solve",
+                                                                                        result.fevals))
                 member_id += 1
             fevals += result.fevals
         combined = sorted(state.population + newborn, key=lambda m: (-m.fitness, m.id))
         survivors = combined[: self.population]
-        solver = next((m for m in newborn if m.stats.get("stop") == "solved"), None)
         if solver is not None and all(m.id != solver.id for m in survivors):  # the solver stays
             survivors = [*survivors[:-1], solver]
         wall = state.wall_seconds + (time.perf_counter() - start)
@@ -298,7 +310,7 @@ class Exploration:
             generation=generation, population=survivors, next_member_id=member_id,
             next_neuron_id=next_neuron_id, fevals=fevals, wall_seconds=wall, history=list(state.history),
             lineage=state.lineage + [m.record() for m in newborn],
-            solved_by=None if solver is None else solver.id,
+            solved_by=None if solver is None else solver.id, fevals_at_solve=fevals_at_solve,
         )
         new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
         self._emit("on_generation_end", new_state, newborn)
@@ -338,5 +350,6 @@ def history_row(state: ExplorationState, newborn: Sequence[Member], seconds: flo
         "wall_seconds": round(state.wall_seconds, 3),
         "fevals_per_second": round(new_fevals / seconds, 1) if seconds > 0 else None,
         "solved_by": state.solved_by,
+        "fevals_at_solve": state.fevals_at_solve,
     }
 

@@ -130,8 +130,8 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float) -> str:
         ("its test fitness", test),
         ("size", f"{len(best.genome)} weights, {best.genome.n_hidden} hidden, {best.genome.n_jumpers} jumpers"),
         ("generations", str(state.generation)),
-        *([("solved by", f"member {state.solved_by} after {state.fevals:,} fitness evaluations")]
-          if state.solved_by is not None else []),
+        *([("solved by", f"member {state.solved_by} at fitness evaluation {state.fevals_at_solve:,}")]
+          if state.solved_by is not None and state.fevals_at_solve is not None else []),
         ("fitness evaluations", f"{state.fevals:,}"),
         ("wall time", f"{state.wall_seconds:.1f} s in all ({seconds:.1f} s in this session)"),
         ("artefacts", str(run_dir)),

@@ -35,10 +35,10 @@ def test_train_stops_at_the_first_solved_champion(tmp_path: Path) -> None:
     assert last["solved_by"] is not None
     assert last["generation"] < 5, "the run should stop at the first solve, not at the generation cap"
     assert all(r["solved_by"] is None for r in rows[:-1])
-    match = re.search(r"solved by\s+member (\d+) after ([\d,]+) fitness evaluations", result.stderr)
+    match = re.search(r"solved by\s+member (\d+) at fitness evaluation ([\d,]+)", result.stderr)
     assert match, result.stderr
     assert int(match.group(1)) == last["solved_by"]
-    assert int(match.group(2).replace(",", "")) == last["fevals"] > 0
+    assert 0 < int(match.group(2).replace(",", "")) == last["fevals_at_solve"] <= last["fevals"]
     state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
     solver = next(Member.from_dict(m) for m in state["population"] if m["id"] == last["solved_by"])
     assert solver.stats["stop"] == "solved"
@@ -71,6 +71,7 @@ def test_cmaes_stops_all_runs_when_one_solves_and_checks_only_real_candidates(mo
     assert checked and all(steps >= 1000 for steps in checked)  # no check below the threshold
     solver = next(r for r in results if r.stats["stop"] == "solved")
     assert solver.fitness == 1000.0
+    assert 1 < solver.stats["fevals_at_solve"] <= sum(r.fevals for r in results)
     net = compile_genome(solver.genome)
     assert task.is_solved(net, torch.tensor(solver.genome.weights, dtype=torch.float32))
 
@@ -115,3 +116,29 @@ def test_dpnv_threshold_and_cheapest_check_first(monkeypatch) -> None:
     assert not task.is_solved(net, torch.full((len(genome),), 0.5))
     assert calls == [(1, 1000)], "a candidate that falls within 1000 steps must skip the costly checks"
 
+
+
+class CappedTask:
+    """Fitness ``min(w0, 1)`` (capped at the solve threshold); solved only once ``w0 > 2``."""
+
+    n_inputs, n_outputs, solve_threshold = 1, 1, 1.0
+
+    def __init__(self) -> None:
+        self.checks = 0
+
+    def evaluate(self, net, weights: torch.Tensor) -> torch.Tensor:
+        return weights[:, 1].to(torch.float64).clamp(max=1.0)
+
+    def is_solved(self, net, weights) -> bool:
+        self.checks += 1
+        return float(torch.as_tensor(weights)[1]) > 2.0
+
+
+def test_a_capped_fitness_does_not_block_the_solve_check() -> None:
+    task = CappedTask()
+    genome = minimal(1, 1, weight=0.0)  # weights: [output, input]; the input weight is trainable
+    results = CMAES(sigma0=0.5, window=1000, tol_improvement=0.0, max_generations=300, runs=1).run_batch(
+        genome, task, [np.random.SeedSequence(0)])
+    assert results[0].stats["stop"] == "solved", results[0].stats
+    assert task.checks > 1, "the best fitness stopped improving at the cap, yet later generations are checked"
+    assert results[0].genome.weights[1] > 2.0  # the solving candidate is the result, not the first capped one
