@@ -113,10 +113,11 @@ def damped_alpha(task: ServoTask, motion: Tensor | None = None) -> float:
 def baselines(name: str, *, split: str = "train", seed: int = 0) -> dict[str, Any]:
     """No-move, undamped and damped Image Jacobian fitness; alpha is always fitted on the training split.
 
-    Cached per process (treat the returned dict as read-only).
+    Cached per process (treat the returned dict as read-only). The fitness runs
+    eagerly: a few dozen evaluations do not repay compiling the kernel.
     """
-    task = make_servo_task(name, split=split, seed=seed)
-    train = task if split == "train" else make_servo_task(name, split="train", seed=seed)
+    task = make_servo_task(name, split=split, seed=seed, compiled=False)
+    train = task if split == "train" else make_servo_task(name, split="train", seed=seed, compiled=False)
     alpha = damped_alpha(train)
     motion = image_jacobian_motion(task)
     return {

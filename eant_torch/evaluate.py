@@ -17,12 +17,15 @@ import torch
 
 from eant_torch.genome import Genome, GenomeError
 from eant_torch.network import compile_genome
-from eant_torch.tasks.registry import make_task, task_names
+from eant_torch.tasks.registry import make_task, task_names, task_options
 
 
 def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed_loop: int = 0) -> dict[str, Any]:
     """Fitness (and the task's own report) of ``genome``'s weights on the named task."""
-    task = make_task(task_name, **({} if split is None else {"split": split}))
+    options: dict[str, Any] = {} if split is None else {"split": split}
+    if "compiled" in task_options(task_name):
+        options["compiled"] = False  # one evaluation does not repay compiling the fitness kernel
+    task = make_task(task_name, **options)
     if (genome.n_inputs, genome.n_outputs) != (task.n_inputs, task.n_outputs):
         raise ValueError(f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs; task "
                          f"{task_name!r} needs {task.n_inputs} and {task.n_outputs}")

@@ -175,18 +175,32 @@ def test_fitness_is_finite_for_any_output(values: list[float]) -> None:
 
 
 # ------------------------------------------------------------- fast = exact
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("dof", [3, 6])
-def test_fast_fitness_path_equals_the_geometric_one(dof: int, dtype: torch.dtype) -> None:
-    task = ServoTask(dof=dof, split="test", dtype=dtype)
+def test_fast_fitness_path_equals_the_geometric_one(dof: int, dtype: torch.dtype, compiled: bool) -> None:
+    task = ServoTask(dof=dof, split="test", dtype=dtype, compiled=compiled)
     generator = torch.Generator().manual_seed(dof)
     u = torch.randn(12, task.n_tasks, dof, generator=generator, dtype=torch.float64).to(dtype)
     u = u * torch.tensor([0.01, 0.1, 0.3, 1.0, 3.0, 30.0] * 2, dtype=dtype)[:, None, None]
     u[3, 5] = math.nan
+    u[4, 7, 0], u[5, 2, -1] = math.inf, -math.inf
     fast = task.errors_of_motion(u)
     exact = task.task_errors(*task.move(u))
     rtol = 1e-10 if dtype == torch.float64 else 1e-3
     torch.testing.assert_close(fast, exact, rtol=rtol, atol=rtol)
+
+
+@pytest.mark.parametrize("dof", [3, 6])
+def test_network_outputs_in_any_layout_and_dtype_give_the_same_errors(dof: int) -> None:
+    task = ServoTask(dof=dof, split="test")  # float64 simulation
+    generator = torch.Generator().manual_seed(1)
+    inner = 0.1 * torch.randn(5, dof, task.n_tasks, generator=generator)  # float32, the network's layout
+    u = inner.transpose(1, 2)  # [P, s, dof], not contiguous
+    exact = task.task_errors(*task.move(u.to(torch.float64)))
+    torch.testing.assert_close(task.errors_of_motion(u), exact, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(task.errors_of_motion(u.contiguous()), exact, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(task.fitness_of_motion(u[0]), -exact[0].mean().sqrt(), rtol=1e-10, atol=1e-10)
 
 
 # ------------------------------------------------------------- data sets

@@ -5,3 +5,4 @@ _target_: eant_torch.tasks.servo.ServoTask
 dof: 3
 split: train
 seed: 0
+compiled: true  # fused fitness kernel via torch.compile (false: eager, no start-up compile)

@@ -17,13 +17,22 @@ def task_names() -> list[str]:
     return sorted(p.stem for p in CONF.glob("*.yaml"))
 
 
-def make_task(name: str, **overrides: Any) -> Any:
-    """Instantiate ``conf/task/<name>.yaml`` with ``overrides`` (e.g. ``split="test"``)."""
+def _config(name: str) -> tuple[type, dict[str, Any]]:
     path = CONF / f"{name}.yaml"
     if not path.exists():
         raise ValueError(f"unknown task {name!r}; choose one of {task_names()}")
     node = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-    cls = get_class(node.pop("_target_"))
+    return get_class(node.pop("_target_")), node
+
+
+def task_options(name: str) -> set[str]:
+    """The keyword arguments the task ``name`` accepts."""
+    return set(inspect.signature(_config(name)[0]).parameters)
+
+
+def make_task(name: str, **overrides: Any) -> Any:
+    """Instantiate ``conf/task/<name>.yaml`` with ``overrides`` (e.g. ``split="test"``)."""
+    cls, node = _config(name)
     accepted = inspect.signature(cls).parameters
     for key in overrides:
         if key not in accepted:

@@ -375,15 +375,17 @@ class ServoTask(BuiltFromArguments):
         return torch.cat([translation, camera.euler_angles(rotation)], dim=-1) / self.output_scale
 
 
-def make_servo_task(name: str, *, split: str = "train", seed: int = 0, dtype: torch.dtype = torch.float64) -> ServoTask:
+def make_servo_task(name: str, *, split: str = "train", seed: int = 0, dtype: torch.dtype = torch.float64,
+                    compiled: bool = True) -> ServoTask:
     """The task config ``servo3dof`` or ``servo6dof`` for one split (scenes are cached per process)."""
     if name not in TASK_NAMES:
         raise ValueError(f"name must be one of {sorted(TASK_NAMES)}, got {name!r}")
-    return ServoTask(dof=TASK_NAMES[name], split=split, seed=seed, dtype=dtype)
+    return ServoTask(dof=TASK_NAMES[name], split=split, seed=seed, dtype=dtype, compiled=compiled)
 
 
 def make_servo_splits(
-    name: str, *, seed: int = 0, dtype: torch.dtype = torch.float64
+    name: str, *, seed: int = 0, dtype: torch.dtype = torch.float64, compiled: bool = True
 ) -> tuple[ServoTask, ServoTask]:
     """``(train, test)`` for one seed; the test split is for reporting only."""
-    return tuple(make_servo_task(name, split=split, seed=seed, dtype=dtype) for split in SPLITS)  # type: ignore[return-value]
+    return tuple(make_servo_task(name, split=split, seed=seed, dtype=dtype, compiled=compiled)  # type: ignore[return-value]
+                 for split in SPLITS)
