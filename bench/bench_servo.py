@@ -6,13 +6,15 @@ simulation of all tasks. 3 DOF: a 54-weight network (the minimal 10 -> 3
 structure plus two hidden tanh neurons) on the 1023 training tasks; 6 DOF:
 the minimal 16 -> 6 network (102 weights) on the 58,677 training tasks (the
 paper needed about 1 s per 6 DOF evaluation on a 3 GHz CPU, section 4.1).
-Each is timed with torch at 2 threads and at 1, for the simulation's float64
-(default) and float32; "sim only" is ``fitness_of_motion`` on precomputed
-outputs. Wall time is best-of-5; "cpu ms/feval" is the process CPU time of
-the same best repeat (on a shared machine it stays close to the idle wall
-time for 1 thread, while wall time includes waiting for the cores). A
-reference op (adding two 131,072-element float64 tensors) is timed with each
-row: larger values mean the machine was busy.
+Each is timed with one torch thread (the recommended setting: parallelise
+with worker processes), for the simulation's float64 (default) and float32,
+with the fused kernel compiled by ``torch.compile`` (default) and, as the
+baseline in the same run, the same kernel run eagerly (``compiled=False``:
+plain torch ops in cache-sized chunks); "sim only" is ``fitness_of_motion``
+on precomputed network outputs. Wall time is best-of-5; "cpu ms/feval" is the
+process CPU time of the same best repeat. A reference op (adding two
+131,072-element float64 tensors) is timed with each row: larger values mean
+the machine was busy.
 """
 
 from __future__ import annotations
@@ -69,48 +71,53 @@ def reference_us() -> float:
     return 1e6 * timeit(lambda: torch.add(a, b), min_time=0.05, repeats=5)
 
 
-def measure(dof: int, dtype: torch.dtype, threads: int) -> dict[str, Any]:
-    torch.set_num_threads(threads)
-    task = ServoTask(dof=dof, split="train", dtype=dtype)
+def measure(dof: int, dtype: torch.dtype, compiled: bool) -> dict[str, Any]:
+    task = ServoTask(dof=dof, split="train", dtype=dtype, compiled=compiled)
     genome = genome_54() if dof == 3 else minimal(16, 6, weight=0.01)
     net = compile_genome(genome)
     generator = torch.Generator().manual_seed(0)
     weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.02 * torch.randn(
         P, len(genome), generator=generator
     )
-    outputs = net(task.inputs, weights=weights).contiguous()
+    outputs = net(task.inputs, weights=weights)
+    start = time.perf_counter()
+    task.evaluate(net, weights)  # compiled: traces and compiles (or loads from torch's on-disk cache)
+    first_call_s = time.perf_counter() - start
     min_time = 0.3 if dof == 3 else 1.0
     total, cpu = timed(lambda: task.evaluate(net, weights), min_time=min_time)
     sim, _ = timed(lambda: task.fitness_of_motion(outputs), min_time=min_time)
     row = {"task": f"servo{dof}dof", "tasks": task.n_tasks, "weights": len(genome), "P": P,
-           "sim_dtype": str(dtype).removeprefix("torch."), "threads": threads,
+           "sim_dtype": str(dtype).removeprefix("torch."), "kernel": "compiled" if compiled else "eager",
            "fevals_per_s": P / total, "ms_per_feval": 1e3 * total / P, "cpu_ms_per_feval": 1e3 * cpu / P,
-           "sim_ms_per_feval": 1e3 * sim / P,
+           "sim_ms_per_feval": 1e3 * sim / P, "first_call_s": first_call_s,
            "reference_us": reference_us()}
-    print(f"  {row['task']} {row['sim_dtype']} {threads} thread(s): {row['fevals_per_s']:.0f} fevals/s, "
+    print(f"  {row['task']} {row['sim_dtype']} {row['kernel']}: {row['fevals_per_s']:.0f} fevals/s, "
           f"{row['ms_per_feval']:.3f} ms/feval (cpu {row['cpu_ms_per_feval']:.3f}, sim {row['sim_ms_per_feval']:.3f}), "
           f"reference op {row['reference_us']:.0f} us", flush=True)
     return row
 
 
 def main() -> None:
-    default_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     start = time.perf_counter()
     build_scene(6, "train", 0)
     generation_s = time.perf_counter() - start
-    rows = [measure(dof, dtype, threads) for dof in (3, 6) for dtype in (torch.float64, torch.float32)
-            for threads in sorted({default_threads, 1}, reverse=True)]
-    torch.set_num_threads(default_threads)
+    rows = [measure(dof, dtype, compiled) for dof in (3, 6) for dtype in (torch.float64, torch.float32)
+            for compiled in (True, False)]
     table = markdown_table(
-        ["task", "tasks", "weights", "sim dtype", "threads", "fevals/s", "ms/feval", "cpu ms/feval",
-         "sim only ms/feval", "reference op us"],
-        [[r["task"], r["tasks"], r["weights"], r["sim_dtype"], r["threads"], round(r["fevals_per_s"]),
-          r["ms_per_feval"], r["cpu_ms_per_feval"], r["sim_ms_per_feval"], round(r["reference_us"])] for r in rows],
+        ["task", "tasks", "weights", "sim dtype", "kernel", "fevals/s", "ms/feval", "cpu ms/feval",
+         "sim only ms/feval", "first call s", "reference op us"],
+        [[r["task"], r["tasks"], r["weights"], r["sim_dtype"], r["kernel"], round(r["fevals_per_s"]),
+          r["ms_per_feval"], r["cpu_ms_per_feval"], r["sim_ms_per_feval"], round(r["first_call_s"], 2),
+          round(r["reference_us"])] for r in rows],
     )
-    def best(task: str, key: str) -> float:
-        return min(r[key] for r in rows if r["task"] == task and r["sim_dtype"] == "float64")
 
-    notes = (f"P = {P} weight rows per call. Targets: >= {TARGET_3DOF_FEVALS:,} fevals/s on 3 DOF (best float64: "
+    def best(task: str, key: str) -> float:
+        return min(r[key] for r in rows if r["task"] == task and r["sim_dtype"] == "float64"
+                   and r["kernel"] == "compiled")
+
+    notes = (f"P = {P} weight rows per call, 1 torch thread. Targets: >= {TARGET_3DOF_FEVALS:,} fevals/s on 3 DOF "
+             f"(compiled float64: "
              f"{1e3 / best('servo3dof', 'ms_per_feval'):,.0f} wall, {1e3 / best('servo3dof', 'cpu_ms_per_feval'):,.0f} "
              f"by CPU time), < {TARGET_6DOF_MS} ms per 6 DOF evaluation (best float64: "
              f"{best('servo6dof', 'ms_per_feval'):.2f} ms wall, {best('servo6dof', 'cpu_ms_per_feval'):.2f} ms CPU; "

@@ -102,25 +102,42 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
     return squared * (1.0 / n_markers) + badness
 
 
-_compiled: Callable[[Tensor, Tensor, Tensor], Tensor] | None = None
+def _translation_errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
+    return _errors(commands, points, target)
+
+
+def _rigid_errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
+    return _errors(commands, points, target)
+
+
+# One entry point per DOF: torch.compile keeps at most 8 graphs per function (dtypes x task counts).
+_ENTRY = {3: _translation_errors, 6: _rigid_errors}
+_compiled: dict[int, Callable[[Tensor, Tensor, Tensor], Tensor]] = {}
 _compile_failed = False
 
 
 def compile_enabled() -> bool:
-    """Whether kernels are compiled: not after a failure to compile, nor with ``EANT_TORCH_COMPILE=0``."""
+    """Whether the kernel is compiled: not after a failure to compile, nor with ``EANT_TORCH_COMPILE=0``."""
     return not _compile_failed and os.environ.get(COMPILE_ENV, "1") != "0"
 
 
 def _run(commands: Tensor, points: Tensor, target: Tensor, compiled: bool) -> Tensor:
-    """:func:`_errors`, compiled once per process (dynamic shapes), else eager in cache-sized chunks."""
-    global _compiled, _compile_failed
+    """:func:`_errors`, compiled once per process and DOF, else eager in cache-sized chunks.
+
+    Compiled graphs are static in everything but the population size: the
+    task count and the dtypes get a graph each (a static inner loop is
+    fastest, and dynamic=True would also turn the module's float constants
+    into graph inputs, about 100 us a call).
+    """
+    global _compile_failed
     if compiled and compile_enabled():
-        if _compiled is None:
-            _compiled = torch.compile(_errors, dynamic=True, fullgraph=True)
+        dof = commands.shape[1]
+        if dof not in _compiled:
+            _compiled[dof] = torch.compile(_ENTRY[dof], fullgraph=True)
         try:
-            # Constant floats baked in: as graph inputs they cost ~100 us of tensor creation per call.
-            with torch._dynamo.config.patch(specialize_float=True):
-                return _compiled(commands, points, target)
+            torch._dynamo.maybe_mark_dynamic(commands, 0)
+            torch._dynamo.mark_static(commands, 2)
+            return _compiled[dof](commands, points, target)
         except Exception as error:  # no C++ compiler, unsupported platform, ...
             _compile_failed = True
             first_line = (str(error).splitlines() or [""])[0][:200]
