@@ -321,15 +321,18 @@ class ServoTask(BuiltFromArguments):
         The fused kernel of ``servo_kernel.MoveErrors``: equal to
         ``task_errors(*move(u))`` up to rounding, many times faster.
         """
+        return self._errors(self._checked_motion(u))
+
+    def _checked_motion(self, u: Tensor) -> Tensor:
         u = torch.as_tensor(u)
         if u.shape[-2:] != (self.n_tasks, self.dof) or not u.is_floating_point():
             raise ValueError(f"u must be a float tensor of shape [..., {self.n_tasks}, {self.dof}], "
                              f"got {u.dtype} {tuple(u.shape)}")
-        return self._errors(u)
+        return u
 
     def fitness_of_motion(self, u: Tensor) -> Tensor:
         """Eq. (1) for outputs ``u [..., s, dof]``: ``-sqrt(mean_i(mean_j d_ij^2 + b_i))``, shape ``[...]``."""
-        return -self.errors_of_motion(u).mean(dim=-1).sqrt()
+        return self._errors.fitness(self._checked_motion(u))
 
     def evaluate(self, net: nn.Module, weights: Tensor) -> Tensor:
         """Fitness ``[P]`` (float64) of weight rows ``W [P, n_weights]``, all tasks in one batch.

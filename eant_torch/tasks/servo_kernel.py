@@ -47,11 +47,12 @@ def sanitise(u: Tensor, scale: Tensor) -> tuple[Tensor, Tensor | None]:
     return torch.where(invalid[..., None], 0.0, moves), invalid
 
 
-def _errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
+def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool = False) -> Tensor:
     """Per-pair ``mean_j d_j^2 + b`` ``[P, n]`` for ``commands [P, dof, n]`` (controller units).
 
     ``points [3M, n]`` holds the markers' start coordinates (x1, y1, z1, x2, ...)
-    and ``target [2M, n]`` the desired features, in the simulation dtype. The
+    and ``target [2M, n]`` the desired features, in the simulation dtype;
+    ``shared_depth``: every pose has all its markers at one depth. The
     same geometry as ``camera.move_points``, ``camera.project`` and
     ``camera.badness``, written as float elementwise ops on ``[P, n]`` planes,
     marker by marker, so that ``torch.compile`` fuses it into one vectorised
@@ -78,12 +79,14 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
         )
     squared = badness = nearest = 0.0
     for j in range(n_markers):
+        new_depth = j == 0 or bool(angles) or not shared_depth  # else: translated markers share one depth
         px, py, pz = points[3 * j] - tx, points[3 * j + 1] - ty, points[3 * j + 2] - tz
         if angles:
             x, y, z = (a * px + b * py + c * pz for a, b, c in axes)
         else:
-            x, y, z = px, py, pz
-        inverse = camera.FOCAL_LENGTH / z.clamp_min(camera.MIN_DEPTH)
+            x, y, z = px, py, (pz if new_depth else z)
+        if new_depth:
+            inverse = camera.FOCAL_LENGTH / z.clamp_min(camera.MIN_DEPTH)
         u = (x * inverse).clamp(-camera.FEATURE_LIMIT_X, camera.FEATURE_LIMIT_X)
         v = (y * inverse).clamp(-camera.FEATURE_LIMIT_Y, camera.FEATURE_LIMIT_Y)
         du, dv = u - target[2 * j], v - target[2 * j + 1]
@@ -102,17 +105,23 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
     return squared * (1.0 / n_markers) + badness
 
 
-def _translation_errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
-    return _errors(commands, points, target)
+def _errors_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool) -> tuple[Tensor, Tensor]:
+    """:func:`_errors` ``[P, n]`` and eq. (1), ``-sqrt(mean over tasks)`` ``[P]``, in one pass."""
+    errors = _errors(commands, points, target, shared_depth)
+    return errors, -errors.mean(dim=-1).sqrt()
 
 
-def _rigid_errors(commands: Tensor, points: Tensor, target: Tensor) -> Tensor:
-    return _errors(commands, points, target)
+def _translation_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool) -> tuple[Tensor, Tensor]:
+    return _errors_and_fitness(commands, points, target, shared_depth)
+
+
+def _rigid_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool) -> tuple[Tensor, Tensor]:
+    return _errors_and_fitness(commands, points, target, shared_depth)
 
 
 # One entry point per DOF: torch.compile keeps at most 8 graphs per function (dtypes x task counts).
 _ENTRY = {3: _translation_errors, 6: _rigid_errors}
-_compiled: dict[int, Callable[[Tensor, Tensor, Tensor], Tensor]] = {}
+_compiled: dict[int, Callable[[Tensor, Tensor, Tensor, bool], tuple[Tensor, Tensor]]] = {}
 _compile_failed = False
 
 
@@ -121,8 +130,9 @@ def compile_enabled() -> bool:
     return not _compile_failed and os.environ.get(COMPILE_ENV, "1") != "0"
 
 
-def _run(commands: Tensor, points: Tensor, target: Tensor, compiled: bool) -> Tensor:
-    """:func:`_errors`, compiled once per process and DOF, else eager in cache-sized chunks.
+def _run(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+         compiled: bool) -> tuple[Tensor, Tensor]:
+    """(errors ``[P, n]``, fitness ``[P]``): compiled once per process and DOF, else eager in cache-sized chunks.
 
     Compiled graphs are static in everything but the population size: the
     task count and the dtypes get a graph each (a static inner loop is
@@ -137,16 +147,17 @@ def _run(commands: Tensor, points: Tensor, target: Tensor, compiled: bool) -> Te
         try:
             torch._dynamo.maybe_mark_dynamic(commands, 0)
             torch._dynamo.mark_static(commands, 2)
-            return _compiled[dof](commands, points, target)
+            return _compiled[dof](commands, points, target, shared_depth)
         except Exception as error:  # no C++ compiler, unsupported platform, ...
             _compile_failed = True
             first_line = (str(error).splitlines() or [""])[0][:200]
             warnings.warn(f"torch.compile failed ({type(error).__name__}: {first_line}); the servo fitness "
                           f"runs eagerly (slower). Set {COMPILE_ENV}=0 to skip compiling.", RuntimeWarning, stacklevel=3)
     chunk = max(1, EAGER_CHUNK // commands.shape[0])  # tasks per chunk: each chunk stays in cache
-    parts = [_errors(commands[..., i : i + chunk], points[:, i : i + chunk], target[:, i : i + chunk])
+    parts = [_errors(commands[..., i : i + chunk], points[:, i : i + chunk], target[:, i : i + chunk], shared_depth)
              for i in range(0, commands.shape[-1], chunk)]
-    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+    errors = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+    return errors, -errors.mean(dim=-1).sqrt()
 
 
 class MoveErrors:
@@ -161,13 +172,24 @@ class MoveErrors:
         self.points, self.desired, self.compiled = points, desired, compiled
         self.rows = points.permute(1, 2, 0).reshape(-1, points.shape[0]).contiguous()  # [3M, s]
         self.target = desired.t().contiguous()  # [2M, s]
+        depth = points[..., 2]
+        self.shared_depth = bool((depth == depth[..., :1]).all())
 
     def __call__(self, u: Tensor) -> Tensor:
         """Errors ``[..., s]`` for commands ``u [..., s, dof]`` (any float dtype)."""
+        return self.errors_and_fitness(u)[0]
+
+    def fitness(self, u: Tensor) -> Tensor:
+        """Eq. (1), ``-sqrt(mean_i(mean_j d_ij^2 + b_i))``, shape ``[...]``, for commands ``u [..., s, dof]``."""
+        return self.errors_and_fitness(u)[1]
+
+    def errors_and_fitness(self, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Both of the above from one pass."""
         lead, (n, dof) = u.shape[:-2], u.shape[-2:]
         flat = u.reshape(-1, n, dof)
         rows = flat.shape[0]
         if rows == 1:  # a 2-row batch keeps one compiled graph (no size-1 specialisation)
             flat = flat.expand(2, n, dof)
         commands = flat.transpose(1, 2).contiguous()  # free for network outputs: they are [P, dof, s] inside
-        return _run(commands, self.rows, self.target, self.compiled)[:rows].reshape(*lead, n)
+        errors, fitness = _run(commands, self.rows, self.target, self.shared_depth, self.compiled)
+        return errors[:rows].reshape(*lead, n), fitness[:rows].reshape(lead)
