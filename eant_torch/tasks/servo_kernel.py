@@ -4,14 +4,12 @@ A network output ``u [..., s, dof]`` is a command in controller units; the
 robot scales it to a physical camera move (mm, rad), clamps every component
 to ``+-MAX_MOVE`` and does not execute a command with a NaN component (it
 costs ``INVALID_PENALTY`` instead). :class:`MoveErrors` turns commands into
-the per-task summand of eq. (1), ``mean_j d_j^2 + b``, in one fused
-elementwise pass over all candidate-task pairs (``torch.compile``; the same
-code runs eagerly, in cache-sized chunks, where compiling is unavailable or
-switched off). The kernel also flags every pair that may have badness or
-clamped features (a marker nearer than the safety distance in depth, or
-off the sensor); only those few are recomputed with the plain geometry of
-``camera.pose_errors``, so the result equals ``task_errors(*move(u))`` up to
-rounding.
+the per-task summand of eq. (1), ``mean_j d_j^2 + b``, and eq. (1) itself,
+in one fused elementwise pass over all candidate-task pairs
+(``torch.compile``; the same code runs eagerly, in cache-sized chunks, where
+compiling is unavailable or switched off). The kernel is the plain geometry
+of ``camera.move_points``, ``camera.project`` and ``camera.badness``,
+badness included, so it equals ``task_errors(*move(u))`` up to rounding.
 """
 
 from __future__ import annotations
