@@ -138,10 +138,3 @@ def image_jacobian(points: Tensor, dof: int, focal_length: float = FOCAL_LENGTH)
     jac_u = torch.stack(rows_u, dim=-1)
     jac_v = torch.stack(rows_v, dim=-1)
     return focal_length * torch.stack((jac_u, jac_v), dim=-2).flatten(-3, -2)
-
-
-def pose_errors(points: Tensor, desired: Tensor, focal_length: float = FOCAL_LENGTH) -> Tensor:
-    """``mean_j d_j^2 + b`` (mm^2) of poses ``points [..., M, 3]`` against ``desired [..., 2M]``."""
-    features = project(points, focal_length)
-    squared = (features - desired).square().unflatten(-1, (-1, 2)).sum(-1).mean(-1)
-    return squared + badness(points, features)
