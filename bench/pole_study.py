@@ -97,6 +97,7 @@ def main() -> None:
     parser.add_argument("--runs-dir", default=str(ROOT / "outputs" / "pole_study"))
     parser.add_argument("--out", default=None, help="JSON result (default docs/results/pole/<task>.json)")
     parser.add_argument("--merge", nargs="+", default=None, help="combine these result files instead of running")
+    parser.add_argument("--resume", action="store_true", help="continue runs whose directories exist")
     parser.add_argument("overrides", nargs="*", help="extra train.py overrides")
     args = parser.parse_args()
     out = Path(args.out) if args.out else ROOT / "docs" / "results" / "pole" / f"{args.task}.json"
@@ -111,6 +112,10 @@ def main() -> None:
         return
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     torch.set_num_threads(1)
+    existing = [d for s in seeds(args.seeds) if (d := Path(args.runs_dir) / args.task / f"seed{s}").exists()]
+    if existing and not args.resume:  # train.py would resume them, mixing earlier runs into the study
+        parser.error(f"run directories exist ({', '.join(map(str, existing))}); choose another --runs-dir "
+                     "or pass --resume to continue them")
     rows = []
     for seed in seeds(args.seeds):
         row = one_run(args.task, seed, Path(args.runs_dir) / args.task / f"seed{seed}", args.overrides, args.timeout)
