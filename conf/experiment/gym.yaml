@@ -1,7 +1,7 @@
 # @package _global_
 # A Gymnasium control problem with solve-and-count (docs/results/pole.md):
 #   python train.py +experiment=gym task.env_id=CartPole-v1
-# task.solve_return: a new best candidate whose mean training return (task.episodes
+# task.solve_return: a generation's best candidate whose mean training return (task.episodes
 # episodes) reaches it is checked on 100 fresh episodes; the run stops once one passes
 # (475: CartPole-v1's registered reward_threshold; null: run all generations).
 defaults:

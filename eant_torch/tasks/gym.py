@@ -49,7 +49,7 @@ class GymTask(BuiltFromArguments):
     deterministic and candidates meet the same start states.
     ``max_episode_steps`` overrides the registered time limit; an environment
     with none needs it. ``solve_return`` (e.g. 475 for CartPole-v1, its
-    registered ``reward_threshold``) turns on solve-and-count: a new best
+    registered ``reward_threshold``) turns on solve-and-count: a generation's best
     candidate whose training return reaches it is checked on 100 fresh
     episodes (:meth:`is_solved`), and the run stops once one passes.
     """

@@ -122,7 +122,7 @@ class PoleTask(BuiltFromArguments):
     output neuron that already squashes), and the force is ``(a - 0.5) * 20`` N.
 
     Solve-and-count (:attr:`solve_threshold`, :meth:`is_solved`): the
-    exploiters ask :meth:`is_solved` only for a new best candidate whose
+    exploiters ask :meth:`is_solved` only for a generation's best candidate whose
     fitness is at least :attr:`solve_threshold`; ``solve_steps`` (default
     :data:`SOLVE_STEPS`, 100,000) is the balance the criterion demands.
 
