@@ -4,7 +4,9 @@ A population of 8 is grown serially (generations 0-3), then the same next
 generation (8 exploitation jobs of 3 CMA-ES runs each, capped at
 ``MAX_GENERATIONS`` CMA-ES generations so the benchmark fits a few minutes)
 is timed on each executor; every executor must give the serial result.
-Workers are started and have built the task before the clock starts.
+Workers are started, have built the task and compiled its fitness kernel
+(one evaluation) before the clock starts, as they have after the first
+generation of a run.
 """
 
 from __future__ import annotations
@@ -21,14 +23,19 @@ from bench.common import markdown_table, write_result  # noqa: E402
 from eant_torch.executor import ProcessExecutor, RayExecutor, SerialExecutor  # noqa: E402
 from eant_torch.exploitation.cmaes import CMAES  # noqa: E402
 from eant_torch.exploration import Exploration, ExplorationState  # noqa: E402
+from eant_torch.genome import minimal  # noqa: E402
 from eant_torch.mutation import StructuralMutation  # noqa: E402
+from eant_torch.network import compile_genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 MAX_GENERATIONS = 300
 POPULATION = 8
 
 
-def _n_inputs(task: ServoTask) -> int:
+def _warm_up(task: ServoTask) -> int:
+    """Build the task and compile its kernel in this worker: one evaluation of the minimal network."""
+    genome = minimal(task.n_inputs, task.n_outputs)
+    task.evaluate(compile_genome(genome), torch.tensor(genome.weights, dtype=torch.float32).expand(2, -1))
     return task.n_inputs
 
 
@@ -44,7 +51,7 @@ def exploration(executor) -> Exploration:
 
 def time_generation(executor, state: ExplorationState) -> tuple[float, ExplorationState]:
     run = exploration(executor)
-    list(executor.run(_n_inputs, [(run.task,)] * (2 * executor.workers)))  # start workers, build the task
+    list(executor.run(_warm_up, [(run.task,)] * (2 * executor.workers)))  # start workers, compile the kernel
     start = time.perf_counter()
     new = run.next_generation(state)
     return time.perf_counter() - start, new
@@ -78,7 +85,8 @@ def main() -> None:
     write_result("executor", title="One cmaes_few exploration generation (3 DOF): executors",
                  command="python -m bench executor", rows=rows, markdown=table,
                  notes=f"Population {POPULATION} grown serially first; CMA-ES capped at {MAX_GENERATIONS} "
-                       "generations per run; one torch thread per process; worker start-up not timed.")
+                       "generations per run; one torch thread per process; worker start-up and the "
+                       "kernel's compilation (one warm-up evaluation per worker) not timed.")
 
 
 if __name__ == "__main__":
