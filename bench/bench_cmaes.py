@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from bench.common import ROOT, markdown_table, write_result
+from bench.common import ROOT, genome_54, markdown_table, write_result
 from eant_torch.exploitation import CMAES
 from eant_torch.genome import Genome
 from eant_torch.tasks.regression import RegressionTask
@@ -33,17 +33,9 @@ GENERATIONS = 100
 REPEATS = 2
 
 
-def genome_54(rng: np.random.Generator) -> Genome:
-    """Minimal 10 -> 3 linear network (33 genes) plus hidden tanh neurons on outputs 0 and 1 (54 genes)."""
-    genes: list[dict[str, Any]] = []
-    hidden = {0: 10, 1: 9}  # output -> inputs of its hidden neuron
-    for j in range(3):
-        genes.append({"kind": "neuron", "id": j, "inputs": 10 + (j in hidden), "activation": "linear", "weight": 1.0})
-        if j in hidden:
-            genes.append({"kind": "neuron", "id": 3 + j, "inputs": hidden[j], "activation": "tanh", "weight": 0.1})
-            genes += [{"kind": "input", "input": i, "weight": 0.1} for i in range(hidden[j])]
-        genes += [{"kind": "input", "input": i, "weight": 0.0} for i in range(10)]
-    genome = Genome.from_genes(genes, n_inputs=10, n_outputs=3)
+def perturbed_genome_54(rng: np.random.Generator) -> Genome:
+    """:func:`bench.common.genome_54` with input weights 0, every non-output weight perturbed by N(0, 0.05^2)."""
+    genome = genome_54(input_weight=0.0)
     weights = genome.weights + 0.05 * rng.standard_normal(len(genome))
     weights[genome.output_genes()] = 1.0
     return genome.with_weights(weights)
@@ -129,7 +121,7 @@ _SETTINGS = ((None, None), (1, None), (1, 1))
 
 def speed_rows() -> list[dict[str, Any]]:
     """The speed cases in this process (:func:`main` runs them in a child per thread setting)."""
-    genome = genome_54(np.random.default_rng(0))
+    genome = perturbed_genome_54(np.random.default_rng(0))
     task, task_name = servo_task()
     rows = []
     for label, n_runs, lockstep in _CASES:

@@ -25,8 +25,8 @@ from typing import Any
 
 import torch
 
-from bench.common import markdown_table, timeit, write_result
-from eant_torch.genome import Genome, minimal
+from bench.common import genome_54, markdown_table, timeit, write_result
+from eant_torch.genome import minimal
 from eant_torch.network import compile_genome
 from eant_torch.tasks.servo import ServoTask, build_scene
 
@@ -34,21 +34,6 @@ P = 15
 PAPER_6DOF_MS = 1000.0
 TARGET_3DOF_FEVALS = 20_000
 TARGET_6DOF_MS = 5.0
-
-
-def genome_54() -> Genome:
-    """Minimal 10 -> 3 network (33 genes) plus hidden tanh neurons on outputs 0 and 1 (54 genes)."""
-    genes: list[dict[str, Any]] = []
-    hidden = {0: 10, 1: 9}
-    for j in range(3):
-        genes.append({"kind": "neuron", "id": j, "inputs": 10 + (j in hidden), "activation": "linear", "weight": 1.0})
-        if j in hidden:
-            genes.append({"kind": "neuron", "id": 3 + j, "inputs": hidden[j], "activation": "tanh", "weight": 0.1})
-            genes += [{"kind": "input", "input": i, "weight": 0.1} for i in range(hidden[j])]
-        genes += [{"kind": "input", "input": i, "weight": 0.01} for i in range(10)]
-    genome = Genome.from_genes(genes, n_inputs=10, n_outputs=3)
-    assert len(genome) == 54
-    return genome
 
 
 def timed(fn: Any, *, min_time: float) -> tuple[float, float]:
@@ -73,7 +58,7 @@ def reference_us() -> float:
 
 def measure(dof: int, dtype: torch.dtype, compiled: bool) -> dict[str, Any]:
     task = ServoTask(dof=dof, split="train", dtype=dtype, compiled=compiled)
-    genome = genome_54() if dof == 3 else minimal(16, 6, weight=0.01)
+    genome = genome_54(input_weight=0.01) if dof == 3 else minimal(16, 6, weight=0.01)
     net = compile_genome(genome)
     generator = torch.Generator().manual_seed(0)
     weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.02 * torch.randn(

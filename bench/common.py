@@ -20,6 +20,8 @@ from typing import Any
 
 import torch
 
+from eant_torch.genome import Genome
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
 
@@ -103,3 +105,19 @@ def render_benchmarks_md() -> Path:
     out = ROOT / "BENCHMARKS.md"
     out.write_text("\n".join(parts))
     return out
+
+
+def genome_54(*, input_weight: float) -> Genome:
+    """Minimal 10 -> 3 linear network (33 genes) plus hidden tanh neurons on outputs 0 and 1 (54 genes).
+
+    Output weights 1, hidden neurons' weights 0.1, the outputs' own input weights ``input_weight``.
+    """
+    genes: list[dict[str, Any]] = []
+    hidden = {0: 10, 1: 9}  # output -> inputs of its hidden neuron
+    for j in range(3):
+        genes.append({"kind": "neuron", "id": j, "inputs": 10 + (j in hidden), "activation": "linear", "weight": 1.0})
+        if j in hidden:
+            genes.append({"kind": "neuron", "id": 3 + j, "inputs": hidden[j], "activation": "tanh", "weight": 0.1})
+            genes += [{"kind": "input", "input": i, "weight": 0.1} for i in range(hidden[j])]
+        genes += [{"kind": "input", "input": i, "weight": input_weight} for i in range(10)]
+    return Genome.from_genes(genes, n_inputs=10, n_outputs=3)

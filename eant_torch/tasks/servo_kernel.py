@@ -31,9 +31,13 @@ EAGER_CHUNK = 32_768  # candidate-task pairs per chunk of the eager kernel (keep
 COMPILE_ENV = "EANT_TORCH_COMPILE"  # set to 0 to run the eager kernel everywhere
 
 
+def _scales(dof: int) -> list[float]:
+    return [TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3)
+
+
 def output_scale(dof: int, dtype: torch.dtype = torch.float64) -> Tensor:
     """Physical units per unit of network output, ``[dof]``: mm for translations, rad for rotations."""
-    return torch.tensor([TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3), dtype=dtype)
+    return torch.tensor(_scales(dof), dtype=dtype)
 
 
 def sanitise(u: Tensor, scale: Tensor) -> tuple[Tensor, Tensor | None]:
@@ -58,8 +62,7 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool
     """
     dof, n_markers = commands.shape[1], points.shape[0] // 3
     moves = commands.to(points.dtype)
-    scales = [TRANSLATION_SCALE] * 3 + [ROTATION_SCALE] * (dof - 3)
-    parts = [(moves[:, k] * scales[k]).clamp(-MAX_MOVE, MAX_MOVE) for k in range(dof)]
+    parts = [(moves[:, k] * scale).clamp(-MAX_MOVE, MAX_MOVE) for k, scale in enumerate(_scales(dof))]
     invalid = torch.where(parts[0] != parts[0], 1.0, 0.0)  # a NaN component: the command is not executed
     for part in parts[1:]:
         invalid = torch.maximum(invalid, torch.where(part != part, 1.0, 0.0))
