@@ -26,6 +26,7 @@ import torch
 
 from bench.common import ROOT, genome_54, markdown_table, write_result
 from eant_torch.exploitation import CMAES
+from eant_torch.exploitation.cma_backends import pycma_strategy
 from eant_torch.genome import Genome
 from eant_torch.tasks.regression import RegressionTask
 
@@ -78,8 +79,7 @@ def pycma_cost(n: int, generations: int = 300, gap_factor: float = 1.0) -> dict[
     ``gap_factor`` multiplies pycma's lazy eigendecomposition gap (1: pycma's
     default, ``1 / (10 n (c1 + cmu))`` generations; larger changes the algorithm).
     """
-    cma = CMAES()
-    es = cma.strategy(np.zeros(n), np.random.default_rng(0))
+    es = pycma_strategy(np.zeros(n), 0.5, np.random.default_rng(0))
     es.sm.lazy_update_gap *= gap_factor
     parts = {"ask": 0.0, "tell": 0.0, "stop": 0.0}
     cpu = time.process_time()

@@ -28,9 +28,10 @@ def local_ray():
     ray.shutdown()
 
 
-def run_exploration(executor, generations: int = 2):
+def run_exploration(executor, generations: int = 2, backend: str = "torch"):
     exploration = Exploration(
-        task=TASK, test_task=TASK, exploiter=CMAES(max_generations=40), executor=executor, seed=11, population=4,
+        task=TASK, test_task=TASK, exploiter=CMAES(max_generations=40, backend=backend), executor=executor, seed=11,
+        population=4,
         mutation=StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5, input_fraction=0.5),
     )
     return exploration.run(generations)
@@ -51,6 +52,16 @@ def serial_result():
 def test_process_pool_gives_the_serial_result(serial_result) -> None:
     with ProcessExecutor(workers=2) as executor:
         assert stable(run_exploration(executor)) == serial_result
+
+
+def test_the_pycma_backend_gives_the_same_result_on_every_executor(local_ray) -> None:
+    reference = stable(run_exploration(SerialExecutor(), backend="pycma"))
+    assert reference != stable(run_exploration(SerialExecutor()))  # another backend, another float trail
+    assert {m["stats"]["backend"] for m in reference[2]} == {"pycma"}
+    with ProcessExecutor(workers=2) as executor:
+        assert stable(run_exploration(executor, backend="pycma")) == reference
+    with RayExecutor() as executor:
+        assert stable(run_exploration(executor, backend="pycma")) == reference
 
 
 def test_ray_gives_the_serial_result(serial_result, local_ray) -> None:

@@ -66,8 +66,10 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
     assert events.Tags()["images"], "no topology picture"
 
 
-def test_killed_run_resumes_to_the_same_result(tmp_path: Path) -> None:
-    overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=60"]
+@pytest.mark.parametrize("backend", ["torch", "pycma"])
+def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> None:
+    overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=60",
+                 f"exploitation.backend={backend}"]
     reference = tmp_path / "reference"
     train(reference, *overrides)
 

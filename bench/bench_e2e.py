@@ -1,0 +1,131 @@
+"""End to end: one cmaes_few exploitation of a fixed population, torch vs pycma backend.
+
+``python -m bench e2e``. The population is the 8 networks (36-67 weights)
+that earlier real runs grew on 3 DOF (``docs/results/*_3dof/*/best.json``);
+each is exploited as in a ``cmaes_few`` generation (3 lockstep CMA-ES runs,
+the paper's "few fevals" stop criteria, capped at ``MAX_GENERATIONS``
+generations so the benchmark takes minutes), serially, once per backend in
+the same process. Time is split into evaluation (``task.evaluate`` and the
+weight matrix it is given), optimiser (ask, tell, stop checks) and the rest
+(glue). "kernel fevals/s" is ``task.evaluate`` alone on the same networks
+with the batch size the runs use (3 x popsize rows), timed in the same run:
+the ceiling for the end-to-end figure. The 6 DOF row exploits the minimal
+16 -> 6 network for ``GENERATIONS_6DOF`` generations.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from bench.common import ROOT, markdown_table, timeit, write_result  # noqa: E402
+from eant_torch.exploitation import CMAES, trainable_genes  # noqa: E402
+from eant_torch.exploitation.batched_cma import CMAParameters  # noqa: E402
+from eant_torch.genome import Genome, minimal  # noqa: E402
+from eant_torch.network import compile_genome  # noqa: E402
+from eant_torch.tasks.servo import ServoTask  # noqa: E402
+
+MAX_GENERATIONS = 1000
+GENERATIONS_6DOF = 40
+RUNS = 3
+BACKENDS = ("pycma", "torch")
+
+
+def population() -> list[Genome]:
+    paths = sorted(Path(ROOT, "docs", "results").glob("*_3dof/*/best.json"))
+    return [Genome.load(p) for p in paths]
+
+
+def popsize(genome: Genome) -> int:
+    return CMAParameters.default(len(trainable_genes(genome, outputs=False))).popsize
+
+
+def kernel_seconds_per_feval(task: ServoTask, genome: Genome, rows: int) -> float:
+    """``task.evaluate`` alone, ``rows`` perturbed weight rows of ``genome``."""
+    net = compile_genome(genome)
+    generator = torch.Generator().manual_seed(0)
+    weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.05 * torch.randn(
+        rows, len(genome), generator=generator)
+    with torch.inference_mode():
+        return timeit(lambda: task.evaluate(net, weights), min_time=0.2, repeats=3) / rows
+
+
+def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES, kernel_s: list[float]) -> dict[str, float]:
+    """Exploit every genome; ``kernel_s[i]``: the kernel's seconds per feval for genome ``i``."""
+    wall = fevals = eval_s = cma_s = kernel = 0.0
+    best = []
+    for index, genome in enumerate(genomes):
+        seeds = np.random.SeedSequence(index).spawn(RUNS)
+        start = time.perf_counter()
+        results = cma.run_batch(genome, task, seeds)
+        wall += time.perf_counter() - start
+        used = sum(r.fevals for r in results)
+        fevals += used
+        kernel += used * kernel_s[index]
+        eval_s += results[0].stats["eval_seconds"]  # one Fitness per job: the same for every run
+        cma_s += results[0].stats["cma_seconds"]
+        best.append(max(r.fitness for r in results))
+    return {"wall_s": wall, "fevals": fevals, "eval_s": eval_s, "cma_s": cma_s, "kernel_s": kernel, "best": best}
+
+
+def row(label: str, backend: str, measured: dict[str, float]) -> dict[str, Any]:
+    e2e = measured["fevals"] / measured["wall_s"]
+    kernel = measured["fevals"] / measured["kernel_s"]
+    out = {"case": label, "backend": backend, "fevals": int(measured["fevals"]), "wall_s": measured["wall_s"],
+           "fevals_per_s": e2e, "kernel_fevals_per_s": kernel, "share_of_kernel": e2e / kernel,
+           "eval_share": measured["eval_s"] / measured["wall_s"],
+           "optimiser_share": measured["cma_s"] / measured["wall_s"],
+           "glue_share": 1 - (measured["eval_s"] + measured["cma_s"]) / measured["wall_s"],
+           "ms_per_feval": 1e3 * measured["wall_s"] / measured["fevals"],
+           "kernel_ms_per_feval": 1e3 * measured["kernel_s"] / measured["fevals"], "best": measured["best"]}
+    print(f"  {label} {backend}: {e2e:,.0f} fevals/s end to end ({100 * out['share_of_kernel']:.0f} % of the "
+          f"kernel's {kernel:,.0f}), eval {100 * out['eval_share']:.0f} %, optimiser "
+          f"{100 * out['optimiser_share']:.0f} %, glue {100 * out['glue_share']:.0f} %", flush=True)
+    return out
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    rows = []
+    task3 = ServoTask(dof=3, split="train", seed=0)
+    genomes = population()
+    cma_few = {"window": 5000, "tol_improvement": 1e-5, "tol_std": 5e-4, "max_generations": MAX_GENERATIONS}
+    # the kernel alone, at the batch size of each network's lockstep runs (this also compiles it)
+    kernel3 = [kernel_seconds_per_feval(task3, g, RUNS * popsize(g)) for g in genomes]
+    for backend in BACKENDS:
+        m = exploit(genomes, task3, CMAES(backend=backend, **cma_few), kernel3)
+        rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, m))
+    task6 = ServoTask(dof=6, split="train", seed=0)
+    genome6 = minimal(16, 6, weight=0.01)
+    kernel6 = [kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6))]
+    for backend in BACKENDS:
+        m = exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_6DOF, tol_std=0.0), kernel6)
+        rows.append(row("6 DOF, minimal network", backend, m))
+    by = {(r["case"], r["backend"]): r for r in rows}
+    speedup = {case: by[(case, "torch")]["fevals_per_s"] / by[(case, "pycma")]["fevals_per_s"]
+               for case, _ in by}
+    table = markdown_table(
+        ["case", "backend", "fevals", "wall s", "fevals/s", "kernel fevals/s", "of kernel", "evaluation",
+         "optimiser", "glue", "ms/feval", "kernel ms/feval", "torch / pycma"],
+        [[r["case"], r["backend"], r["fevals"], r["wall_s"], round(r["fevals_per_s"]), round(r["kernel_fevals_per_s"]),
+          f"{100 * r['share_of_kernel']:.0f} %", f"{100 * r['eval_share']:.0f} %",
+          f"{100 * r['optimiser_share']:.0f} %", f"{100 * r['glue_share']:.0f} %", r["ms_per_feval"],
+          r["kernel_ms_per_feval"], f"{speedup[r['case']]:.2f}x" if r["backend"] == "torch" else ""]
+         for r in rows])
+    notes = (f"Serial, 1 torch thread, {RUNS} lockstep runs per network, CMA-ES capped at {MAX_GENERATIONS} "
+             f"generations (3 DOF) and {GENERATIONS_6DOF} (6 DOF); the kernel was compiled before the clock "
+             f"(first evaluation). Load average at the end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}.")
+    write_result("e2e", title="End to end: one cmaes_few exploitation per network, torch vs pycma backend",
+                 command="python -m bench e2e", rows=rows, markdown=table, notes=notes)
+
+
+if __name__ == "__main__":
+    main()

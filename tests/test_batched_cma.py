@@ -1,0 +1,144 @@
+"""The torch CMA-ES against pycma: parameters, the update given the same candidates, sampling, stops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from eant_torch.exploitation import CMAES
+from eant_torch.exploitation.batched_cma import BatchedCMA, CMAParameters
+from eant_torch.exploitation.cma_backends import pycma_strategy
+from eant_torch.genome import minimal
+from eant_torch.tasks.regression import RegressionTask
+
+
+def ellipsoid(x: np.ndarray) -> np.ndarray:
+    n = x.shape[-1]
+    return (1e6 ** (np.arange(n) / (n - 1)) * x**2).sum(-1)
+
+
+def rosenbrock(x: np.ndarray) -> np.ndarray:
+    return (100 * (x[..., 1:] - x[..., :-1] ** 2) ** 2 + (1 - x[..., :-1]) ** 2).sum(-1)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 33, 54, 200])
+@pytest.mark.parametrize("popsize", [None, 7, 20, 101])
+def test_parameters_are_pycmas(n, popsize):
+    if popsize is None and n == 1:
+        pytest.skip("population 4: pycma samples mirrored pairs, which the torch backend does not")
+    es = pycma_strategy(np.zeros(n), 0.5, np.random.default_rng(0), popsize)
+    p = CMAParameters.default(n, popsize)
+    sp = es.sp
+    assert p.popsize == es.popsize and p.mu == sp.weights.mu
+    np.testing.assert_allclose(p.weights, np.asarray(sp.weights), rtol=0, atol=1e-14)
+    expected = {"mueff": sp.weights.mueff, "cs": es.adapt_sigma.cs, "damps": es.adapt_sigma.damps,
+                "cc": sp.cc, "c1": sp.c1, "cmu": sp.cmu, "lazy_gap": es.sm.lazy_update_gap}
+    for key, value in expected.items():
+        assert getattr(p, key) == pytest.approx(value, rel=1e-12), key
+
+
+@pytest.mark.parametrize("f, n, generations", [(ellipsoid, 10, 300), (rosenbrock, 30, 300), (ellipsoid, 200, 40)])
+def test_update_equals_pycmas_given_the_same_candidates(f, n, generations):
+    """Fed pycma's candidates and values, the state tracks pycma's to rounding (n = 200: lazy eigen updates)."""
+    x0 = np.linspace(-1, 2, n)
+    es = pycma_strategy(x0, 0.7, np.random.default_rng(3))
+    ours = BatchedCMA(x0=x0, sigma0=0.7, rngs=[np.random.default_rng(3)])
+    for _ in range(generations):
+        x = np.asarray(es.ask())
+        ours.ask()  # the eigendecomposition schedule runs at ask, as in pycma
+        values = f(x)
+        es.tell(list(x), values.tolist())
+        ours.tell(torch.from_numpy(x)[None], torch.from_numpy(values)[None])
+        scale = np.abs(es.sm.C).max()
+        np.testing.assert_allclose(ours.mean[0].numpy(), es.mean, rtol=0, atol=1e-12 * max(1, np.abs(es.mean).max()))
+        assert float(ours.sigma[0]) == pytest.approx(es.sigma, rel=1e-9)
+        np.testing.assert_allclose(ours.C[0].numpy(), es.sm.C, rtol=0, atol=1e-9 * scale)
+        np.testing.assert_allclose(ours.pc[0].numpy(), es.pc, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ours.ps[0].numpy(), es.adapt_sigma.ps, rtol=0, atol=1e-9)
+    assert np.max(ours.stds()[0].numpy()) == pytest.approx(np.max(es.stds), rel=1e-9)
+
+
+def test_first_candidates_equal_pycmas_for_the_same_generator():
+    es = pycma_strategy(np.ones(12), 0.3, np.random.default_rng(11))
+    ours = BatchedCMA(x0=np.ones(12), sigma0=0.3, rngs=[np.random.default_rng(11)])
+    np.testing.assert_allclose(ours.ask()[0].numpy(), np.asarray(es.ask()), rtol=0, atol=1e-15)
+
+
+def test_runs_are_independent_of_their_company():
+    """A run's trajectory depends only on its own generator, not on the other runs or their starts."""
+    def trajectory(rngs, x0, generations=60):
+        cma = BatchedCMA(x0=x0, sigma0=0.5, rngs=rngs)
+        for _ in range(generations):
+            x = cma.ask()
+            cma.tell(x, torch.from_numpy(rosenbrock(x.numpy())))
+        return cma.mean[0].clone(), cma.C[0].clone()
+
+    alone = trajectory([np.random.default_rng(1)], np.zeros(8))
+    company = trajectory([np.random.default_rng(1), np.random.default_rng(2), np.random.default_rng(3)],
+                         np.stack([np.zeros(8), np.ones(8), -np.ones(8)]))
+    assert torch.equal(alone[0], company[0]) and torch.equal(alone[1], company[1])
+
+
+def test_keep_drops_runs_and_the_rest_go_on():
+    cma = BatchedCMA(x0=np.zeros(5), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(3)])
+    x = cma.ask()
+    cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
+    means = cma.mean.clone()
+    cma.keep([True, False, True])
+    assert cma.runs == 2 and torch.equal(cma.mean, means[[0, 2]])
+    assert cma.ask().shape == (2, cma.params.popsize, 5)
+
+
+def test_non_finite_values_rank_last():
+    cma = BatchedCMA(x0=np.zeros(4), sigma0=1.0, rngs=[np.random.default_rng(0)])
+    x = cma.ask()
+    values = torch.from_numpy((x.numpy() ** 2).sum(-1))
+    values[0, : cma.params.mu] = torch.nan  # the first mu candidates are "broken"
+    cma.tell(x, values)
+    finite = values[0].isfinite()
+    order = torch.argsort(values[0, finite])
+    expected = torch.einsum("k,kn->n", cma._positive, x[0, finite][order][: cma.params.mu])
+    assert torch.allclose(cma.mean[0], expected)
+
+
+def test_numerical_stops_name_the_criterion():
+    cma = BatchedCMA(x0=np.ones(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(3)])
+    assert cma.numerical_stops() == ["", "", ""]
+    cma.D[1] = torch.tensor([1e-8, 1.0, 1.0])  # condition of C 1e16 > 1e14
+    cma.sigma[2] = 1e-300  # a step that cannot move the mean
+    stops = cma.numerical_stops()
+    assert stops[0] == "" and stops[1] == "tolconditioncov" and "noeffectcoord" in stops[2]
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="x0"):
+        BatchedCMA(x0=np.zeros((2, 3)), sigma0=1.0, rngs=[np.random.default_rng(0)])
+    with pytest.raises(ValueError, match="sigma0"):
+        BatchedCMA(x0=np.zeros(3), sigma0=0.0, rngs=[np.random.default_rng(0)])
+    with pytest.raises(ValueError, match="popsize"):
+        CMAParameters.default(3, 1)
+    with pytest.raises(ValueError, match="backend"):
+        CMAES(backend="numpy")
+
+
+@pytest.mark.parametrize("backend", ["torch", "pycma"])
+def test_both_backends_solve_a_regression(backend):
+    task = RegressionTask.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, scale=2.0, seed=1)
+    genome = minimal(3, 2, activation="tanh")
+    (result,) = CMAES(runs=1, max_generations=400, backend=backend).run_batch(
+        genome, task, np.random.SeedSequence(7).spawn(1))
+    assert result.stats["backend"] == backend
+    assert result.fitness > 0.05 * result.stats["start_fitness"]
+
+
+def test_backends_agree_in_distribution_on_a_regression():
+    """Over 12 seeds, the two backends' final fitness after 150 generations have the same median (within 25 %)."""
+    task = RegressionTask.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, scale=2.0, seed=1)
+    genome = minimal(3, 2, activation="tanh")
+    seeds = np.random.SeedSequence(5).spawn(12)
+    medians = {}
+    for backend in ("torch", "pycma"):
+        results = CMAES(runs=12, max_generations=150, tol_std=0.0, backend=backend).run_batch(genome, task, seeds)
+        medians[backend] = np.median([r.fitness for r in results])
+    assert medians["torch"] == pytest.approx(medians["pycma"], rel=0.25)
