@@ -4,7 +4,7 @@
 ``docs/results/cma_validation.md`` and ``.json``: for sphere, ellipsoid
 (condition 1e6), Rosenbrock and Rastrigin, the evaluations each backend
 needs to reach f < 1e-8 (median over the seeds that succeed) and the
-success rate. Both backends start every seed from the same point
+success rate (Rastrigin also with population 20n at n = 10, where about half the runs succeed). Both backends start every seed from the same point
 (uniform in [-3, 3]^n, sigma0 = 1) and draw their normals from the same
 seeded generator; the default population; a run stops at the target, when
 its largest coordinate standard deviation falls below 1e-9 (converged
@@ -62,9 +62,9 @@ def start(n: int, seed: int) -> tuple[np.ndarray, np.random.Generator]:
     return x0, np.random.default_rng([seed, n, 2])
 
 
-def run_pycma(f: Callable, n: int, seed: int) -> dict[str, Any]:
+def run_pycma(f: Callable, n: int, seed: int, popsize: int | None = None) -> dict[str, Any]:
     x0, rng = start(n, seed)
-    es = pycma_strategy(x0, 1.0, rng)
+    es = pycma_strategy(x0, 1.0, rng, popsize)
     best = math.inf
     for generation in range(1, 2000 * n + 1):
         x = es.ask()
@@ -78,11 +78,12 @@ def run_pycma(f: Callable, n: int, seed: int) -> dict[str, Any]:
     return {"success": False, "evaluations": int(es.countevals), "generations": generation, "best": best}
 
 
-def run_torch(f: Callable, n: int, seeds: list[int]) -> list[dict[str, Any]]:
+def run_torch(f: Callable, n: int, seeds: list[int], popsize: int | None = None) -> list[dict[str, Any]]:
     starts = [start(n, s) for s in seeds]
     results: list[dict[str, Any] | None] = [None] * len(seeds)
     active = list(range(len(seeds)))
-    cma = BatchedCMA(x0=np.stack([x0 for x0, _ in starts]), sigma0=1.0, rngs=[rng for _, rng in starts])
+    cma = BatchedCMA(x0=np.stack([x0 for x0, _ in starts]), sigma0=1.0, rngs=[rng for _, rng in starts],
+                     popsize=popsize)
     best = np.full(len(seeds), math.inf)
     for generation in range(1, 2000 * n + 1):
         x = cma.ask()
@@ -114,71 +115,97 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def functions_study(dims: list[int], n_seeds: int) -> list[dict[str, Any]]:
+    cases = [(name, n, None) for n in dims for name in FUNCTIONS]
+    cases += [("rastrigin", n, 20 * n) for n in dims if n <= 10]  # a population that succeeds about half the time
     rows = []
-    for n in dims:
-        for name, f in FUNCTIONS.items():
-            seeds = list(range(n_seeds))
-            tic = time.perf_counter()
-            reference = [run_pycma(f, n, s) for s in seeds]
-            pycma_s = time.perf_counter() - tic
-            tic = time.perf_counter()
-            ours = run_torch(f, n, seeds)
-            torch_s = time.perf_counter() - tic
-            row = {"function": name, "n": n, "pycma": summarise(reference), "torch": summarise(ours),
-                   "pycma_seconds": pycma_s, "torch_seconds": torch_s,
-                   "pycma_runs": reference, "torch_runs": ours}
-            a, b = row["pycma"]["median_evaluations"], row["torch"]["median_evaluations"]
-            row["ratio"] = b / a if a and b else None
-            print(f"{name:>10} n={n:<3} pycma {a} ({row['pycma']['success_rate']:.0%}, {pycma_s:.1f}s)  "
-                  f"torch {b} ({row['torch']['success_rate']:.0%}, {torch_s:.1f}s)", flush=True)
-            rows.append(row)
+    for name, n, popsize in cases:
+        f = FUNCTIONS[name]
+        seeds = list(range(n_seeds))
+        tic = time.perf_counter()
+        reference = [run_pycma(f, n, s, popsize) for s in seeds]
+        pycma_s = time.perf_counter() - tic
+        tic = time.perf_counter()
+        ours = run_torch(f, n, seeds, popsize)
+        torch_s = time.perf_counter() - tic
+        row = {"function": name, "n": n, "popsize": popsize or "default",
+               "pycma": summarise(reference), "torch": summarise(ours),
+               "pycma_seconds": pycma_s, "torch_seconds": torch_s,
+               "pycma_runs": reference, "torch_runs": ours}
+        a, b = row["pycma"]["median_evaluations"], row["torch"]["median_evaluations"]
+        row["ratio"] = b / a if a and b else None
+        print(f"{name:>10} n={n:<3} popsize {row['popsize']}: pycma {a} ({row['pycma']['success_rate']:.0%}, {pycma_s:.1f}s)  "
+              f"torch {b} ({row['torch']['success_rate']:.0%}, {torch_s:.1f}s)", flush=True)
+        rows.append(row)
     return rows
 
 
-def servo_study(n_seeds: int, max_generations: int) -> dict[str, Any]:
-    """Best fitness after one exploitation (3 runs, cmaes_few criteria, capped) of the minimal 3 DOF network."""
+def permutation_p(a: np.ndarray, b: np.ndarray, draws: int = 20_000) -> float:
+    """Two-sided permutation test of equal means (a fixed generator: the same p every time)."""
+    rng = np.random.default_rng(0)
+    pooled, observed = np.concatenate([a, b]), abs(a.mean() - b.mean())
+    hits = sum(abs((p := rng.permutation(pooled))[: len(a)].mean() - p[len(a):].mean()) >= observed
+               for _ in range(draws))
+    return (hits + 1) / (draws + 1)
+
+
+def servo_study(n_seeds: int, max_generations: int) -> list[dict[str, Any]]:
+    """Best fitness after one exploitation (3 runs, cmaes_few criteria, capped) on 3 DOF, per backend.
+
+    Two networks: the minimal one (linear: one optimum) and a grown one from an earlier run
+    (51 weights, 2 hidden tanh neurons: several optima).
+    """
     from eant_torch.exploitation import CMAES
-    from eant_torch.genome import minimal
+    from eant_torch.genome import Genome, minimal
     from eant_torch.tasks.servo import ServoTask
 
     task = ServoTask(dof=3, split="train", seed=0)
-    genome = minimal(task.n_inputs, task.n_outputs)
-    out: dict[str, Any] = {"max_generations": max_generations}
-    for backend in ("pycma", "torch"):
-        cma = CMAES(backend=backend, window=5000, tol_improvement=1e-5, tol_std=5e-4,
-                    max_generations=max_generations, runs=3)
-        best, seconds = [], 0.0
-        for seed in range(n_seeds):
-            tic = time.perf_counter()
-            results = cma.run_batch(genome, task, np.random.SeedSequence(seed).spawn(3))
-            seconds += time.perf_counter() - tic
-            best.append(max(r.fitness for r in results))
-        out[backend] = {"best": best, "seconds": seconds}
-        print(f"servo3dof {backend}: {np.round(best, 6).tolist()} ({seconds:.1f}s)", flush=True)
-    return out
+    networks = {"minimal (33 weights)": minimal(task.n_inputs, task.n_outputs),
+                "grown (51 weights)": Genome.load(ROOT / "docs/results/study_3dof/cmaes_few_seed0/best.json")}
+    rows = []
+    for label, genome in networks.items():
+        row: dict[str, Any] = {"network": label, "max_generations": max_generations}
+        for backend in ("pycma", "torch"):
+            cma = CMAES(backend=backend, window=5000, tol_improvement=1e-5, tol_std=5e-4,
+                        max_generations=max_generations, runs=3)
+            best, seconds = [], 0.0
+            for seed in range(n_seeds):
+                tic = time.perf_counter()
+                results = cma.run_batch(genome, task, np.random.SeedSequence(seed).spawn(3))
+                seconds += time.perf_counter() - tic
+                best.append(max(r.fitness for r in results))
+            row[backend] = {"best": best, "seconds": seconds}
+            print(f"servo3dof {label} {backend}: {np.round(best, 6).tolist()} ({seconds:.1f}s)", flush=True)
+        row["permutation_p"] = permutation_p(np.array(row["pycma"]["best"]), np.array(row["torch"]["best"]))
+        rows.append(row)
+    return rows
 
 
-def write(rows: list[dict[str, Any]], servo: dict[str, Any] | None, command: str) -> None:
+def write(rows: list[dict[str, Any]], servo: list[dict[str, Any]] | None, command: str) -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "results.json").write_text(json.dumps(
         {"command": command, "machine": machine_info(), "functions": rows, "servo": servo}, indent=1) + "\n")
     table = []
     for row in rows:
         p, t = row["pycma"], row["torch"]
-        table.append([row["function"], row["n"], p["median_evaluations"], t["median_evaluations"],
+        table.append([row["function"], row["n"], row["popsize"], p["median_evaluations"], t["median_evaluations"],
                       "n/a" if row["ratio"] is None else f"{row['ratio']:.3f}",
                       f"{p['success_rate']:.0%}", f"{t['success_rate']:.0%}"])
     text = ["# The torch CMA-ES against pycma", "", f"Command: `{command}`", "",
             __doc__.split("\n\n", 1)[1].strip(), "",
-            markdown_table(["function", "n", "pycma median evals", "torch median evals", "torch / pycma",
+            markdown_table(["function", "n", "popsize", "pycma median evals", "torch median evals", "torch / pycma",
                             "pycma success", "torch success"], table)]
     if servo:
-        p, t = np.array(servo["pycma"]["best"]), np.array(servo["torch"]["best"])
-        text += ["", f"## servo3dof, minimal network, one exploitation ({len(p)} seeds, 3 runs, "
-                 f"cmaes_few criteria, at most {servo['max_generations']} generations)", "",
-                 markdown_table(["backend", "mean best fitness", "std", "min", "max", "seconds"],
-                                [["pycma", p.mean(), p.std(ddof=1), p.min(), p.max(), servo["pycma"]["seconds"]],
-                                 ["torch", t.mean(), t.std(ddof=1), t.min(), t.max(), servo["torch"]["seconds"]]])]
+        lines = []
+        for row in servo:
+            for backend in ("pycma", "torch"):
+                v = np.array(row[backend]["best"])
+                lines.append([row["network"], backend, f"{v.mean():.6f}", f"{v.std(ddof=1):.2e}", f"{v.min():.6f}",
+                              f"{v.max():.6f}", f"{row['permutation_p']:.2f}" if backend == "torch" else "",
+                              round(row[backend]["seconds"], 1)])
+        text += ["", f"## servo3dof: best fitness after one exploitation ({len(servo[0]['torch']['best'])} seeds, "
+                 f"3 runs, cmaes_few criteria, at most {servo[0]['max_generations']} generations)", "",
+                 "p: two-sided permutation test of equal mean best fitness (20,000 permutations).", "",
+                 markdown_table(["network", "backend", "mean", "std", "min", "max", "p", "seconds"], lines)]
     (OUT.with_suffix(".md")).write_text("\n".join(text) + "\n")
 
 
