@@ -6,6 +6,7 @@ defaults:
   - exploitation: cmaes_few
   - mutation: default
   - executor: serial
+  - override hydra/job_logging: none   # no log file: nothing is written before the run's checks
   - _self_
 
 seed: 0                       # determines the whole run (with the config)
@@ -15,12 +16,17 @@ structural_mutation_probability: 0.5
 crossover_probability: 0.0    # off in the paper's experiments
 output_activation: linear     # activation of the output neurons of the minimal network
 resume: null                  # a run directory to continue from its last complete generation
+overwrite: false              # true: clear a previous run's results from the run directory and start afresh
 progress: true
 torch_threads: 1              # torch threads in this process (1: as in pool workers, same floats; null: torch's default)
 export: true                  # also save the best network as a torch.export program
 experiment: custom
 
 hydra:
+  output_subdir: null         # the run writes its own config.yaml and run.json, after every check
+  callbacks:
+    run_dir:                  # refuses a bad run directory or resume= path before Hydra creates it
+      _target_: eant_torch.run_dir.RunDirCheck
   run:
     dir: ${first_set:${resume},outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}
   sweep:

@@ -17,6 +17,8 @@ from hydra.core.config_store import ConfigStore
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 
+from eant_torch.genome import ACTIVATIONS
+
 
 class ConfigError(ValueError):
     """A bad configuration value; the message starts with the key's full name."""
@@ -37,6 +39,7 @@ class RunConfig:
     exploitation: Any = None
     executor: Any = None
     resume: Any = None
+    overwrite: bool = False
     progress: bool = True
     torch_threads: Any = 1
     export: bool = True
@@ -81,6 +84,8 @@ def check_run_config(cfg: DictConfig) -> None:
         raise ConfigError(f"seed must be >= 0, got {cfg.seed}")
     probability("structural_mutation_probability", cfg.structural_mutation_probability)
     probability("crossover_probability", cfg.crossover_probability)
+    if cfg.output_activation not in ACTIVATIONS:
+        raise ConfigError(f"output_activation must be one of {', '.join(ACTIVATIONS)}, got {cfg.output_activation!r}")
     for key in ("task", "exploitation", "executor", "mutation"):
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:

@@ -1,8 +1,10 @@
 """One training run from a composed Hydra config: build, resume, explore, summarise.
 
-``train.py`` is a thin Hydra entry point around :func:`train`. Everything is
-built and validated before the first fitness evaluation, so a bad value
-stops the run at once with a :class:`~eant_torch.config.ConfigError`.
+``train.py`` is a thin Hydra entry point around :func:`train`. The run
+directory (:mod:`eant_torch.run_dir`), every config value and the checkpoint
+to resume are checked before the first file is written, so a bad value stops
+the run at once with one :class:`~eant_torch.config.ConfigError` or
+:class:`~eant_torch.checkpoint.CheckpointError` line.
 """
 
 from __future__ import annotations
@@ -18,13 +20,14 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from eant_torch.checkpoint import check_fingerprint, load_checkpoint
+from eant_torch.checkpoint import CHECKPOINT, CheckpointError, check_fingerprint, load_checkpoint
 from eant_torch.config import ConfigError, check_run_config, instantiate
 from eant_torch.exploration import Exploration, ExplorationError, ExplorationState
 from eant_torch.reporting import BestWriter, CheckpointWriter, HistoryWriter, Progress, TensorBoardReporter
+from eant_torch.run_dir import check_run_dir, clear_artefacts
 
 # Keys that do not change a run's result; all others must match to resume.
-NOT_IN_FINGERPRINT = ("generations", "resume", "progress", "executor", "export")
+NOT_IN_FINGERPRINT = ("generations", "resume", "overwrite", "progress", "executor", "export")
 
 
 @dataclass
@@ -79,15 +82,25 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     recorded in ``run.json`` for reports.
     """
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    resuming = check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=bool(cfg.get("overwrite", False)))
     built = build(cfg)
-    if cfg.torch_threads is not None:
-        torch.set_num_threads(cfg.torch_threads)
-    saved = load_checkpoint(run_dir)
     state = None
-    if saved is not None:
+    if resuming:
+        saved = load_checkpoint(run_dir)
+        if saved is None:
+            raise CheckpointError(f"{run_dir / CHECKPOINT}: the checkpoint disappeared while the run started")
         state, saved_fingerprint = saved
         check_fingerprint(run_dir, saved_fingerprint, fingerprint(cfg))
+        if state.generation > cfg.generations:
+            raise CheckpointError(
+                f"{run_dir / CHECKPOINT}: state.generation is {state.generation}, beyond generations="
+                f"{cfg.generations}; pass generations={state.generation} or more to resume it")
+    # Every check is done: from here on the run writes.
+    if cfg.torch_threads is not None:
+        torch.set_num_threads(cfg.torch_threads)
+    if cfg.get("overwrite", False):
+        clear_artefacts(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
     config_text = OmegaConf.to_yaml(cfg, resolve=True)
     (run_dir / "config.yaml").write_text(config_text)
     run_info = {"experiment": cfg.experiment, "task": task_name, "seed": cfg.seed}
@@ -143,8 +156,6 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float) -> str:
 
 def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> int:
     """Run and turn configuration/checkpoint errors into one line on stderr (exit code 2)."""
-    from eant_torch.checkpoint import CheckpointError
-
     try:
         train(cfg, run_dir, task_name=task_name)
     except (ConfigError, CheckpointError) as error:

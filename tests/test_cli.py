@@ -55,7 +55,7 @@ def test_report_of_a_run_writes_figures_and_table(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr
     text = (tmp_path / "results.md").read_text()
     assert "| cmaes_few | 1 |" in text
-    assert "Image Jacobian" in text or "image_jacobian" in text
+    assert "Reference levels (training set): no_move -0.8500, image_jacobian -0.6137" in text
     assert (tmp_path / "fitness.png").stat().st_size > 10_000
     assert (tmp_path / "train_vs_test.png").stat().st_size > 10_000
     assert run("-m", "eant_torch.report", str(tmp_path / "nothing")).returncode == 2

@@ -62,7 +62,7 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
                 "perf/wall_seconds"):
         assert tag in tags, (tag, sorted(tags))
     assert [e.step for e in events.Scalars("fitness/best_train")] == [0, 1, 2]
-    assert "config" in "".join(events.Tags()["tensors"]) or events.Tags().get("text") is not None
+    assert "config/text_summary" in events.Tags()["tensors"]
     assert events.Tags()["images"], "no topology picture"
 
 
@@ -137,3 +137,96 @@ def test_unknown_top_level_key_is_refused(tmp_path: Path, override: str, message
     result = train(tmp_path / "run", override, check=False, timeout=120)
     assert result.returncode != 0
     assert message in result.stderr
+
+
+# ------------------------------------------------------- damaged checkpoints, in-process through main()
+FAST = ["+experiment=cmaes_few", "population=2", "exploitation.max_generations=5", "progress=false",
+        "export=false", "task.compiled=false"]
+
+
+def composed(*overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    from eant_torch.config import register_resolvers, register_schema
+
+    register_schema()
+    register_resolvers()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def valid_state(generation: int = 1):
+    from eant_torch.exploration import ExplorationState, Member
+    from eant_torch.genome import minimal
+
+    member = Member(id=0, genome=minimal(10, 3), fitness=-0.5, test_fitness=-0.6, parent=None, born=0,
+                    origin="minimal", fevals=10)
+    rows = [{"generation": g, "best_train": -0.5} for g in range(generation + 1)]
+    return ExplorationState(generation=generation, population=[member], next_member_id=1, next_neuron_id=3,
+                            fevals=10, wall_seconds=1.0, history=rows, lineage=[member.record()])
+
+
+def _set_state(key, value):
+    return lambda payload: payload["state"].__setitem__(key, value)
+
+
+def _set_member(key, value):
+    return lambda payload: payload["state"]["population"][0].__setitem__(key, value)
+
+
+DAMAGED = {
+    # name: (damage to a valid payload, words the one-line error must hold)
+    "generation_text": (_set_state("generation", "two"), "state.generation must be an integer >= 0, got 'two'"),
+    "generation_negative": (_set_state("generation", -5), "state.generation must be an integer >= 0, got -5"),
+    "population_empty": (_set_state("population", []), "state.population is empty"),
+    "population_not_a_list": (_set_state("population", {}), "state.population must be a list"),
+    "fitness_text": (_set_member("fitness", "x"), "state.population[0].fitness must be a number, got 'x'"),
+    "member_id_float": (_set_member("id", 0.5), "state.population[0].id must be an integer >= 0"),
+    "genome_damaged": (lambda p: p["state"]["population"][0]["genome"]["genes"][1].update(input=99),
+                       "state.population[0].genome: gene 1: input index 99 out of range"),
+    "next_member_id_missing": (lambda p: p["state"].pop("next_member_id"), "state.next_member_id is missing"),
+    "next_neuron_id_reused": (_set_state("next_neuron_id", 2), "state.next_neuron_id is 2, not above"),
+    "history_short": (_set_state("history", []), "state.history has 0 rows, expected 2"),
+    "solved_by_stranger": (_set_state("solved_by", 7), "state.solved_by is 7, not a member"),
+    "wall_seconds_negative": (_set_state("wall_seconds", -1.0), "state.wall_seconds must be a finite number >= 0"),
+    "fingerprint_missing": (lambda p: p.pop("fingerprint"), "checkpoint.fingerprint is missing"),
+}
+
+
+def _snapshot(path: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("name", sorted(DAMAGED))
+def test_damaged_checkpoint_fields_are_one_line_naming_the_field(tmp_path: Path, name: str, capsys) -> None:
+    from eant_torch.checkpoint import save_checkpoint
+    from eant_torch.training import fingerprint, main
+
+    cfg = composed(*FAST, "generations=2")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    save_checkpoint(run_dir, valid_state(), fingerprint=fingerprint(cfg))
+    payload = json.loads((run_dir / "checkpoint.json").read_text())
+    damage, words = DAMAGED[name]
+    damage(payload)
+    (run_dir / "checkpoint.json").write_text(json.dumps(payload))
+    before = _snapshot(run_dir)
+    assert main(cfg, run_dir) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith(f"error: {run_dir / 'checkpoint.json'}: corrupt checkpoint"), err
+    assert words in err, err
+    assert _snapshot(run_dir) == before
+
+
+def test_checkpoint_beyond_the_configured_generations_is_refused(tmp_path: Path, capsys) -> None:
+    from eant_torch.checkpoint import save_checkpoint
+    from eant_torch.training import fingerprint, main
+
+    cfg = composed(*FAST, "generations=2")
+    save_checkpoint(tmp_path, valid_state(generation=5), fingerprint=fingerprint(cfg))
+    before = _snapshot(tmp_path)
+    assert main(cfg, tmp_path) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert "state.generation is 5, beyond generations=2" in err, err
+    assert _snapshot(tmp_path) == before
