@@ -22,6 +22,7 @@ a jumper. Every constructor validates; an invalid genome raises
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
@@ -40,6 +41,11 @@ KIND_CODES = {name: code for code, name in enumerate(KIND_NAMES)}
 ACTIVATIONS = ("linear", "tanh", "sigmoid")
 ACTIVATION_CODES = {name: code for code, name in enumerate(ACTIVATIONS)}
 _SYMBOLS = {NEURON: "N", INPUT: "I", JUMPER_FORWARD: "JF", JUMPER_RECURRENT: "JR"}
+GENE_KEYS = {"neuron": ("id", "inputs", "activation", "weight"), "input": ("input", "weight"),
+             "jumper_forward": ("source", "weight"), "jumper_recurrent": ("source", "weight")}
+MAX_ID = 2**62  # neuron ids and jumper sources are below this (int64 with room for new ids)
+MAX_INPUTS = 2**24  # the compiled network holds an n_neurons x n_inputs weight block
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # the default network's dtype: larger weights would be inf
 
 
 class GenomeError(ValueError):
@@ -97,16 +103,17 @@ class Genome:
         step_sizes: Sequence[float] | np.ndarray | None = None,
     ) -> Genome:
         """Build from parallel arrays (copied), validating the result."""
-        return cls(
-            n_inputs=int(n_inputs),
-            n_outputs=int(n_outputs),
-            kind=np.array(kind, dtype=np.int8),
-            ref=np.array(ref, dtype=np.int64),
-            arity=np.array(arity, dtype=np.int64),
-            activation=np.array(activation, dtype=np.int8),
-            weights=np.array(weights, dtype=np.float64),
-            step_sizes=None if step_sizes is None else np.array(step_sizes, dtype=np.float64),
-        )
+        arrays = {}
+        for name, values, dtype in (("kind", kind, np.int8), ("ref", ref, np.int64), ("arity", arity, np.int64),
+                                    ("activation", activation, np.int8), ("weights", weights, np.float64),
+                                    ("step_sizes", step_sizes, np.float64)):
+            try:
+                arrays[name] = None if values is None else np.array(values, dtype=dtype)
+            except (OverflowError, TypeError, ValueError) as error:
+                raise GenomeError(f"array {name!r} does not fit {np.dtype(dtype).name} ({error})") from None
+            if arrays[name] is not None and arrays[name].ndim != 1:
+                raise GenomeError(f"array {name!r} must be one-dimensional, got shape {arrays[name].shape}")
+        return cls(n_inputs=int(n_inputs), n_outputs=int(n_outputs), **arrays)
 
     @classmethod
     def from_genes(
@@ -140,12 +147,16 @@ class Genome:
             if key not in data:
                 raise GenomeError(f"missing key {key!r}")
         n_inputs, n_outputs = data["n_inputs"], data["n_outputs"]
-        for key, value in (("n_inputs", n_inputs), ("n_outputs", n_outputs)):
-            if not _is_int(value):
-                raise GenomeError(f"{key} must be an integer, got {value!r}")
-        if not isinstance(data["genes"], list):
+        genes = data["genes"]
+        if not isinstance(genes, list):
             raise GenomeError("'genes' must be a list")
-        return cls.from_genes(data["genes"], n_inputs=n_inputs, n_outputs=n_outputs)
+        for key, value, high in (("n_inputs", n_inputs, MAX_INPUTS), ("n_outputs", n_outputs, max(1, len(genes)))):
+            if not _is_int(value):
+                raise GenomeError(f"{key} must be an integer, got {_short(value)}")
+            if not 0 <= value <= high:
+                raise GenomeError(f"{key} must be between 0 and {high:,} (the genome has {len(genes)} genes), "
+                                  f"got {_short(value)}")
+        return cls.from_genes(genes, n_inputs=n_inputs, n_outputs=n_outputs)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Genome:
@@ -154,6 +165,8 @@ class Genome:
             data = json.loads(Path(path).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise GenomeError(f"{path}: not valid JSON ({error})") from None
+        except RecursionError:
+            raise GenomeError(f"{path}: not valid JSON (nested too deeply)") from None
         try:
             return cls.from_dict(data)
         except GenomeError as error:
@@ -310,7 +323,7 @@ def minimal(
     Output neuron ``j`` has id ``j`` and weight 1 (so the output is the neuron's
     activation); the input weights are ``weight`` (0: the network outputs 0).
     """
-    if activation not in ACTIVATION_CODES:
+    if not isinstance(activation, str) or activation not in ACTIVATION_CODES:
         raise GenomeError(f"unknown activation {activation!r}; choose one of {ACTIVATIONS}")
     kind, ref, arity, act, weights = [], [], [], [], []
     for j in range(n_outputs):
@@ -326,8 +339,8 @@ def minimal(
 # ---------------------------------------------------------------- validation
 def validate(genome: Genome) -> None:
     """Raise :class:`GenomeError` naming the first invalid gene, or return None."""
-    if genome.n_inputs < 0:
-        raise GenomeError(f"n_inputs must be >= 0, got {genome.n_inputs}")
+    if not 0 <= genome.n_inputs <= MAX_INPUTS:
+        raise GenomeError(f"n_inputs must be between 0 and {MAX_INPUTS:,}, got {genome.n_inputs}")
     if genome.n_outputs < 1:
         raise GenomeError(f"n_outputs must be >= 1, got {genome.n_outputs}")
     kind, ref, arity = genome.kind, genome.ref, genome.arity
@@ -338,9 +351,16 @@ def validate(genome: Genome) -> None:
         raise GenomeError(f"unknown gene kind code {int(kind[i])}", gene=int(i))
     for i in np.flatnonzero(~np.isfinite(genome.weights)):
         raise GenomeError(f"weight is not finite ({genome.weights[i]})", gene=int(i))
+    for i in np.flatnonzero(np.abs(genome.weights) > FLOAT32_MAX):
+        raise GenomeError(f"weight {genome.weights[i]:.4g} is beyond the float32 range (+-{FLOAT32_MAX:.4g}) "
+                          "of the default network, where it would be inf", gene=int(i))
     is_neuron = kind == NEURON
     for i in np.flatnonzero(is_neuron & (arity < 0)):
         raise GenomeError(f"a neuron needs inputs >= 0, got {int(arity[i])}", gene=int(i))
+    following = n - 1 - np.arange(n)  # each input of a neuron is a gene after it: bounds every sum below
+    for i in np.flatnonzero(is_neuron & (arity > following)):
+        raise GenomeError(f"a neuron with {int(arity[i])} inputs, but only {int(following[i])} genes follow it "
+                          "(sub-network incomplete)", gene=int(i))
     for i in np.flatnonzero(~is_neuron & (arity != 0)):
         raise GenomeError(f"only neuron genes have inputs, got {int(arity[i])}", gene=int(i))
     act = genome.activation
@@ -351,8 +371,8 @@ def validate(genome: Genome) -> None:
     ids: dict[int, int] = {}
     for i in np.flatnonzero(is_neuron):
         nid = int(ref[i])
-        if nid < 0:
-            raise GenomeError(f"neuron id must be >= 0, got {nid}", gene=int(i))
+        if not 0 <= nid < MAX_ID:
+            raise GenomeError(f"neuron id must be in [0, 2**62), got {nid}", gene=int(i))
         if nid in ids:
             raise GenomeError(f"neuron id {nid} already used by gene {ids[nid]}", gene=int(i))
         ids[nid] = int(i)
@@ -433,30 +453,44 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _number(value: Any, index: int, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise GenomeError(f"{key!r} must be a number, got {value!r}", gene=index)
-    return float(value)
+        raise GenomeError(f"{key!r} must be a number, got {_short(value)}", gene=index)
+    try:
+        return float(value)
+    except OverflowError:
+        raise GenomeError(f"{key!r} is too large for a float64, got {_short(value)}", gene=index) from None
 
 
 def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int, float]:
     if not isinstance(gene, Mapping):
         raise GenomeError(f"a gene must be an object, got {type(gene).__name__}", gene=index)
     name = gene.get("kind")
-    if name not in KIND_CODES:
-        raise GenomeError(f"unknown gene kind {name!r}; expected one of {KIND_NAMES}", gene=index)
+    if not isinstance(name, str) or name not in KIND_CODES:
+        raise GenomeError(f"unknown gene kind {_short(name)}; expected one of {KIND_NAMES}", gene=index)
     kind = KIND_CODES[name]
-    required = {NEURON: ("id", "inputs"), INPUT: ("input",)}.get(kind, ("source",))
-    for key in (*required, "weight"):
+    for key in GENE_KEYS[name]:
         if key not in gene:
-            raise GenomeError(f"{name} gene lacks {key!r}", gene=index)
-    for key in required:
-        if not _is_int(gene[key]):
-            raise GenomeError(f"{key!r} must be an integer, got {gene[key]!r}", gene=index)
+            near = difflib.get_close_matches(key, [k for k in gene if isinstance(k, str)], n=1)
+            hint = f" (is {near[0]!r} a misspelling?)" if near else ""
+            raise GenomeError(f"{name} gene lacks {key!r}{hint}", gene=index)
+    integers = {"id": MAX_ID, "inputs": MAX_ID, "input": MAX_INPUTS, "source": MAX_ID}
+    for key in GENE_KEYS[name]:
+        if key in integers:
+            value = gene[key]
+            if not _is_int(value):
+                raise GenomeError(f"{key!r} must be an integer, got {_short(value)}", gene=index)
+            if not -integers[key] <= value <= integers[key]:
+                raise GenomeError(f"{key!r} is out of range, got {_short(value)}", gene=index)
     weight = _number(gene["weight"], index, "weight")
     if kind == NEURON:
-        act_name = gene.get("activation", "linear")
-        if act_name not in ACTIVATION_CODES:
-            raise GenomeError(f"unknown activation {act_name!r}; expected one of {ACTIVATIONS}", gene=index)
+        act_name = gene["activation"]
+        if not isinstance(act_name, str) or act_name not in ACTIVATION_CODES:
+            raise GenomeError(f"unknown activation {_short(act_name)}; expected one of {ACTIVATIONS}", gene=index)
         return kind, int(gene["id"]), int(gene["inputs"]), ACTIVATION_CODES[act_name], weight
-    return kind, int(gene[required[0]]), 0, 0, weight
+    return kind, int(gene[GENE_KEYS[name][0]]), 0, 0, weight

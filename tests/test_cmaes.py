@@ -150,7 +150,7 @@ def test_non_finite_fitness_is_worst(genome):
 
 def test_no_trainable_weights_returns_start():
     task = RegressionTask(inputs=torch.zeros(4, 1), targets=torch.ones(4, 1))
-    g = Genome.from_genes([{"kind": "neuron", "id": 0, "inputs": 0, "weight": 1.0}], n_inputs=1, n_outputs=1)
+    g = Genome.from_genes([{"kind": "neuron", "id": 0, "inputs": 0, "weight": 1.0, "activation": "linear"}], n_inputs=1, n_outputs=1)
     results = CMAES().run_batch(g, task, seeds(3))
     assert [r.stats["stop"] for r in results] == ["no_trainable_weights"] * 3
     assert all(np.array_equal(r.genome.weights, g.weights) and r.fevals == 1 for r in results)

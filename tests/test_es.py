@@ -156,7 +156,7 @@ def test_progress_reports(task, genome):
 
 def test_no_trainable_weights_returns_start():
     task = RegressionTask(inputs=torch.zeros(4, 1), targets=torch.ones(4, 1))
-    g = Genome.from_genes([{"kind": "neuron", "id": 0, "inputs": 0, "weight": 1.0}], n_inputs=1, n_outputs=1)
+    g = Genome.from_genes([{"kind": "neuron", "id": 0, "inputs": 0, "weight": 1.0, "activation": "linear"}], n_inputs=1, n_outputs=1)
     (result,) = EvolutionStrategy(runs=1).run_batch(g, task, seeds(1))
     assert result.stats["stop"] == "no_trainable_weights" and result.fevals == 1
     assert np.array_equal(result.genome.weights, g.weights)

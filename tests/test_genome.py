@@ -152,7 +152,8 @@ INVALID = {
     # name: (how to damage Figure 4, gene index named in the message, words in the message)
     "sum_too_large": (_set(6, inputs=3), 10, "sum to 2"),
     "sum_too_small_extra_output_declared": (lambda d: d.update(n_outputs=2), 10, "sum to 1"),
-    "subnetwork_incomplete": (_set(6, inputs=5), 0, "incomplete"),
+    "subnetwork_incomplete": (_set(6, inputs=5), 6, "only 4 genes follow it (sub-network incomplete)"),
+    "subnetwork_incomplete_within": (_set(1, inputs=3), 0, "incomplete"),
     "negative_arity": (_set(2, inputs=-1), 2, "inputs >= 0"),
     "unknown_kind": (_set(4, kind="synapse"), 4, "unknown gene kind"),
     "unknown_activation": (_set(1, activation="relu"), 1, "unknown activation"),
@@ -168,6 +169,20 @@ INVALID = {
     "duplicate_neuron_id": (_set(6, id=1), 6, "already used by gene 1"),
     "missing_field": (lambda d: d["genes"][3].pop("input"), 3, "lacks 'input'"),
     "non_integer_arity": (_set(1, inputs=2.0), 1, "integer"),
+    "id_beyond_int64": (_set(0, id=2**63), 0, "'id' is out of range"),
+    "input_beyond_int64": (_set(3, input=2**63), 3, "'input' is out of range"),
+    "source_beyond_int64": (_set(7, source=2**64), 7, "'source' is out of range"),
+    "arity_beyond_int64": (_set(1, inputs=2**63), 1, "'inputs' is out of range"),
+    "arity_beyond_the_genome": (_set(0, inputs=2**62), 0, "only 10 genes follow it"),
+    "arity_sum_wraps_int64": (lambda d: [d["genes"][i].update(inputs=2**62) for i in (0, 1, 2, 6)], 0,
+                              "genes follow it"),
+    "kind_as_list": (_set(4, kind=["input"]), 4, "unknown gene kind ['input']"),
+    "activation_as_list": (_set(1, activation=["tanh"]), 1, "unknown activation ['tanh']"),
+    "missing_activation": (lambda d: d["genes"][1].pop("activation"), 1, "neuron gene lacks 'activation'"),
+    "misspelled_activation": (lambda d: d["genes"][2].update(activaton=d["genes"][2].pop("activation")), 2,
+                              "lacks 'activation' (is 'activaton' a misspelling?)"),
+    "weight_beyond_float32": (_set(5, weight=1e39), 5, "beyond the float32 range"),
+    "weight_beyond_float64": (_set(5, weight=10**400), 5, "'weight' is too large for a float64"),
 }
 
 
@@ -192,7 +207,7 @@ def test_top_level_gene_must_be_a_neuron() -> None:
 
 
 def test_forward_jumper_onto_its_own_neuron_is_a_cycle() -> None:
-    genes = [{"kind": "neuron", "id": 4, "inputs": 1, "weight": 1.0},
+    genes = [{"kind": "neuron", "id": 4, "inputs": 1, "weight": 1.0, "activation": "linear"},
              {"kind": "jumper_forward", "source": 4, "weight": 1.0}]
     with pytest.raises(GenomeError, match="gene 1: forward jumper to neuron 4 makes a cycle"):
         Genome.from_genes(genes, n_inputs=1, n_outputs=1)
@@ -236,3 +251,26 @@ def test_damaged_json_file_is_refused(tmp_path) -> None:
     bad_gene.write_text(json.dumps(_with(_set(8, input=5))))
     with pytest.raises(GenomeError, match="bad_gene.json: gene 8: input index 5 out of range"):
         Genome.load(bad_gene)
+
+
+@pytest.mark.parametrize(("key", "value"), [("n_inputs", 10**30), ("n_inputs", -1), ("n_outputs", 2**63),
+                                            ("n_inputs", True)])
+def test_sizes_out_of_range_are_refused_naming_the_key(key: str, value: int) -> None:
+    data = copy.deepcopy(FIGURE4)
+    data[key] = value
+    with pytest.raises(GenomeError, match=f"^{key} must be"):
+        Genome.from_dict(data)
+
+
+def test_deeply_nested_json_is_a_genome_error(tmp_path) -> None:
+    path = tmp_path / "deep.json"
+    path.write_text('{"format": "eant-genome/1", "genes": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    with pytest.raises(GenomeError, match="deep.json: not valid JSON \\(nested too deeply\\)"):
+        Genome.load(path)
+
+
+def test_arrays_that_do_not_fit_their_dtype_are_refused(figure4: Genome) -> None:
+    ref = figure4.ref.tolist()
+    ref[0] = 2**64
+    with pytest.raises(GenomeError, match="array 'ref' does not fit int64"):
+        figure4.replace(ref=ref)
