@@ -18,6 +18,7 @@ import torch
 from eant_torch.genome import Genome, GenomeError
 from eant_torch.network import compile_genome
 from eant_torch.tasks.registry import make_task, task_names, task_options
+from eant_torch.tasks.servo import ServoTask
 
 
 def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed_loop: int = 0) -> dict[str, Any]:
@@ -25,7 +26,12 @@ def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed
     options: dict[str, Any] = {} if split is None else {"split": split}
     if "compiled" in task_options(task_name):
         options["compiled"] = False  # one evaluation does not repay compiling the fitness kernel
+    if closed_loop < 0:
+        raise ValueError(f"--closed-loop must be >= 0 steps, got {closed_loop}")
     task = make_task(task_name, **options)
+    if closed_loop and not isinstance(task, ServoTask):
+        raise ValueError(f"--closed-loop runs look-and-move steps of the visual-servoing tasks; task {task_name!r} "
+                         f"is a {type(task).__name__}")
     if (genome.n_inputs, genome.n_outputs) != (task.n_inputs, task.n_outputs):
         raise ValueError(f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs; task "
                          f"{task_name!r} needs {task.n_inputs} and {task.n_outputs}")

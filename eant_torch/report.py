@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 RUN_INFO = "run.json"
+HISTORY_KEYS = ("generation", "best_train", "best_test", "best_weights", "best_hidden", "fevals", "wall_seconds")
 
 
 def find_runs(path: Path) -> list[Path]:
@@ -31,14 +32,38 @@ def find_runs(path: Path) -> list[Path]:
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    """The rows of a JSON-lines file ([] if it does not exist); a damaged line is a ValueError naming it."""
+    if not path.exists():
+        return []
+    rows = []
+    for number, line in enumerate(path.read_text(errors="replace").splitlines(), start=1):
+        if line.strip():
+            row = _json(line, f"{path}:{number}")
+            if not isinstance(row, dict):
+                raise ValueError(f"{path}:{number}: not a JSON object")
+            rows.append(row)
+    return rows
+
+
+def _json(text: str, where: str) -> Any:
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as error:
+        raise ValueError(f"{where}: not valid JSON ({error})") from None
 
 
 def load_run(run_dir: Path) -> dict[str, Any]:
-    info = json.loads((run_dir / RUN_INFO).read_text()) if (run_dir / RUN_INFO).exists() else {}
+    info_path = run_dir / RUN_INFO
+    info = _json(info_path.read_text(errors="replace"), str(info_path)) if info_path.exists() else {}
+    if not isinstance(info, dict):
+        raise ValueError(f"{info_path}: not a JSON object")
+    history = read_jsonl(run_dir / "history.jsonl")
+    for number, row in enumerate(history, start=1):
+        missing = [key for key in HISTORY_KEYS if key not in row]
+        if missing:
+            raise ValueError(f"{run_dir / 'history.jsonl'}:{number}: lacks {', '.join(missing)}")
     return {"dir": run_dir, "experiment": info.get("experiment", run_dir.name), "task": info.get("task"),
-            "seed": info.get("seed"), "history": read_jsonl(run_dir / "history.jsonl"),
-            "members": read_jsonl(run_dir / "members.jsonl")}
+            "seed": info.get("seed"), "history": history, "members": read_jsonl(run_dir / "members.jsonl")}
 
 
 def reference_levels(task: str | None) -> dict[str, float]:

@@ -59,3 +59,28 @@ def test_report_of_a_run_writes_figures_and_table(tmp_path: Path) -> None:
     assert (tmp_path / "fitness.png").stat().st_size > 10_000
     assert (tmp_path / "train_vs_test.png").stat().st_size > 10_000
     assert run("-m", "eant_torch.report", str(tmp_path / "nothing")).returncode == 2
+
+
+def test_closed_loop_of_a_pole_genome_is_refused_before_any_work(tmp_path: Path) -> None:
+    path = tmp_path / "pole.json"
+    minimal(3, 1).save(path)
+    result = run("-m", "eant_torch.evaluate", str(path), "--task", "double_pole_nv", "--closed-loop", "3")
+    assert result.returncode == 2, result.stderr
+    assert result.stdout == ""  # no fitness printed: refused before the evaluation
+    assert result.stderr.strip() == ("error: --closed-loop runs look-and-move steps of the visual-servoing tasks; "
+                                     "task 'double_pole_nv' is a PoleTask")
+
+
+@pytest.mark.parametrize(("content", "words"), [
+    ('{"generation": 0, "best_train": -0.5\n', "history.jsonl:1: not valid JSON"),
+    ('[1, 2]\n', "history.jsonl:1: not a JSON object"),
+    ('{"generation": 0}\n', "history.jsonl:1: lacks best_train"),
+])
+def test_report_on_a_corrupt_history_names_the_file(tmp_path: Path, content: str, words: str) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "history.jsonl").write_text(content)
+    result = run("-m", "eant_torch.report", str(tmp_path))
+    assert result.returncode == 2
+    assert result.stderr.strip().startswith(f"error: {run_dir / 'history.jsonl'}"), result.stderr
+    assert words in result.stderr and result.stderr.strip().count("\n") == 0, result.stderr
