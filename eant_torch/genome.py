@@ -28,8 +28,9 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -54,6 +55,19 @@ class GenomeError(ValueError):
     def __init__(self, message: str, *, gene: int | None = None):
         self.gene = gene
         super().__init__(message if gene is None else f"gene {gene}: {message}")
+
+
+class Dependencies(NamedTuple):
+    """The edges "neuron ``reader`` reads neuron ``read`` at this step", as gene indices.
+
+    An edge is a tree edge (the read neuron is a child of the reader; ``via``
+    is the read neuron's own gene) or a forward jumper (``via`` is the
+    jumper's gene). Recurrent jumpers read the previous step and are not edges.
+    """
+
+    reader: np.ndarray  # int64 [E]
+    read: np.ndarray  # int64 [E]
+    via: np.ndarray  # int64 [E]
 
 
 @dataclass(frozen=True, eq=False)
@@ -276,6 +290,57 @@ class Genome:
             stack.append(i)
         return parent
 
+    def dependencies(self) -> Dependencies:
+        """The dependency graph of the neurons at one time step (see :class:`Dependencies`)."""
+        parent = self.parents()
+        via = np.flatnonzero((parent >= 0) & ((self.kind == NEURON) | (self.kind == JUMPER_FORWARD)))
+        read = via.copy()
+        jumper = self.kind[via] == JUMPER_FORWARD
+        neurons = np.flatnonzero(self.kind == NEURON)
+        by_id = np.argsort(self.ref[neurons], kind="stable")
+        read[jumper] = neurons[by_id[np.searchsorted(self.ref[neurons][by_id], self.ref[via[jumper]])]]
+        return Dependencies(reader=parent[via], read=read, via=via)
+
+    @cached_property
+    def levels(self) -> np.ndarray:
+        """Per gene, the neuron's level: 0 if it reads no neuron at this step, else 1 + the highest
+        level it reads; -1 for genes that are not neurons. A cycle raises :class:`GenomeError`."""
+        reader, read, via = (a.tolist() for a in self.dependencies())
+        n = len(self)
+        level = np.where(self.kind == NEURON, 0, -1).tolist()
+        pending = np.bincount(np.asarray(reader, dtype=np.int64), minlength=n).tolist()
+        readers: list[list[int]] = [[] for _ in range(n)]
+        for r, d in zip(reader, read):
+            readers[d].append(r)
+        ready = [g for g in np.flatnonzero(self.kind == NEURON).tolist() if pending[g] == 0]
+        while ready:  # Kahn's algorithm: a neuron is levelled once every neuron it reads is
+            node = ready.pop()
+            for r in readers[node]:
+                level[r] = max(level[r], level[node] + 1)
+                pending[r] -= 1
+                if pending[r] == 0:
+                    ready.append(r)
+        if any(pending):
+            raise _cycle_error(self, reader, read, via, pending)
+        result = np.array(level, dtype=np.int64)
+        result.flags.writeable = False
+        return result
+
+    def dependency_closure(self) -> np.ndarray:
+        """``D[s, p]``, neurons in gene order: neuron ``s`` depends on neuron ``p`` (transitively)."""
+        reader, read, _ = self.dependencies()
+        position = np.cumsum(self.kind == NEURON) - 1  # gene index -> row of D
+        closure = np.zeros((self.n_neurons, self.n_neurons), dtype=bool)
+        for e in np.argsort(self.levels[reader], kind="stable"):  # what a neuron reads is complete before it
+            r, d = position[reader[e]], position[read[e]]
+            closure[r, d] = True
+            closure[r] |= closure[d]
+        return closure
+
+    @property
+    def n_neurons(self) -> int:
+        return int(np.count_nonzero(self.kind == NEURON))
+
     @property
     def n_hidden(self) -> int:
         """Neurons that are not outputs."""
@@ -380,7 +445,7 @@ def validate(genome: Genome) -> None:
         if int(ref[i]) not in ids:
             raise GenomeError(f"{KIND_NAMES[kind[i]]} to missing neuron {int(ref[i])}", gene=int(i))
     _validate_structure(genome)
-    _validate_acyclic(genome, ids)
+    _validate_acyclic(genome)
 
 
 def _validate_structure(genome: Genome) -> None:
@@ -411,41 +476,26 @@ def _subnetwork_end(values: np.ndarray, start: int) -> int:
     return start + int(hits[0]) + 1
 
 
-def _validate_acyclic(genome: Genome, ids: Mapping[int, int]) -> None:
-    """The graph of tree edges and forward jumpers must have no cycle."""
-    parent = genome.parents()
-    depends: dict[int, list[tuple[int, int]]] = {i: [] for i in ids.values()}  # neuron gene -> [(dep gene, via gene)]
-    for i in range(len(genome)):
-        p = int(parent[i])
-        if p < 0:
-            continue
-        k = genome.kind[i]
-        if k == NEURON:
-            depends[p].append((i, i))
-        elif k == JUMPER_FORWARD:
-            depends[p].append((ids[int(genome.ref[i])], i))
-    state = dict.fromkeys(depends, 0)  # 0 new, 1 on the path, 2 done
-    for root in depends:
-        if state[root]:
-            continue
-        state[root] = 1
-        path = [(root, iter(depends[root]))]
-        while path:
-            node, edges = path[-1]
-            for dep, via in edges:
-                if state[dep] == 1:
-                    raise GenomeError(
-                        f"forward jumper to neuron {int(genome.ref[dep])} makes a cycle "
-                        "(a neuron would depend on itself)",
-                        gene=via,
-                    )
-                if state[dep] == 0:
-                    state[dep] = 1
-                    path.append((dep, iter(depends[dep])))
-                    break
-            else:
-                state[node] = 2
-                path.pop()
+def _cycle_error(genome: Genome, reader: list[int], read: list[int], via: list[int],
+                 pending: list[int]) -> GenomeError:
+    """The error naming a forward jumper on a cycle among the neurons left ``pending`` by Kahn's algorithm."""
+    reads: dict[int, int] = {}  # a pending neuron -> one of its edges to a pending neuron
+    for e, (r, d) in enumerate(zip(reader, read)):
+        if pending[r] and pending[d]:
+            reads.setdefault(r, e)
+    node, seen, path = next(iter(reads)), {}, []
+    while node not in seen:  # every pending neuron reads a pending one: walking on must close a cycle
+        seen[node] = len(path)
+        path.append(reads[node])
+        node = read[reads[node]]
+    jumper = next(via[e] for e in path[seen[node]:] if genome.kind[via[e]] == JUMPER_FORWARD)
+    return GenomeError(f"forward jumper to neuron {int(genome.ref[jumper])} makes a cycle "
+                       "(a neuron would depend on itself)", gene=jumper)
+
+
+def _validate_acyclic(genome: Genome) -> None:
+    """The graph of tree edges and forward jumpers must have no cycle (levels exist only then)."""
+    genome.levels  # noqa: B018 (computing the levels is the check; the result is cached)
 
 
 # -------------------------------------------------------------- JSON parsing

@@ -56,38 +56,7 @@ def dependency_matrix(genome: Genome) -> tuple[np.ndarray, np.ndarray]:
     Dependence follows tree edges and forward jumpers, transitively (a neuron
     does not depend on itself; the genome is acyclic).
     """
-    genes = np.flatnonzero(genome.kind == NEURON)
-    ids = genome.ref[genes]
-    position = {int(g): k for k, g in enumerate(genes)}
-    by_id = {int(nid): k for k, nid in enumerate(ids)}
-    direct: list[list[int]] = [[] for _ in genes]
-    parent = genome.parents()
-    for i in np.flatnonzero(parent >= 0):
-        k = int(genome.kind[i])
-        if k == NEURON:
-            direct[position[int(parent[i])]].append(position[int(i)])
-        elif k == JUMPER_FORWARD:
-            direct[position[int(parent[i])]].append(by_id[int(genome.ref[i])])
-    n = len(genes)
-    closure = np.zeros((n, n), dtype=bool)
-    state = np.zeros(n, dtype=np.int8)  # 0 new, 1 open, 2 done (post-order: dependencies first)
-    for root in range(n):
-        if state[root]:
-            continue
-        stack = [root]
-        while stack:
-            node = stack[-1]
-            if state[node] == 0:
-                state[node] = 1
-                stack.extend(d for d in direct[node] if state[d] == 0)
-                continue
-            stack.pop()
-            if state[node] == 1:
-                state[node] = 2
-                for d in direct[node]:
-                    closure[node, d] = True
-                    closure[node] |= closure[d]
-    return ids.copy(), closure
+    return genome.neuron_ids(), genome.dependency_closure()
 
 
 def forward_jumper_candidates(genome: Genome) -> list[tuple[int, int]]:

@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
+from eant_torch.genome import INPUT, JUMPER_RECURRENT, NEURON, Genome
 
 __all__ = ["CompiledNetwork", "compile_genome", "export_network"]
 
@@ -95,33 +95,13 @@ class _Plan:
     output_offset: int  # output weights are F[:, output_offset:output_offset + n_outputs]
 
 
-def _levels(genome: Genome, parent: np.ndarray, gene_of: dict[int, int]) -> dict[int, int]:
-    """Level of each neuron gene: 0 if it reads no neuron at this step, else 1 + max over those it reads."""
-    deps: dict[int, list[int]] = {int(i): [] for i in np.flatnonzero(genome.kind == NEURON)}
-    for i, p in enumerate(parent):
-        if p >= 0 and genome.kind[i] == NEURON:
-            deps[int(p)].append(i)
-        elif p >= 0 and genome.kind[i] == JUMPER_FORWARD:
-            deps[int(p)].append(gene_of[int(genome.ref[i])])
-    level: dict[int, int] = {}
-    for root in deps:
-        stack = [(root, False)]
-        while stack:
-            node, ready = stack.pop()
-            if ready:
-                level[node] = 1 + max((level[d] for d in deps[node]), default=-1)
-            elif node not in level:
-                stack.append((node, True))
-                stack.extend((d, False) for d in deps[node] if d not in level)
-    return level
-
-
 def _plan(genome: Genome) -> _Plan:
     kind, ref, n_in = genome.kind, genome.ref, genome.n_inputs
     parent = genome.parents()
     gene_of = genome.neuron_index()
-    level = _levels(genome, parent, gene_of)
-    order = sorted(level, key=lambda g: (level[g], int(genome.activation[g]), g))
+    neurons = np.flatnonzero(kind == NEURON)
+    level = dict(zip(neurons.tolist(), genome.levels[neurons].tolist()))
+    order = neurons[np.lexsort((neurons, genome.activation[neurons], genome.levels[neurons]))].tolist()
     column = {g: c for c, g in enumerate(order)}
     n_neurons = len(order)
 
@@ -137,6 +117,9 @@ def _plan(genome: Genome) -> _Plan:
     rec_offset = offset
     offset += (rec_hi - rec_lo) * len(state_genes)
     n_levels = max(level.values()) + 1
+    members_of: list[list[int]] = [[] for _ in range(n_levels)]  # neuron genes of each level, in column order
+    for g in order:
+        members_of[level[g]].append(g)
     groups: list[list[int]] = [[] for _ in range(n_levels)]  # genes feeding each level from a neuron
     for i, p in enumerate(parent):
         if p < 0:
@@ -150,7 +133,7 @@ def _plan(genome: Genome) -> _Plan:
             groups[level[int(p)]].append(i)
     levels = []
     for lv in range(n_levels):
-        members = [g for g in order if level[g] == lv]
+        members = members_of[lv]
         start, m = column[members[0]], len(members)
         acts = [int(genome.activation[g]) for g in members]
         tanh = start + acts.count(_LINEAR)
@@ -222,8 +205,11 @@ class CompiledNetwork(nn.Module):
         self._n_slots = plan.n_slots
         self._rec = (plan.rec_lo, plan.rec_hi - plan.rec_lo, plan.rec_offset)
         self._out_offset = plan.output_offset
-        self.register_buffer("genome_weights", torch.tensor(genome.weights, dtype=dtype))
-        # (torch.tensor copies: buffers made by torch.from_numpy broke torch.export.save.)
+        # The genome's float64 weights stay the source: a dtype conversion (.double(), .to(...)) re-rounds from
+        # them instead of from the compiled dtype (see _apply). torch.tensor copies: buffers made by
+        # torch.from_numpy broke torch.export.save.
+        self._weights64 = torch.tensor(genome.weights, dtype=torch.float64)
+        self.register_buffer("genome_weights", self._weights64.to(dtype))
         columns = plan.output_columns  # a contiguous block of neuron columns is read with narrow()
         self._output_start = int(columns[0]) if bool((np.diff(columns) == 1).all()) else None
         for name in ("slots", "state_columns", "output_columns"):
@@ -232,6 +218,15 @@ class CompiledNetwork(nn.Module):
     @property
     def dtype(self) -> torch.dtype:
         return self.genome_weights.dtype
+
+    def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
+        """As ``nn.Module._apply``; a new floating dtype takes the genome's weights from float64."""
+        before = self.genome_weights.dtype
+        super()._apply(fn, recurse)
+        after = self.genome_weights
+        if after.dtype != before and after.dtype.is_floating_point:
+            self.genome_weights = self._weights64.to(device=after.device, dtype=after.dtype)
+        return self
 
     def extra_repr(self) -> str:
         return (f"n_inputs={self.n_inputs}, n_outputs={self.n_outputs}, n_weights={self.n_weights}, "

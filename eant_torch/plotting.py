@@ -12,24 +12,8 @@ from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, G
 
 def neuron_levels(genome: Genome) -> dict[int, int]:
     """Neuron id -> level (1 + the deepest neuron it reads at this step; inputs are level 0)."""
-    parent, ids = genome.parents(), genome.neuron_index()
-    reads: dict[int, list[int]] = {nid: [] for nid in ids}
-    for i in range(len(genome)):
-        p = int(parent[i])
-        if p < 0:
-            continue
-        if genome.kind[i] == NEURON or genome.kind[i] == JUMPER_FORWARD:
-            reads[int(genome.ref[p])].append(int(genome.ref[i]))
-    levels: dict[int, int] = {}
-
-    def level(nid: int) -> int:
-        if nid not in levels:
-            levels[nid] = 1 + max((level(d) for d in reads[nid]), default=0)
-        return levels[nid]
-
-    for nid in ids:
-        level(nid)
-    return levels
+    neurons = np.flatnonzero(genome.kind == NEURON)
+    return dict(zip(genome.ref[neurons].tolist(), (genome.levels[neurons] + 1).tolist()))
 
 
 def draw_network(genome: Genome, *, input_names: Sequence[str] | None = None, title: str = "") -> Figure:

@@ -274,3 +274,30 @@ def test_arrays_that_do_not_fit_their_dtype_are_refused(figure4: Genome) -> None
     ref[0] = 2**64
     with pytest.raises(GenomeError, match="array 'ref' does not fit int64"):
         figure4.replace(ref=ref)
+
+
+# ------------------------------------------------------------------ the dependency graph
+def test_figure4_dependencies_levels_and_closure(figure4: Genome) -> None:
+    reader, read, via = figure4.dependencies()
+    assert list(zip(reader.tolist(), read.tolist(), via.tolist())) == [(0, 1, 1), (1, 2, 2), (0, 6, 6), (6, 2, 7)]
+    assert figure4.levels.tolist() == [2, 1, 0, -1, -1, -1, 1, -1, -1, -1, -1]  # N0 N1 N3 . . . N2 (reads JF3)
+    # neurons in gene order: N0 N1 N3 N2; N0 depends on all, N1 and N2 on N3
+    assert figure4.dependency_closure().astype(int).tolist() == [[0, 1, 1, 1], [0, 0, 1, 0], [0, 0, 0, 0],
+                                                                  [0, 0, 1, 0]]
+
+
+@given(genomes())
+def test_levels_and_closure_follow_the_dependencies(genome: Genome) -> None:
+    reader, read, _ = genome.dependencies()
+    neurons = np.flatnonzero(genome.kind == NEURON)
+    for g in neurons:
+        reads = read[reader == g]
+        assert genome.levels[g] == 1 + max((genome.levels[d] for d in reads), default=-1)
+    position = {int(g): k for k, g in enumerate(neurons)}
+    direct = np.zeros((len(neurons), len(neurons)), dtype=bool)
+    for r, d in zip(reader, read):
+        direct[position[int(r)], position[int(d)]] = True
+    closure = direct.copy()
+    for _ in range(len(neurons)):  # transitive closure by repeated squaring of reachability
+        closure |= (closure.astype(int) @ closure.astype(int)) > 0
+    assert np.array_equal(genome.dependency_closure(), closure)

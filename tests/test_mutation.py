@@ -43,10 +43,11 @@ ONLY = {  # one operator each (falling back to add_subnetwork where it cannot ap
 def fig4(step_sizes: bool = False) -> Genome:
     """The paper's Figure 4 genome: N0 N1 N3 Ix Iy Iy N2 JF3 Ix Iy JR0."""
     genes = [
-        dict(kind="neuron", id=0, inputs=2, weight=0.6), dict(kind="neuron", id=1, inputs=2, weight=0.8),
-        dict(kind="neuron", id=3, inputs=2, weight=0.9), dict(kind="input", input=0, weight=0.1),
+        dict(kind="neuron", id=0, inputs=2, weight=0.6, activation="linear"),
+        dict(kind="neuron", id=1, inputs=2, weight=0.8, activation="linear"),
+        dict(kind="neuron", id=3, inputs=2, weight=0.9, activation="linear"), dict(kind="input", input=0, weight=0.1),
         dict(kind="input", input=1, weight=0.4), dict(kind="input", input=1, weight=0.5),
-        dict(kind="neuron", id=2, inputs=4, weight=0.2), dict(kind="jumper_forward", source=3, weight=0.3),
+        dict(kind="neuron", id=2, inputs=4, weight=0.2, activation="linear"), dict(kind="jumper_forward", source=3, weight=0.3),
         dict(kind="input", input=0, weight=0.7), dict(kind="input", input=1, weight=0.8),
         dict(kind="jumper_recurrent", source=0, weight=0.2),
     ]

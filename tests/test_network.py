@@ -331,3 +331,48 @@ def test_seeded_random_genomes_match_reference() -> None:
             y, state = net.step(as_tensor(x), state, as_tensor(W))
             for p in range(3):
                 np.testing.assert_allclose(y[p].numpy(), expected[p][t], rtol=1e-12, atol=1e-12)
+
+
+# ------------------------------------------------------------ dtype conversion and deep networks
+@given(genomes(), st.integers(0, 2**32 - 1))
+def test_double_of_a_float32_network_is_float64_exact(genome: Genome, seed: int) -> None:
+    x = _inputs(genome, seed, (5,))
+    for converted in (compile_genome(genome).double(), compile_genome(genome).to(F64),
+                      compile_genome(genome).double().float().double()):
+        assert converted.dtype == F64
+        assert torch.equal(converted.genome_weights, torch.tensor(genome.weights, dtype=F64))
+        np.testing.assert_allclose(converted(as_tensor(x)).numpy(), step(genome, x)[0], rtol=1e-12, atol=1e-12)
+
+
+def test_float_of_a_float64_network_rounds_once(figure4: Genome) -> None:
+    net = compile_genome(figure4, dtype=F64).float()
+    assert torch.equal(net.genome_weights, torch.tensor(figure4.weights, dtype=torch.float32))
+
+
+def _chain(n: int) -> Genome:
+    """N0 N1 ... N(n-1) I0: n tanh neurons in a row, each reading the next; depth n, every weight 1.5."""
+    return Genome.from_arrays(n_inputs=1, n_outputs=1, kind=[0] * n + [1], ref=[*range(n), 0],
+                              arity=[1] * n + [0], activation=[1] * n + [0], weights=[1.5] * (n + 1))
+
+
+def test_a_deep_chain_compiles_in_linear_time() -> None:
+    import time
+
+    def seconds(n: int) -> float:
+        genome = _chain(n)
+        started = time.perf_counter()
+        net = compile_genome(genome)
+        elapsed = time.perf_counter() - started
+        assert net.n_levels == n
+        return elapsed
+
+    seconds(1000)  # warm-up
+    small, large = seconds(5000), seconds(20_000)
+    assert large < 5.0, large  # quadratic planning took 8.5 s for 20,000 (and 53 s for 50,000)
+    assert large < 12 * max(small, 0.05), (small, large)  # 4x the depth: about 4x the time, not 16x
+    pushed = 1.5 * 0.5  # the input gene's value; then each neuron pushes 1.5 * tanh(what it reads)
+    for _ in range(20_000):
+        pushed = 1.5 * math.tanh(pushed)
+    assert pushed > 1.0  # the chain settles on the fixed point of 1.5 tanh, far from zero
+    y = compile_genome(_chain(20_000))(torch.full((1, 1), 0.5)).item()
+    assert y == pytest.approx(pushed, rel=1e-5)
