@@ -1,7 +1,7 @@
 """EANT's linear genome: genes, integer values, sub-networks, validation and JSON.
 
 A genome is a sequence of genes, each carrying exactly one weight. Read right
-to left it is a stack program (DESIGN.md):
+to left it is a stack program (docs/design.md):
 
 ==================  ============  =========================================
 kind                integer value pushes

@@ -1,6 +1,6 @@
 """Reference interpreter: the paper's right-to-left stack machine, in float64 numpy.
 
-Written from DESIGN.md's gene table alone, independently of
+Written from the gene table in docs/design.md alone, independently of
 ``eant_torch.network``, so the compiler can be checked against it. It is
 vectorised over samples only (every value is a ``[B]`` array) and is slow by
 design: one Python step per gene.
