@@ -230,3 +230,15 @@ def test_checkpoint_beyond_the_configured_generations_is_refused(tmp_path: Path,
     assert err.count("\n") == 0
     assert "state.generation is 5, beyond generations=2" in err, err
     assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "ray"])
+def test_multirun_runs_every_seed_with_the_launcher(tmp_path: Path, launcher: str) -> None:
+    pytest.importorskip(f"hydra_plugins.hydra_{launcher}_launcher", reason=f"hydra-{launcher}-launcher not installed")
+    command = [sys.executable, str(ROOT / "train.py"), "-m", "seed=0,1", f"hydra/launcher={launcher}",
+               f"hydra.sweep.dir={tmp_path}", "hydra.sweep.subdir=seed${seed}", "generations=0", *FAST]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    for seed in (0, 1):
+        assert [row["generation"] for row in history(tmp_path / f"seed{seed}")] == [0]
+        assert json.loads((tmp_path / f"seed{seed}" / "run.json").read_text())["seed"] == seed
