@@ -162,7 +162,10 @@ def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) 
         print(f"error: {error}", file=sys.stderr)
         return 2
     except ExplorationError as error:
-        saved = load_checkpoint(run_dir)
+        try:
+            saved = load_checkpoint(run_dir)
+        except CheckpointError:
+            saved = None
         kept = f"the checkpoint of generation {saved[0].generation} is intact" if saved else "no checkpoint yet"
         print(f"error: {error} ({kept} in {run_dir})", file=sys.stderr)
         return 1

@@ -68,7 +68,7 @@ def damaged(draw: st.DrawFn, tree: Any) -> Any:
     elif action == "duplicate" and isinstance(container, list):
         container.insert(last, copy.deepcopy(container[last]))
     elif isinstance(container, dict):
-        container[draw(st.sampled_from(["activaton", "inputs", "kind", "extra"]))] = draw(HOSTILE)
+        container[draw(st.sampled_from(["activaton", "inputs", "kind", "step_size", "extra"]))] = draw(HOSTILE)
     return tree
 
 

@@ -107,6 +107,7 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     result = train(run_dir, "generations=0", "population=2", "exploitation.max_generations=5", check=False)
     assert result.returncode == 2
     assert "corrupt checkpoint" in result.stderr
+    assert "overwrite=true" in result.stderr and "move it away" not in result.stderr  # no advice that loses data
     assert result.stderr.strip().count("\n") == 0, result.stderr
 
 
