@@ -1,4 +1,4 @@
-"""EANT's linear genome: genes, integer values, sub-networks, validation and JSON.
+"""EANT's linear genome: genes, integer values, sub-networks, the dependency graph, validation and JSON.
 
 A genome is a sequence of genes, each carrying exactly one weight. Read right
 to left it is a stack program (docs/design.md):
@@ -18,6 +18,11 @@ work on it without a Python object per gene. ``ref`` holds the neuron id for
 a neuron gene, the input index for an input gene and the source neuron id for
 a jumper. Every constructor validates; an invalid genome raises
 :class:`GenomeError` naming the gene index.
+
+:meth:`Genome.dependencies` is the one place that says which neuron reads
+which at a time step (tree edges and forward jumpers); the levels the
+compiler evaluates in, the cycle check and the closure that mutation
+consults all follow from it.
 """
 
 from __future__ import annotations
@@ -303,8 +308,11 @@ class Genome:
 
     @cached_property
     def levels(self) -> np.ndarray:
-        """Per gene, the neuron's level: 0 if it reads no neuron at this step, else 1 + the highest
-        level it reads; -1 for genes that are not neurons. A cycle raises :class:`GenomeError`."""
+        """Per gene, the neuron's level in :meth:`dependencies` (-1 for genes that are not neurons).
+
+        0 for a neuron that reads no neuron at this step, else 1 + the highest
+        level it reads. A cycle raises :class:`GenomeError`. Computed once.
+        """
         reader, read, via = (a.tolist() for a in self.dependencies())
         n = len(self)
         level = np.where(self.kind == NEURON, 0, -1).tolist()
@@ -339,6 +347,7 @@ class Genome:
 
     @property
     def n_neurons(self) -> int:
+        """Neuron genes, outputs included."""
         return int(np.count_nonzero(self.kind == NEURON))
 
     @property
@@ -494,8 +503,8 @@ def _cycle_error(genome: Genome, reader: list[int], read: list[int], via: list[i
 
 
 def _validate_acyclic(genome: Genome) -> None:
-    """The graph of tree edges and forward jumpers must have no cycle (levels exist only then)."""
-    genome.levels  # noqa: B018 (computing the levels is the check; the result is cached)
+    """The graph of tree edges and forward jumpers must have no cycle: its levels exist only then."""
+    _ = genome.levels  # raises on a cycle; the compiler reuses the cached result
 
 
 # -------------------------------------------------------------- JSON parsing

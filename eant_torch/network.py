@@ -42,6 +42,7 @@ agreement with the stack machine.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -180,7 +181,9 @@ class CompiledNetwork(nn.Module):
 
     Outputs may be non-contiguous views (the kernel works in ``[P, n_outputs, B]``);
     call ``.contiguous()`` before ``.view``. ``x``, ``W`` and ``state`` must have
-    the network's dtype (:attr:`dtype`). The kernel works in place and is not
+    the network's dtype (:attr:`dtype`); ``.double()`` / ``.to(dtype)`` round the
+    genome's own float64 weights afresh, so a converted network equals one
+    compiled in that dtype. The kernel works in place and is not
     differentiable (EANT needs no gradients); run it under ``torch.inference_mode()``.
     """
 
@@ -219,7 +222,7 @@ class CompiledNetwork(nn.Module):
     def dtype(self) -> torch.dtype:
         return self.genome_weights.dtype
 
-    def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
+    def _apply(self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True) -> CompiledNetwork:
         """As ``nn.Module._apply``; a new floating dtype takes the genome's weights from float64."""
         before = self.genome_weights.dtype
         super()._apply(fn, recurse)
