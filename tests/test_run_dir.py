@@ -114,3 +114,35 @@ def test_bad_values_stop_before_any_file_is_written(tmp_path: Path, overrides: l
     run_dir = tmp_path / "run"
     assert_one_line_error(train(f"hydra.run.dir={run_dir}", *FAST, *overrides), message)
     assert not run_dir.exists() or not any(run_dir.iterdir()), sorted(run_dir.iterdir())
+
+
+def test_unwritable_parent_is_refused_without_root_privileges(tmp_path: Path, monkeypatch) -> None:
+    """The same check as above where the tests run as root (for whom every directory is writable)."""
+    from eant_torch import run_dir
+    from eant_torch.run_dir import RunDirError, check_run_dir
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(run_dir.os, "access", lambda path, mode: Path(path) != locked and real_access(path, mode))
+    with pytest.raises(RunDirError, match=f"run directory {locked / 'run'} cannot be created: {locked} is not writable"):
+        check_run_dir(locked / "run")
+    with pytest.raises(RunDirError, match=f"run directory {locked} is not writable"):
+        check_run_dir(locked)
+
+
+def test_resume_with_overwrite_is_refused(finished_run: Path) -> None:
+    (finished_run / "checkpoint.json").write_text("{}")
+    before = snapshot(finished_run)
+    assert_one_line_error(train(f"resume={finished_run}", "overwrite=true", *FAST), "contradict each other")
+    assert snapshot(finished_run) == before
+
+
+def test_overwrite_true_replaces_a_corrupt_checkpoint(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.json").write_text('{"format": "eant-checkpoint/1", "state": {')
+    assert_one_line_error(train(f"hydra.run.dir={run}", *FAST), "corrupt checkpoint", "overwrite=true")
+    result = train(f"hydra.run.dir={run}", "overwrite=true", *FAST)
+    assert result.returncode == 0, result.stderr
+    assert json.loads((run / "checkpoint.json").read_text())["state"]["generation"] == 0
