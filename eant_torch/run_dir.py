@@ -3,9 +3,9 @@
 A run writes its artefacts (:data:`ARTEFACTS`) into one directory. A
 directory that holds a checkpoint is resumed (the configuration must match,
 see :mod:`eant_torch.checkpoint`); a directory that holds another run's
-artefacts but no checkpoint is refused, because starting afresh would
-overwrite them, unless the run says ``overwrite=true``, which clears those
-artefacts first. ``resume=<dir>`` must name an existing run directory with a
+results (:data:`RESULTS`, not empty) but no checkpoint is refused, because
+starting afresh would overwrite them, unless the run says ``overwrite=true``,
+which clears every artefact first. ``resume=<dir>`` must name an existing run directory with a
 checkpoint, and the run then continues in that same directory.
 
 :class:`RunDirCheck` is a Hydra callback that applies the same checks before
@@ -26,9 +26,10 @@ from omegaconf import DictConfig
 from eant_torch.checkpoint import CHECKPOINT
 from eant_torch.config import ConfigError
 
+# The results of a run: written once its first generation is complete, never written over by another run.
+RESULTS = ("history.jsonl", "members.jsonl", "best.json", "best_network.pt2", "best_topology.png")
 # Everything a run writes into its directory (cleared by overwrite=true, nothing else is touched).
-ARTEFACTS = (CHECKPOINT, "history.jsonl", "members.jsonl", "best.json", "best_network.pt2", "best_topology.png",
-             "config.yaml", "run.json", "tensorboard")
+ARTEFACTS = (CHECKPOINT, *RESULTS, "config.yaml", "run.json", "tensorboard")
 
 
 class RunDirError(ConfigError):
@@ -60,8 +61,8 @@ def check_run_dir(run_dir: str | os.PathLike, *, resume: str | os.PathLike | Non
         return False
     if (run_dir / CHECKPOINT).exists():
         return True
-    found = [name for name in ARTEFACTS if (run_dir / name).exists()]
-    if found:
+    found = [name for name in RESULTS if (run_dir / name).is_file() and (run_dir / name).stat().st_size]
+    if found:  # (a run killed in its first generation leaves only empty files: starting afresh loses nothing)
         raise RunDirError(
             f"run directory {run_dir} holds another run's results ({', '.join(found)}) but no {CHECKPOINT} "
             "to resume; choose another directory, or add overwrite=true to replace them")

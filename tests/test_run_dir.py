@@ -146,3 +146,14 @@ def test_overwrite_true_replaces_a_corrupt_checkpoint(tmp_path: Path) -> None:
     result = train(f"hydra.run.dir={run}", "overwrite=true", *FAST)
     assert result.returncode == 0, result.stderr
     assert json.loads((run / "checkpoint.json").read_text())["state"]["generation"] == 0
+
+
+def test_a_run_killed_before_its_first_generation_can_start_again(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in ("history.jsonl", "members.jsonl"):  # what a run writes at its start, before any result
+        (run / name).write_text("")
+    (run / "config.yaml").write_text("seed: 0\n")
+    result = train(f"hydra.run.dir={run}", *FAST)
+    assert result.returncode == 0, result.stderr
+    assert [json.loads(line)["generation"] for line in (run / "history.jsonl").read_text().splitlines()] == [0]
