@@ -82,8 +82,9 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     recorded in ``run.json`` for reports.
     """
     run_dir = Path(run_dir)
-    resuming = check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=bool(cfg.get("overwrite", False)))
-    built = build(cfg)
+    overwrite = bool(cfg.get("overwrite", False))
+    resuming = check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=overwrite)
+    check_run_config(cfg)
     state = None
     if resuming:
         saved = load_checkpoint(run_dir)
@@ -95,10 +96,11 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
             raise CheckpointError(
                 f"{run_dir / CHECKPOINT}: state.generation is {state.generation}, beyond generations="
                 f"{cfg.generations}; pass generations={state.generation} or more to resume it")
+    built = build(cfg)  # last of the checks: it may start an executor's workers
     # Every check is done: from here on the run writes.
     if cfg.torch_threads is not None:
         torch.set_num_threads(cfg.torch_threads)
-    if cfg.get("overwrite", False):
+    if overwrite:
         clear_artefacts(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_text = OmegaConf.to_yaml(cfg, resolve=True)
