@@ -1,7 +1,7 @@
-"""EANT's linear genome: genes, integer values, sub-networks, validation and JSON.
+"""EANT's linear genome: genes, integer values, sub-networks, the dependency graph, validation and JSON.
 
 A genome is a sequence of genes, each carrying exactly one weight. Read right
-to left it is a stack program (DESIGN.md):
+to left it is a stack program (docs/design.md):
 
 ==================  ============  =========================================
 kind                integer value pushes
@@ -18,17 +18,24 @@ work on it without a Python object per gene. ``ref`` holds the neuron id for
 a neuron gene, the input index for an input gene and the source neuron id for
 a jumper. Every constructor validates; an invalid genome raises
 :class:`GenomeError` naming the gene index.
+
+:meth:`Genome.dependencies` is the one place that says which neuron reads
+which at a time step (tree edges and forward jumpers); the levels the
+compiler evaluates in, the cycle check and the closure that mutation
+consults all follow from it.
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -40,6 +47,11 @@ KIND_CODES = {name: code for code, name in enumerate(KIND_NAMES)}
 ACTIVATIONS = ("linear", "tanh", "sigmoid")
 ACTIVATION_CODES = {name: code for code, name in enumerate(ACTIVATIONS)}
 _SYMBOLS = {NEURON: "N", INPUT: "I", JUMPER_FORWARD: "JF", JUMPER_RECURRENT: "JR"}
+GENE_KEYS = {"neuron": ("id", "inputs", "activation", "weight"), "input": ("input", "weight"),
+             "jumper_forward": ("source", "weight"), "jumper_recurrent": ("source", "weight")}
+MAX_ID = 2**62  # neuron ids and jumper sources are below this (int64 with room for new ids)
+MAX_INPUTS = 2**24  # the compiled network holds an n_neurons x n_inputs weight block
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # the default network's dtype: larger weights would be inf
 
 
 class GenomeError(ValueError):
@@ -48,6 +60,19 @@ class GenomeError(ValueError):
     def __init__(self, message: str, *, gene: int | None = None):
         self.gene = gene
         super().__init__(message if gene is None else f"gene {gene}: {message}")
+
+
+class Dependencies(NamedTuple):
+    """The edges "neuron ``reader`` reads neuron ``read`` at this step", as gene indices.
+
+    An edge is a tree edge (the read neuron is a child of the reader; ``via``
+    is the read neuron's own gene) or a forward jumper (``via`` is the
+    jumper's gene). Recurrent jumpers read the previous step and are not edges.
+    """
+
+    reader: np.ndarray  # int64 [E]
+    read: np.ndarray  # int64 [E]
+    via: np.ndarray  # int64 [E]
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,16 +122,17 @@ class Genome:
         step_sizes: Sequence[float] | np.ndarray | None = None,
     ) -> Genome:
         """Build from parallel arrays (copied), validating the result."""
-        return cls(
-            n_inputs=int(n_inputs),
-            n_outputs=int(n_outputs),
-            kind=np.array(kind, dtype=np.int8),
-            ref=np.array(ref, dtype=np.int64),
-            arity=np.array(arity, dtype=np.int64),
-            activation=np.array(activation, dtype=np.int8),
-            weights=np.array(weights, dtype=np.float64),
-            step_sizes=None if step_sizes is None else np.array(step_sizes, dtype=np.float64),
-        )
+        arrays = {}
+        for name, values, dtype in (("kind", kind, np.int8), ("ref", ref, np.int64), ("arity", arity, np.int64),
+                                    ("activation", activation, np.int8), ("weights", weights, np.float64),
+                                    ("step_sizes", step_sizes, np.float64)):
+            try:
+                arrays[name] = None if values is None else np.array(values, dtype=dtype)
+            except (OverflowError, TypeError, ValueError) as error:
+                raise GenomeError(f"array {name!r} does not fit {np.dtype(dtype).name} ({error})") from None
+            if arrays[name] is not None and arrays[name].ndim != 1:
+                raise GenomeError(f"array {name!r} must be one-dimensional, got shape {arrays[name].shape}")
+        return cls(n_inputs=int(n_inputs), n_outputs=int(n_outputs), **arrays)
 
     @classmethod
     def from_genes(
@@ -140,12 +166,16 @@ class Genome:
             if key not in data:
                 raise GenomeError(f"missing key {key!r}")
         n_inputs, n_outputs = data["n_inputs"], data["n_outputs"]
-        for key, value in (("n_inputs", n_inputs), ("n_outputs", n_outputs)):
-            if not _is_int(value):
-                raise GenomeError(f"{key} must be an integer, got {value!r}")
-        if not isinstance(data["genes"], list):
+        genes = data["genes"]
+        if not isinstance(genes, list):
             raise GenomeError("'genes' must be a list")
-        return cls.from_genes(data["genes"], n_inputs=n_inputs, n_outputs=n_outputs)
+        for key, value, high in (("n_inputs", n_inputs, MAX_INPUTS), ("n_outputs", n_outputs, max(1, len(genes)))):
+            if not _is_int(value):
+                raise GenomeError(f"{key} must be an integer, got {_short(value)}")
+            if not 0 <= value <= high:
+                raise GenomeError(f"{key} must be between 0 and {high:,} (the genome has {len(genes)} genes), "
+                                  f"got {_short(value)}")
+        return cls.from_genes(genes, n_inputs=n_inputs, n_outputs=n_outputs)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Genome:
@@ -154,6 +184,8 @@ class Genome:
             data = json.loads(Path(path).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise GenomeError(f"{path}: not valid JSON ({error})") from None
+        except RecursionError:
+            raise GenomeError(f"{path}: not valid JSON (nested too deeply)") from None
         try:
             return cls.from_dict(data)
         except GenomeError as error:
@@ -263,6 +295,61 @@ class Genome:
             stack.append(i)
         return parent
 
+    def dependencies(self) -> Dependencies:
+        """The dependency graph of the neurons at one time step (see :class:`Dependencies`)."""
+        parent = self.parents()
+        via = np.flatnonzero((parent >= 0) & ((self.kind == NEURON) | (self.kind == JUMPER_FORWARD)))
+        read = via.copy()
+        jumper = self.kind[via] == JUMPER_FORWARD
+        neurons = np.flatnonzero(self.kind == NEURON)
+        by_id = np.argsort(self.ref[neurons], kind="stable")
+        read[jumper] = neurons[by_id[np.searchsorted(self.ref[neurons][by_id], self.ref[via[jumper]])]]
+        return Dependencies(reader=parent[via], read=read, via=via)
+
+    @cached_property
+    def levels(self) -> np.ndarray:
+        """Per gene, the neuron's level in :meth:`dependencies` (-1 for genes that are not neurons).
+
+        0 for a neuron that reads no neuron at this step, else 1 + the highest
+        level it reads. A cycle raises :class:`GenomeError`. Computed once.
+        """
+        reader, read, via = (a.tolist() for a in self.dependencies())
+        n = len(self)
+        level = np.where(self.kind == NEURON, 0, -1).tolist()
+        pending = np.bincount(np.asarray(reader, dtype=np.int64), minlength=n).tolist()
+        readers: list[list[int]] = [[] for _ in range(n)]
+        for r, d in zip(reader, read):
+            readers[d].append(r)
+        ready = [g for g in np.flatnonzero(self.kind == NEURON).tolist() if pending[g] == 0]
+        while ready:  # Kahn's algorithm: a neuron is levelled once every neuron it reads is
+            node = ready.pop()
+            for r in readers[node]:
+                level[r] = max(level[r], level[node] + 1)
+                pending[r] -= 1
+                if pending[r] == 0:
+                    ready.append(r)
+        if any(pending):
+            raise _cycle_error(self, reader, read, via, pending)
+        result = np.array(level, dtype=np.int64)
+        result.flags.writeable = False
+        return result
+
+    def dependency_closure(self) -> np.ndarray:
+        """``D[s, p]``, neurons in gene order: neuron ``s`` depends on neuron ``p`` (transitively)."""
+        reader, read, _ = self.dependencies()
+        position = np.cumsum(self.kind == NEURON) - 1  # gene index -> row of D
+        closure = np.zeros((self.n_neurons, self.n_neurons), dtype=bool)
+        for e in np.argsort(self.levels[reader], kind="stable"):  # what a neuron reads is complete before it
+            r, d = position[reader[e]], position[read[e]]
+            closure[r, d] = True
+            closure[r] |= closure[d]
+        return closure
+
+    @property
+    def n_neurons(self) -> int:
+        """Neuron genes, outputs included."""
+        return int(np.count_nonzero(self.kind == NEURON))
+
     @property
     def n_hidden(self) -> int:
         """Neurons that are not outputs."""
@@ -310,7 +397,7 @@ def minimal(
     Output neuron ``j`` has id ``j`` and weight 1 (so the output is the neuron's
     activation); the input weights are ``weight`` (0: the network outputs 0).
     """
-    if activation not in ACTIVATION_CODES:
+    if not isinstance(activation, str) or activation not in ACTIVATION_CODES:
         raise GenomeError(f"unknown activation {activation!r}; choose one of {ACTIVATIONS}")
     kind, ref, arity, act, weights = [], [], [], [], []
     for j in range(n_outputs):
@@ -326,8 +413,8 @@ def minimal(
 # ---------------------------------------------------------------- validation
 def validate(genome: Genome) -> None:
     """Raise :class:`GenomeError` naming the first invalid gene, or return None."""
-    if genome.n_inputs < 0:
-        raise GenomeError(f"n_inputs must be >= 0, got {genome.n_inputs}")
+    if not 0 <= genome.n_inputs <= MAX_INPUTS:
+        raise GenomeError(f"n_inputs must be between 0 and {MAX_INPUTS:,}, got {genome.n_inputs}")
     if genome.n_outputs < 1:
         raise GenomeError(f"n_outputs must be >= 1, got {genome.n_outputs}")
     kind, ref, arity = genome.kind, genome.ref, genome.arity
@@ -338,9 +425,16 @@ def validate(genome: Genome) -> None:
         raise GenomeError(f"unknown gene kind code {int(kind[i])}", gene=int(i))
     for i in np.flatnonzero(~np.isfinite(genome.weights)):
         raise GenomeError(f"weight is not finite ({genome.weights[i]})", gene=int(i))
+    for i in np.flatnonzero(np.abs(genome.weights) > FLOAT32_MAX):
+        raise GenomeError(f"weight {genome.weights[i]:.4g} is beyond the float32 range (+-{FLOAT32_MAX:.4g}) "
+                          "of the default network, where it would be inf", gene=int(i))
     is_neuron = kind == NEURON
     for i in np.flatnonzero(is_neuron & (arity < 0)):
         raise GenomeError(f"a neuron needs inputs >= 0, got {int(arity[i])}", gene=int(i))
+    following = n - 1 - np.arange(n)  # each input of a neuron is a gene after it: bounds every sum below
+    for i in np.flatnonzero(is_neuron & (arity > following)):
+        raise GenomeError(f"a neuron with {int(arity[i])} inputs, but only {int(following[i])} genes follow it "
+                          "(sub-network incomplete)", gene=int(i))
     for i in np.flatnonzero(~is_neuron & (arity != 0)):
         raise GenomeError(f"only neuron genes have inputs, got {int(arity[i])}", gene=int(i))
     act = genome.activation
@@ -351,8 +445,8 @@ def validate(genome: Genome) -> None:
     ids: dict[int, int] = {}
     for i in np.flatnonzero(is_neuron):
         nid = int(ref[i])
-        if nid < 0:
-            raise GenomeError(f"neuron id must be >= 0, got {nid}", gene=int(i))
+        if not 0 <= nid < MAX_ID:
+            raise GenomeError(f"neuron id must be in [0, 2**62), got {nid}", gene=int(i))
         if nid in ids:
             raise GenomeError(f"neuron id {nid} already used by gene {ids[nid]}", gene=int(i))
         ids[nid] = int(i)
@@ -360,7 +454,7 @@ def validate(genome: Genome) -> None:
         if int(ref[i]) not in ids:
             raise GenomeError(f"{KIND_NAMES[kind[i]]} to missing neuron {int(ref[i])}", gene=int(i))
     _validate_structure(genome)
-    _validate_acyclic(genome, ids)
+    _validate_acyclic(genome)
 
 
 def _validate_structure(genome: Genome) -> None:
@@ -391,41 +485,26 @@ def _subnetwork_end(values: np.ndarray, start: int) -> int:
     return start + int(hits[0]) + 1
 
 
-def _validate_acyclic(genome: Genome, ids: Mapping[int, int]) -> None:
-    """The graph of tree edges and forward jumpers must have no cycle."""
-    parent = genome.parents()
-    depends: dict[int, list[tuple[int, int]]] = {i: [] for i in ids.values()}  # neuron gene -> [(dep gene, via gene)]
-    for i in range(len(genome)):
-        p = int(parent[i])
-        if p < 0:
-            continue
-        k = genome.kind[i]
-        if k == NEURON:
-            depends[p].append((i, i))
-        elif k == JUMPER_FORWARD:
-            depends[p].append((ids[int(genome.ref[i])], i))
-    state = dict.fromkeys(depends, 0)  # 0 new, 1 on the path, 2 done
-    for root in depends:
-        if state[root]:
-            continue
-        state[root] = 1
-        path = [(root, iter(depends[root]))]
-        while path:
-            node, edges = path[-1]
-            for dep, via in edges:
-                if state[dep] == 1:
-                    raise GenomeError(
-                        f"forward jumper to neuron {int(genome.ref[dep])} makes a cycle "
-                        "(a neuron would depend on itself)",
-                        gene=via,
-                    )
-                if state[dep] == 0:
-                    state[dep] = 1
-                    path.append((dep, iter(depends[dep])))
-                    break
-            else:
-                state[node] = 2
-                path.pop()
+def _cycle_error(genome: Genome, reader: list[int], read: list[int], via: list[int],
+                 pending: list[int]) -> GenomeError:
+    """The error naming a forward jumper on a cycle among the neurons left ``pending`` by Kahn's algorithm."""
+    reads: dict[int, int] = {}  # a pending neuron -> one of its edges to a pending neuron
+    for e, (r, d) in enumerate(zip(reader, read)):
+        if pending[r] and pending[d]:
+            reads.setdefault(r, e)
+    node, seen, path = next(iter(reads)), {}, []
+    while node not in seen:  # every pending neuron reads a pending one: walking on must close a cycle
+        seen[node] = len(path)
+        path.append(reads[node])
+        node = read[reads[node]]
+    jumper = next(via[e] for e in path[seen[node]:] if genome.kind[via[e]] == JUMPER_FORWARD)
+    return GenomeError(f"forward jumper to neuron {int(genome.ref[jumper])} makes a cycle "
+                       "(a neuron would depend on itself)", gene=jumper)
+
+
+def _validate_acyclic(genome: Genome) -> None:
+    """The graph of tree edges and forward jumpers must have no cycle: its levels exist only then."""
+    _ = genome.levels  # raises on a cycle; the compiler reuses the cached result
 
 
 # -------------------------------------------------------------- JSON parsing
@@ -433,30 +512,44 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _number(value: Any, index: int, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise GenomeError(f"{key!r} must be a number, got {value!r}", gene=index)
-    return float(value)
+        raise GenomeError(f"{key!r} must be a number, got {_short(value)}", gene=index)
+    try:
+        return float(value)
+    except OverflowError:
+        raise GenomeError(f"{key!r} is too large for a float64, got {_short(value)}", gene=index) from None
 
 
 def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int, float]:
     if not isinstance(gene, Mapping):
         raise GenomeError(f"a gene must be an object, got {type(gene).__name__}", gene=index)
     name = gene.get("kind")
-    if name not in KIND_CODES:
-        raise GenomeError(f"unknown gene kind {name!r}; expected one of {KIND_NAMES}", gene=index)
+    if not isinstance(name, str) or name not in KIND_CODES:
+        raise GenomeError(f"unknown gene kind {_short(name)}; expected one of {KIND_NAMES}", gene=index)
     kind = KIND_CODES[name]
-    required = {NEURON: ("id", "inputs"), INPUT: ("input",)}.get(kind, ("source",))
-    for key in (*required, "weight"):
+    for key in GENE_KEYS[name]:
         if key not in gene:
-            raise GenomeError(f"{name} gene lacks {key!r}", gene=index)
-    for key in required:
-        if not _is_int(gene[key]):
-            raise GenomeError(f"{key!r} must be an integer, got {gene[key]!r}", gene=index)
+            near = difflib.get_close_matches(key, [k for k in gene if isinstance(k, str)], n=1)
+            hint = f" (is {near[0]!r} a misspelling?)" if near else ""
+            raise GenomeError(f"{name} gene lacks {key!r}{hint}", gene=index)
+    integers = {"id": MAX_ID, "inputs": MAX_ID, "input": MAX_INPUTS, "source": MAX_ID}
+    for key in GENE_KEYS[name]:
+        if key in integers:
+            value = gene[key]
+            if not _is_int(value):
+                raise GenomeError(f"{key!r} must be an integer, got {_short(value)}", gene=index)
+            if not -integers[key] <= value <= integers[key]:
+                raise GenomeError(f"{key!r} is out of range, got {_short(value)}", gene=index)
     weight = _number(gene["weight"], index, "weight")
     if kind == NEURON:
-        act_name = gene.get("activation", "linear")
-        if act_name not in ACTIVATION_CODES:
-            raise GenomeError(f"unknown activation {act_name!r}; expected one of {ACTIVATIONS}", gene=index)
+        act_name = gene["activation"]
+        if not isinstance(act_name, str) or act_name not in ACTIVATION_CODES:
+            raise GenomeError(f"unknown activation {_short(act_name)}; expected one of {ACTIVATIONS}", gene=index)
         return kind, int(gene["id"]), int(gene["inputs"]), ACTIVATION_CODES[act_name], weight
-    return kind, int(gene[required[0]]), 0, 0, weight
+    return kind, int(gene[GENE_KEYS[name][0]]), 0, 0, weight
