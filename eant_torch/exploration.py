@@ -1,14 +1,17 @@
 """EANT's outer loop, structural exploration: population, offspring, selection.
 
-Generation 0 exploits the minimal structure. Every later generation, each
+Generation 0 exploits the initial structure (``initial_structure``, by default
+the minimal one; see :mod:`eant_torch.structures`). Every later generation, each
 member of the population makes one offspring: a structural mutation with
 probability ``structural_mutation_probability`` (otherwise an unchanged copy,
 whose weights the exploitation then refines further), optionally a crossover
 with another member first. Every offspring is exploited (``n_runs``
-independent optimisations, of which the best ``keep`` survive), and the best
-``population`` of parents and offspring form the next generation (the paper's
-"first half of the population" once it is full). Parents are kept with their
-fitness, so the best train fitness never gets worse. For tasks that can be
+independent optimisations, of which the best ``keep`` survive), and parents and
+offspring compete for the next generation's ``population`` places under the
+``selection`` rule (:mod:`eant_torch.selection`: by default the best first,
+with a structure's number of members at most doubling per generation and
+near-clones kept once; ``"legacy"``: simply the best). Parents are kept with
+their fitness, so the best train fitness never gets worse. For tasks that can be
 solved (pole balancing), the run stops after the generation in which an
 exploitation first solved it (``solved_by``; ``fevals_at_solve`` counts the
 evaluations up to the solving one, as the literature does).
@@ -31,12 +34,14 @@ import torch
 
 from eant_torch.executor import JobError
 from eant_torch.exploitation.base import Exploiter, best_first
-from eant_torch.genome import Genome, minimal
+from eant_torch.genome import Genome
 from eant_torch.individual import Individual
 from eant_torch.network import compile_genome
+from eant_torch.selection import CLONE_TOLERANCE, check_rule, select
+from eant_torch.structures import Minimal
 from eant_torch.tasks.base import Task
 
-MUTATION, EXPLOITATION = 0, 1
+MUTATION, EXPLOITATION, STRUCTURE = 0, 1, 2
 
 
 class ExplorationError(RuntimeError):
@@ -128,6 +133,15 @@ class ExplorationState:
         )
 
 
+class InitialStructure(Protocol):
+    """``build`` returns generation 0's genome; ``name`` is its origin in the lineage."""
+
+    name: str
+
+    def build(self, *, n_inputs: int, n_outputs: int, output_activation: str,
+              rng: np.random.Generator) -> Genome: ...
+
+
 class Mutator(Protocol):
     """``mutate`` returns an object with ``genome``, ``next_id`` and ``description``."""
 
@@ -192,6 +206,9 @@ class Exploration:
         crossover: Callable[[Genome, Genome, np.random.Generator], Genome] | None = None,
         test_task: Task | None = None,
         output_activation: str = "linear",
+        initial_structure: InitialStructure | None = None,
+        selection: str = "paper",
+        clone_tolerance: float = CLONE_TOLERANCE,
         reporters: Sequence[Any] = (),
     ):
         if population < 1:
@@ -202,6 +219,11 @@ class Exploration:
                 raise ValueError(f"{name} must be in [0, 1], got {p}")
         if crossover_probability > 0 and crossover is None:
             raise ValueError("crossover_probability > 0 needs a crossover operator")
+        check_rule(selection)
+        if isinstance(clone_tolerance, bool) or not isinstance(clone_tolerance, (int, float)) or not (
+            0.0 <= clone_tolerance < 1.0
+        ):
+            raise ValueError(f"clone_tolerance must be a number in [0, 1), got {clone_tolerance!r}")
         self.task, self.test_task = task, test_task
         self.exploiter, self.mutation, self.executor = exploiter, mutation, executor
         self.seed = seed
@@ -210,6 +232,8 @@ class Exploration:
         self.p_crossover = crossover_probability
         self.crossover = crossover
         self.output_activation = output_activation
+        self.initial_structure = Minimal() if initial_structure is None else initial_structure
+        self.selection, self.clone_tolerance = selection, float(clone_tolerance)
         self.reporters = list(reporters)
 
     # ------------------------------------------------------------ randomness
@@ -235,8 +259,10 @@ class Exploration:
         return state
 
     def _initial(self) -> ExplorationState:
-        genome = minimal(self.task.n_inputs, self.task.n_outputs, activation=self.output_activation)
-        jobs = [Offspring(slot=0, parent=None, genome=genome, origin="minimal", boost=False,
+        genome = self.initial_structure.build(n_inputs=self.task.n_inputs, n_outputs=self.task.n_outputs,
+                                              output_activation=self.output_activation,
+                                              rng=self._rng(0, 0, STRUCTURE))
+        jobs = [Offspring(slot=0, parent=None, genome=genome, origin=self.initial_structure.name, boost=False,
                           seeds=self._seeds(0, 0, False))]
         empty = ExplorationState(generation=-1, population=[], next_member_id=0,
                                  next_neuron_id=genome.max_neuron_id() + 1, fevals=0, wall_seconds=0.0,
@@ -279,7 +305,7 @@ class Exploration:
                 self._emit("on_job_done", generation, jobs[index], result.kept)
         except JobError as error:
             job = jobs[error.index]
-            who = "the minimal network" if job.parent is None else f"the offspring of member {job.parent}"
+            who = f"the {job.origin} network" if job.parent is None else f"the offspring of member {job.parent}"
             raise ExplorationError(
                 f"generation {generation}: exploitation of {who} (slot {job.slot}, {job.origin}) failed: "
                 f"{type(error.error).__name__}: {error.error}"
@@ -301,10 +327,8 @@ class Exploration:
                                                                                         result.fevals))
                 member_id += 1
             fevals += result.fevals
-        combined = sorted(state.population + newborn, key=lambda m: (-m.fitness, m.id))
-        survivors = combined[: self.population]
-        if solver is not None and all(m.id != solver.id for m in survivors):  # the solver stays
-            survivors = [*survivors[:-1], solver]
+        survivors = select(state.population, newborn, size=self.population, rule=self.selection,
+                           clone_tolerance=self.clone_tolerance, first=solver)  # the solver stays
         wall = state.wall_seconds + (time.perf_counter() - start)
         new_state = ExplorationState(
             generation=generation, population=survivors, next_member_id=member_id,

@@ -1,0 +1,190 @@
+"""Initial structures (paper 3.2): minimal, full, grow, and a fixed layered network.
+
+Each class builds the genome that generation 0 exploits, through
+``build(n_inputs=..., n_outputs=..., output_activation=..., rng=...)``;
+output neuron ``j`` has id ``j`` and weight 1, every other weight is 0 (so
+every initial network outputs 0, as the minimal one does, and the exploiter
+starts from the same point for every seed). Neuron ids are ``0, 1, 2, ...``
+in the order the neurons are made, so the run's id counter continues after
+the largest.
+
+- :class:`Minimal` (the default and the paper's experiments): one neuron per
+  output, each fed by all inputs.
+- :class:`Full` and :class:`Grow`, genetic programming's two methods with a
+  maximum depth ``depth`` (the number of hidden levels below an output
+  neuron). A neuron is either a *leaf*, fed by network inputs
+  (``input_fraction`` of them, chosen at random as structural mutation does),
+  or an *inner* neuron fed by ``width`` new hidden neurons. Neurons at depth
+  ``depth`` are leaves. ``Full``: every neuron above that depth is inner, so
+  every branch has exactly ``depth`` hidden levels. ``Grow``: each neuron above
+  that depth (the outputs included) is a leaf with probability ``p_leaf``, so
+  branches end at random depths up to ``depth``. ``depth=0`` gives the minimal
+  structure (all inputs for ``input_fraction=1``).
+- :class:`Layered`: the minimal structure plus one hidden layer of ``hidden``
+  neurons fed by all inputs and feeding every output: the hidden neurons are
+  sub-networks of output 0, the other outputs read them through forward
+  jumpers. For 10 inputs, 5 hidden and 3 outputs that is 98 weights (50 into
+  the hidden layer, 5 + 10 out of it, 30 direct, 3 output neuron genes). It is
+  the fixed fully connected network of the ``cmaes_fixed*`` experiments.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from eant_torch.genome import (
+    ACTIVATION_CODES,
+    ACTIVATIONS,
+    INPUT,
+    JUMPER_FORWARD,
+    NEURON,
+    Genome,
+    GenomeError,
+    minimal,
+)
+
+Gene = tuple[int, int, int, int, float]  # kind, ref, arity, activation code, weight
+
+
+def _check_activation(name: str, value: str) -> None:
+    if value not in ACTIVATION_CODES:
+        raise ValueError(f"{name} must be one of {ACTIVATIONS}, got {value!r}")
+
+
+def _check_int(name: str, value: object, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _check_fraction(name: str, value: object, *, open_low: bool) -> None:
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and (
+        (0.0 < value <= 1.0) if open_low else (0.0 <= value <= 1.0))
+    if not ok:
+        raise ValueError(f"{name} must be in {'(0, 1]' if open_low else '[0, 1]'}, got {value!r}")
+
+
+def _genome(n_inputs: int, n_outputs: int, genes: list[Gene]) -> Genome:
+    kind, ref, arity, act, weights = (list(column) for column in zip(*genes))
+    return Genome.from_arrays(n_inputs=n_inputs, n_outputs=n_outputs, kind=kind, ref=ref, arity=arity,
+                              activation=act, weights=weights)
+
+
+def _check_sizes(n_inputs: int, n_outputs: int) -> None:
+    if n_inputs < 0 or n_outputs < 1:
+        raise GenomeError(f"need n_inputs >= 0 and n_outputs >= 1, got {n_inputs} and {n_outputs}")
+
+
+class Minimal:
+    """The paper's initial structure: one output neuron per output, fed by all inputs."""
+
+    name = "minimal"
+
+    def build(self, *, n_inputs: int, n_outputs: int, output_activation: str = "linear",
+              rng: np.random.Generator | None = None) -> Genome:
+        return minimal(n_inputs, n_outputs, activation=output_activation)
+
+    def __repr__(self) -> str:
+        return "Minimal()"
+
+
+class Grow:
+    """Genetic programming's grow method: branches end at random depths up to ``depth``."""
+
+    name = "grow"
+
+    def __init__(self, *, depth: int = 2, width: int = 2, p_leaf: float = 0.5, input_fraction: float = 1.0,
+                 hidden_activation: str = "tanh"):
+        _check_int("depth", depth, 0)
+        _check_int("width", width, 1)
+        _check_fraction("p_leaf", p_leaf, open_low=False)
+        _check_fraction("input_fraction", input_fraction, open_low=True)
+        _check_activation("hidden_activation", hidden_activation)
+        self.depth, self.width, self.p_leaf = int(depth), int(width), float(p_leaf)
+        self.input_fraction, self.hidden_activation = float(input_fraction), hidden_activation
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(depth={self.depth}, width={self.width}, p_leaf={self.p_leaf}, "
+                f"input_fraction={self.input_fraction}, hidden_activation={self.hidden_activation!r})")
+
+    def _is_leaf(self, depth: int, rng: np.random.Generator) -> bool:
+        return depth >= self.depth or rng.random() < self.p_leaf
+
+    def build(self, *, n_inputs: int, n_outputs: int, output_activation: str = "linear",
+              rng: np.random.Generator | None = None) -> Genome:
+        """The genome, outputs first (ids 0..n_outputs-1), hidden neurons numbered as they are made."""
+        _check_sizes(n_inputs, n_outputs)
+        _check_activation("output_activation", output_activation)
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        k = 0 if n_inputs == 0 else min(n_inputs, max(1, math.floor(self.input_fraction * n_inputs + 0.5)))
+        genes: list[Gene] = []
+        next_id = n_outputs
+
+        def neuron(nid: int, depth: int, activation: str, weight: float) -> None:
+            nonlocal next_id
+            at = len(genes)
+            genes.append((NEURON, nid, 0, ACTIVATION_CODES[activation], weight))
+            if self._is_leaf(depth, rng):
+                chosen = range(n_inputs) if k == n_inputs else np.sort(rng.choice(n_inputs, k, replace=False))
+                genes.extend((INPUT, int(i), 0, 0, 0.0) for i in chosen)
+                arity = k
+            else:
+                arity = self.width
+                for _ in range(self.width):
+                    child, next_id = next_id, next_id + 1
+                    neuron(child, depth + 1, self.hidden_activation, 0.0)
+            genes[at] = (NEURON, nid, arity, ACTIVATION_CODES[activation], weight)
+
+        for j in range(n_outputs):
+            neuron(j, 0, output_activation, 1.0)
+        return _genome(n_inputs, n_outputs, genes)
+
+
+class Full(Grow):
+    """Genetic programming's full method: every branch has exactly ``depth`` hidden levels."""
+
+    name = "full"
+
+    def __init__(self, *, depth: int = 2, width: int = 2, input_fraction: float = 1.0,
+                 hidden_activation: str = "tanh"):
+        super().__init__(depth=depth, width=width, p_leaf=0.0, input_fraction=input_fraction,
+                         hidden_activation=hidden_activation)
+
+    def __repr__(self) -> str:
+        return (f"Full(depth={self.depth}, width={self.width}, input_fraction={self.input_fraction}, "
+                f"hidden_activation={self.hidden_activation!r})")
+
+
+class Layered:
+    """Fully connected: all inputs -> ``hidden`` neurons -> every output, plus inputs -> outputs."""
+
+    name = "layered"
+
+    def __init__(self, *, hidden: int = 5, hidden_activation: str = "tanh", direct: bool = True):
+        _check_int("hidden", hidden, 1)
+        _check_activation("hidden_activation", hidden_activation)
+        self.hidden, self.hidden_activation, self.direct = int(hidden), hidden_activation, bool(direct)
+
+    def __repr__(self) -> str:
+        return f"Layered(hidden={self.hidden}, hidden_activation={self.hidden_activation!r}, direct={self.direct})"
+
+    def build(self, *, n_inputs: int, n_outputs: int, output_activation: str = "linear",
+              rng: np.random.Generator | None = None) -> Genome:
+        """Hidden neurons ids ``n_outputs ..``, under output 0; ``direct``: outputs also read the inputs."""
+        _check_sizes(n_inputs, n_outputs)
+        _check_activation("output_activation", output_activation)
+        out, act = ACTIVATION_CODES[output_activation], ACTIVATION_CODES[self.hidden_activation]
+        hidden_ids = range(n_outputs, n_outputs + self.hidden)
+        direct = [(INPUT, i, 0, 0, 0.0) for i in range(n_inputs)] if self.direct else []
+        genes: list[Gene] = [(NEURON, 0, self.hidden + len(direct), out, 1.0)]
+        for nid in hidden_ids:
+            genes.append((NEURON, nid, n_inputs, act, 0.0))
+            genes.extend((INPUT, i, 0, 0, 0.0) for i in range(n_inputs))
+        genes.extend(direct)
+        for j in range(1, n_outputs):
+            genes.append((NEURON, j, self.hidden + len(direct), out, 1.0))
+            genes.extend((JUMPER_FORWARD, nid, 0, 0, 0.0) for nid in hidden_ids)
+            genes.extend(direct)
+        return _genome(n_inputs, n_outputs, genes)
