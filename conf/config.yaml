@@ -5,6 +5,7 @@ defaults:
   - task: servo3dof
   - exploitation: cmaes_few
   - mutation: default
+  - initial_structure: minimal
   - executor: serial
   - _self_
 
@@ -13,7 +14,9 @@ generations: 11               # exploration generations after the initial exploi
 population: 20                # up to this many individuals in the exploration
 structural_mutation_probability: 0.5
 crossover_probability: 0.0    # off in the paper's experiments
-output_activation: linear     # activation of the output neurons of the minimal network
+output_activation: linear     # activation of the output neurons of the initial network
+selection: paper              # paper: a structure at most doubles per generation, near-clones kept once; legacy: best first
+clone_tolerance: 1.0e-06      # near-clones: same structure, train fitness equal within this (relative)
 resume: null                  # a run directory to continue from its last complete generation
 progress: true
 torch_threads: 1              # torch threads in this process (1: as in pool workers, same floats; null: torch's default)

@@ -32,6 +32,9 @@ class RunConfig:
     structural_mutation_probability: float = 0.5
     crossover_probability: float = 0.0
     output_activation: str = "linear"
+    selection: str = "paper"
+    clone_tolerance: float = 1e-6
+    initial_structure: Any = None
     mutation: Any = None
     task: Any = None
     exploitation: Any = None
@@ -81,7 +84,11 @@ def check_run_config(cfg: DictConfig) -> None:
         raise ConfigError(f"seed must be >= 0, got {cfg.seed}")
     probability("structural_mutation_probability", cfg.structural_mutation_probability)
     probability("crossover_probability", cfg.crossover_probability)
-    for key in ("task", "exploitation", "executor", "mutation"):
+    if cfg.selection not in ("paper", "legacy"):
+        raise ConfigError(f"selection must be paper or legacy, got {cfg.selection!r}")
+    if not 0.0 <= cfg.clone_tolerance < 1.0:
+        raise ConfigError(f"clone_tolerance must be in [0, 1), got {cfg.clone_tolerance}")
+    for key in ("task", "exploitation", "executor", "mutation", "initial_structure"):
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:
             raise ConfigError(f"{key} must be a config group with a _target_ (choose one in conf/{key}/)")

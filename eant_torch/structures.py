@@ -26,6 +26,10 @@ the largest.
   jumpers. For 10 inputs, 5 hidden and 3 outputs that is 98 weights (50 into
   the hidden layer, 5 + 10 out of it, 30 direct, 3 output neuron genes). It is
   the fixed fully connected network of the ``cmaes_fixed*`` experiments.
+  ``recurrent=True`` also feeds every hidden neuron the previous step's
+  activations of all hidden neurons (recurrent jumpers, itself included: a
+  fully recurrent hidden layer, for tasks that need memory such as double
+  pole balancing without velocities).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from eant_torch.genome import (
     ACTIVATIONS,
     INPUT,
     JUMPER_FORWARD,
+    JUMPER_RECURRENT,
     NEURON,
     Genome,
     GenomeError,
@@ -162,13 +167,16 @@ class Layered:
 
     name = "layered"
 
-    def __init__(self, *, hidden: int = 5, hidden_activation: str = "tanh", direct: bool = True):
+    def __init__(self, *, hidden: int = 5, hidden_activation: str = "tanh", direct: bool = True,
+                 recurrent: bool = False):
         _check_int("hidden", hidden, 1)
         _check_activation("hidden_activation", hidden_activation)
-        self.hidden, self.hidden_activation, self.direct = int(hidden), hidden_activation, bool(direct)
+        self.hidden, self.hidden_activation = int(hidden), hidden_activation
+        self.direct, self.recurrent = bool(direct), bool(recurrent)
 
     def __repr__(self) -> str:
-        return f"Layered(hidden={self.hidden}, hidden_activation={self.hidden_activation!r}, direct={self.direct})"
+        return (f"Layered(hidden={self.hidden}, hidden_activation={self.hidden_activation!r}, "
+                f"direct={self.direct}, recurrent={self.recurrent})")
 
     def build(self, *, n_inputs: int, n_outputs: int, output_activation: str = "linear",
               rng: np.random.Generator | None = None) -> Genome:
@@ -179,9 +187,11 @@ class Layered:
         hidden_ids = range(n_outputs, n_outputs + self.hidden)
         direct = [(INPUT, i, 0, 0, 0.0) for i in range(n_inputs)] if self.direct else []
         genes: list[Gene] = [(NEURON, 0, self.hidden + len(direct), out, 1.0)]
+        memory = [(JUMPER_RECURRENT, nid, 0, 0, 0.0) for nid in hidden_ids] if self.recurrent else []
         for nid in hidden_ids:
-            genes.append((NEURON, nid, n_inputs, act, 0.0))
+            genes.append((NEURON, nid, n_inputs + len(memory), act, 0.0))
             genes.extend((INPUT, i, 0, 0, 0.0) for i in range(n_inputs))
+            genes.extend(memory)
         genes.extend(direct)
         for j in range(1, n_outputs):
             genes.append((NEURON, j, self.hidden + len(direct), out, 1.0))

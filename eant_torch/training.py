@@ -36,6 +36,7 @@ class Built:
     exploiter: Any
     mutation: Any
     executor: Any
+    initial_structure: Any = None
 
 
 def fingerprint(cfg: DictConfig) -> dict[str, Any]:
@@ -55,7 +56,9 @@ def build(cfg: DictConfig) -> Built:
     if "split" in inspect.signature(task_class).parameters:
         test_task = instantiate(cfg, "task", split="test")
     executor = instantiate(cfg, "executor")
-    return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor)
+    initial_structure = instantiate(cfg, "initial_structure")
+    return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor,
+                 initial_structure=initial_structure)
 
 
 def exploitation_budget(exploiter: Any) -> int | None:
@@ -108,7 +111,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
         structural_mutation_probability=cfg.structural_mutation_probability,
         crossover_probability=cfg.crossover_probability,
         crossover=crossover_operator() if cfg.crossover_probability > 0 else None,
-        output_activation=cfg.output_activation, reporters=reporters,
+        output_activation=cfg.output_activation, initial_structure=built.initial_structure,
+        selection=cfg.selection, clone_tolerance=cfg.clone_tolerance, reporters=reporters,
     )
     started = time.perf_counter()
     try:

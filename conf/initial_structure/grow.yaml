@@ -1,0 +1,8 @@
+# Genetic programming's grow method (paper 3.2): like full, but every neuron above
+# depth `depth` (outputs included) is a leaf, fed by inputs, with probability p_leaf.
+_target_: eant_torch.structures.Grow
+depth: 2
+width: 2
+p_leaf: 0.5
+input_fraction: 1.0
+hidden_activation: tanh

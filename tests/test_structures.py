@@ -1,0 +1,108 @@
+"""Initial structures: minimal, full, grow, layered; every one validates, compiles and outputs 0."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome, minimal
+from eant_torch.network import compile_genome
+from eant_torch.structures import Full, Grow, Layered, Minimal
+
+
+def depths(genome: Genome) -> list[int]:
+    """Hidden levels below the output of every leaf neuron (a neuron with no neuron children)."""
+    parent = genome.parents()
+    level = np.zeros(len(genome), dtype=int)
+    for i in range(len(genome)):
+        if parent[i] >= 0:
+            level[i] = level[parent[i]] + 1
+    neurons = np.flatnonzero(genome.kind == NEURON)
+    inner = {int(parent[i]) for i in neurons if parent[i] >= 0}
+    return sorted(int(level[g]) for g in neurons if int(g) not in inner)
+
+
+def check_closed(genome: Genome, n_inputs: int, n_outputs: int) -> None:
+    again = Genome.from_dict(genome.to_dict())
+    assert again == genome
+    assert (genome.n_inputs, genome.n_outputs) == (n_inputs, n_outputs)
+    assert genome.output_genes().tolist() == [genome.neuron_index()[j] for j in range(n_outputs)]
+    net = compile_genome(genome)
+    x = torch.randn(4, n_inputs)
+    with torch.inference_mode():
+        assert torch.equal(net(x), torch.zeros(4, n_outputs))  # zero weights below the outputs
+
+
+sizes = st.tuples(st.integers(1, 6), st.integers(1, 3))
+
+
+@given(sizes=sizes, depth=st.integers(0, 3), width=st.integers(1, 3), fraction=st.sampled_from([0.3, 0.5, 1.0]),
+       seed=st.integers(0, 2**16))
+def test_full_and_grow_are_valid_and_respect_the_depth(sizes, depth, width, fraction, seed) -> None:
+    n_in, n_out = sizes
+    full = Full(depth=depth, width=width, input_fraction=fraction).build(
+        n_inputs=n_in, n_outputs=n_out, rng=np.random.default_rng(seed))
+    check_closed(full, n_in, n_out)
+    assert depths(full) == [depth] * (n_out * width**depth)
+    assert full.n_hidden == n_out * sum(width**d for d in range(1, depth + 1))
+    grown = Grow(depth=depth, width=width, input_fraction=fraction).build(
+        n_inputs=n_in, n_outputs=n_out, rng=np.random.default_rng(seed))
+    check_closed(grown, n_in, n_out)
+    assert max(depths(grown)) <= depth
+    leaves = np.flatnonzero(grown.kind == INPUT)
+    assert len(leaves) % min(n_in, max(1, math.floor(fraction * n_in + 0.5))) == 0
+
+
+def test_grow_varies_the_depth_and_full_zero_is_minimal() -> None:
+    shapes = {tuple(depths(Grow(depth=3).build(n_inputs=4, n_outputs=2, rng=np.random.default_rng(s))))
+              for s in range(20)}
+    assert len(shapes) > 3
+    assert min(min(s) for s in shapes) < 3 and max(max(s) for s in shapes) == 3
+    assert Full(depth=0).build(n_inputs=4, n_outputs=2, rng=np.random.default_rng(0)) == minimal(4, 2)
+    assert Minimal().build(n_inputs=4, n_outputs=2, output_activation="tanh") == minimal(4, 2, activation="tanh")
+
+
+@pytest.mark.parametrize(("hidden", "weights"), [(5, 98), (10, 163)])
+def test_layered_is_the_fully_connected_network(hidden, weights) -> None:
+    genome = Layered(hidden=hidden).build(n_inputs=10, n_outputs=3)
+    check_closed(genome, 10, 3)
+    assert len(genome) == weights and genome.n_hidden == hidden and genome.n_jumpers == 2 * hidden
+    # every output reads every hidden neuron (output 0 as its children, the others by forward jumpers)
+    w = genome.weights.copy()
+    w[:] = 0.0
+    hidden_genes = [genome.neuron_index()[i] for i in range(3, 3 + hidden)]
+    w[hidden_genes] = 1.0
+    w[np.flatnonzero(genome.kind == JUMPER_FORWARD)] = 1.0
+    w[genome.output_genes()] = 1.0
+    w[np.flatnonzero(genome.kind == INPUT)[: 10]] = 1.0  # first hidden neuron sums the inputs
+    net = compile_genome(genome.with_weights(w))
+    x = torch.rand(2, 10, dtype=torch.float32)
+    with torch.inference_mode():
+        y = net(x)
+    expected = torch.tanh(x.sum(dim=1, keepdim=True)).expand(2, 3)
+    torch.testing.assert_close(y, expected)
+
+
+def test_layered_recurrent_and_without_direct_connections() -> None:
+    genome = Layered(hidden=3, recurrent=True, direct=False).build(n_inputs=4, n_outputs=1)
+    check_closed(genome, 4, 1)
+    assert (genome.kind == JUMPER_RECURRENT).sum() == 9 and genome.has_recurrence
+    assert len(genome) == 1 + 3 * (1 + 4 + 3)
+
+
+@pytest.mark.parametrize(("build", "message"), [
+    (lambda: Full(depth=-1), "depth must be an integer >= 0"),
+    (lambda: Grow(width=0), "width must be an integer >= 1"),
+    (lambda: Grow(p_leaf=1.5), "p_leaf must be in"),
+    (lambda: Full(input_fraction=0.0), "input_fraction must be in"),
+    (lambda: Layered(hidden=0), "hidden must be an integer >= 1"),
+    (lambda: Layered(hidden_activation="relu"), "hidden_activation must be one of"),
+])
+def test_bad_parameters_are_refused(build, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        build()
