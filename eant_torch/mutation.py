@@ -2,7 +2,10 @@
 
 A structural mutation picks a neuron gene and changes its sub-network: it adds
 a new sub-network (a hidden neuron fed by network inputs), adds or removes a
-forward jumper, or adds or removes a recurrent jumper. Sub-networks are never
+forward jumper, adds or removes a recurrent jumper, or adds or removes an
+input connection (an input gene; Fig. 5 shows a neuron losing one). A neuron
+never loses its last child this way (it would compute a constant), and a new
+input connection is one the neuron does not have yet. Sub-networks are never
 removed. Every new gene gets weight 0, so the network computes exactly what it
 computed before the mutation; new genes get step size NaN ("not set yet")
 while copied genes keep theirs. Every operator returns a validated
@@ -31,7 +34,8 @@ from eant_torch.genome import (
     Genome,
 )
 
-OPERATORS = ("add_subnetwork", "add_forward", "remove_forward", "add_recurrent", "remove_recurrent")
+OPERATORS = ("add_subnetwork", "add_forward", "remove_forward", "add_recurrent", "remove_recurrent",
+             "add_input", "remove_input")
 
 
 class MutationResult(NamedTuple):
@@ -128,6 +132,33 @@ def _candidates(genome: Genome, *, forward: bool) -> tuple[np.ndarray, np.ndarra
     return genes, ids[order], allowed[:, order]
 
 
+def input_candidates(genome: Genome) -> list[tuple[int, int]]:
+    """All ``(neuron_gene, input_index)`` where a new input connection is allowed.
+
+    The neuron must not already read that input directly. Sorted by neuron
+    gene, then input index.
+    """
+    return _pairs(*_input_candidates(genome))
+
+
+def removable_inputs(genome: Genome) -> np.ndarray:
+    """Indices of the input genes whose neuron has at least one other child."""
+    parent = genome.parents()
+    inputs = np.flatnonzero(genome.kind == INPUT)
+    return inputs[genome.arity[parent[inputs]] >= 2]
+
+
+def _input_candidates(genome: Genome) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Neuron genes (rows), input indices (columns) and ``allowed[row, column]``."""
+    genes = np.flatnonzero(genome.kind == NEURON)
+    allowed = np.ones((len(genes), genome.n_inputs), dtype=bool)
+    row = {int(g): k for k, g in enumerate(genes)}
+    parent = genome.parents()
+    for i in np.flatnonzero(genome.kind == INPUT):
+        allowed[row[int(parent[i])], int(genome.ref[i])] = False
+    return genes, np.arange(genome.n_inputs), allowed
+
+
 def _pairs(genes: np.ndarray, ids: np.ndarray, allowed: np.ndarray) -> list[tuple[int, int]]:
     rows, cols = np.nonzero(allowed)
     return list(zip(genes[rows].tolist(), ids[cols].tolist()))
@@ -193,10 +224,32 @@ def add_recurrent_jumper(genome: Genome, *, parent_gene: int, source_id: int) ->
     return _insert_child(genome, parent_gene, [(JUMPER_RECURRENT, int(source_id), 0, 0)])
 
 
+def add_input(genome: Genome, *, parent_gene: int, input_index: int) -> Genome:
+    """Add an input gene reading network input ``input_index`` as a new input of ``parent_gene`` (weight 0)."""
+    _check_neuron_gene(genome, parent_gene)
+    if isinstance(input_index, bool) or not isinstance(input_index, (int, np.integer)) or not (
+        0 <= input_index < genome.n_inputs
+    ):
+        raise ValueError(f"input_index must be an index in [0, {genome.n_inputs}), got {input_index!r}")
+    return _insert_child(genome, parent_gene, [(INPUT, int(input_index), 0, 0)])
+
+
+def remove_input(genome: Genome, *, gene: int) -> Genome:
+    """Remove the input gene at ``gene``; its parent's arity shrinks by one."""
+    if not (isinstance(gene, (int, np.integer)) and 0 <= gene < len(genome)) or genome.kind[gene] != INPUT:
+        raise ValueError(f"gene must be the index of an input gene, got {gene!r}")
+    return _remove_child(genome, int(gene))
+
+
 def remove_jumper(genome: Genome, *, gene: int) -> Genome:
     """Remove the forward or recurrent jumper at ``gene``; its parent's arity shrinks by one."""
     if not 0 <= gene < len(genome) or genome.kind[gene] not in (JUMPER_FORWARD, JUMPER_RECURRENT):
         raise ValueError(f"gene must be the index of a jumper gene, got {gene!r}")
+    return _remove_child(genome, int(gene))
+
+
+def _remove_child(genome: Genome, gene: int) -> Genome:
+    """Delete the leaf gene ``gene`` (input or jumper); its parent's arity shrinks by one."""
     parent = int(genome.parents()[gene])
     arity = genome.arity.copy()
     arity[parent] -= 1
@@ -253,7 +306,10 @@ class StructuralMutation:
     ``max(1, round(input_fraction * n_inputs))`` distinct inputs chosen at
     random (all of them for ``input_fraction=1``, the original EANT; 0.5 for
     the CMA-ES variants). The parent neuron is drawn uniformly from the neuron
-    genes that admit the operator, then the source (for jumpers) uniformly.
+    genes that admit the operator, then the source (for jumpers) or the input
+    (for a new input connection) uniformly; a removed jumper or input gene is
+    drawn uniformly from those that may go. ``p_add_input`` and
+    ``p_remove_input`` default to 0 (the paper's experiments do not use them).
     """
 
     def __init__(
@@ -264,19 +320,21 @@ class StructuralMutation:
         p_remove_forward: float,
         p_add_recurrent: float = 0.0,
         p_remove_recurrent: float = 0.0,
+        p_add_input: float = 0.0,
+        p_remove_input: float = 0.0,
         input_fraction: float = 1.0,
         hidden_activation: str = "tanh",
     ):
         weights = dict(
             p_add_subnetwork=p_add_subnetwork, p_add_forward=p_add_forward, p_remove_forward=p_remove_forward,
             p_add_recurrent=p_add_recurrent, p_remove_recurrent=p_remove_recurrent,
+            p_add_input=p_add_input, p_remove_input=p_remove_input,
         )
         for name, value in weights.items():
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
         if not any(weights.values()):
-            raise ValueError("p_add_subnetwork, p_add_forward, p_remove_forward, p_add_recurrent and "
-                             "p_remove_recurrent are all zero; at least one must be positive")
+            raise ValueError(f"{', '.join(weights)} are all zero; at least one must be positive")
         if isinstance(input_fraction, bool) or not isinstance(input_fraction, (int, float)) or not (
             0.0 < input_fraction <= 1.0
         ):
@@ -288,6 +346,8 @@ class StructuralMutation:
         self.p_remove_forward = float(p_remove_forward)
         self.p_add_recurrent = float(p_add_recurrent)
         self.p_remove_recurrent = float(p_remove_recurrent)
+        self.p_add_input = float(p_add_input)
+        self.p_remove_input = float(p_remove_input)
         self.input_fraction = float(input_fraction)
         self.hidden_activation = hidden_activation
         self._weights = np.array(list(weights.values()), dtype=np.float64)
@@ -295,7 +355,7 @@ class StructuralMutation:
     def __repr__(self) -> str:
         fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in (
             "p_add_subnetwork", "p_add_forward", "p_remove_forward", "p_add_recurrent",
-            "p_remove_recurrent", "input_fraction", "hidden_activation"))
+            "p_remove_recurrent", "p_add_input", "p_remove_input", "input_fraction", "hidden_activation"))
         return f"StructuralMutation({fields})"
 
     def n_new_inputs(self, n_inputs: int) -> int:
@@ -316,9 +376,12 @@ class StructuralMutation:
         recurrent = _candidates(genome, forward=False) if self.p_add_recurrent > 0 else None
         jf = np.flatnonzero(genome.kind == JUMPER_FORWARD)
         jr = np.flatnonzero(genome.kind == JUMPER_RECURRENT)
+        new_inputs = _input_candidates(genome) if self.p_add_input > 0 else None
+        old_inputs = removable_inputs(genome) if self.p_remove_input > 0 else np.zeros(0, dtype=np.int64)
         applicable = self._weights * np.array(
             [True, forward is not None and forward[2].any(), jf.size > 0,
-             recurrent is not None and recurrent[2].any(), jr.size > 0])
+             recurrent is not None and recurrent[2].any(), jr.size > 0,
+             new_inputs is not None and new_inputs[2].any(), old_inputs.size > 0])
         total = applicable.sum()
         choice = 0 if total == 0 else int(rng.choice(len(OPERATORS), p=applicable / total))
         operator = OPERATORS[choice]
@@ -343,6 +406,16 @@ class StructuralMutation:
             symbol, what = ("JF", "forward") if operator == "add_forward" else ("JR", "recurrent")
             note = f"add {what} jumper {symbol}{source} into N{genome.ref[parent]}"
             return MutationResult(child, next_id, operator, note)
+        if operator == "add_input":
+            assert new_inputs is not None  # drawn only when computed and non-empty
+            parent, index = _pick(*new_inputs, rng)
+            child = add_input(genome, parent_gene=parent, input_index=index)
+            return MutationResult(child, next_id, operator, f"add input I{index} into N{genome.ref[parent]}")
+        if operator == "remove_input":
+            gene = int(old_inputs[rng.integers(len(old_inputs))])
+            parent = int(genome.parents()[gene])
+            note = f"remove input I{genome.ref[gene]} from N{genome.ref[parent]}"
+            return MutationResult(remove_input(genome, gene=gene), next_id, operator, note)
         genes, symbol, what = (jf, "JF", "forward") if operator == "remove_forward" else (jr, "JR", "recurrent")
         gene = int(genes[rng.integers(len(genes))])
         parent = int(genome.parents()[gene])

@@ -20,7 +20,7 @@ from eant_torch.mutation import (
 
 EVERYTHING = StructuralMutation(
     p_add_subnetwork=0.4, p_add_forward=0.3, p_remove_forward=0.1, p_add_recurrent=0.1, p_remove_recurrent=0.1,
-    input_fraction=0.5,
+    p_add_input=0.1, p_remove_input=0.1, input_fraction=0.5,
 )
 
 

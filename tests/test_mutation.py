@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference import rollout
@@ -25,12 +27,17 @@ from eant_torch.mutation import (
     StructuralMutation,
     add_forward_jumper,
     add_recurrent_jumper,
+    add_input,
     add_subnetwork,
     dependency_matrix,
     forward_jumper_candidates,
+    input_candidates,
     recurrent_jumper_candidates,
+    remove_input,
     remove_jumper,
+    removable_inputs,
 )
+from eant_torch.network import compile_genome
 
 ALL = dict(
     p_add_subnetwork=0.4, p_add_forward=0.2, p_remove_forward=0.2, p_add_recurrent=0.1, p_remove_recurrent=0.1
@@ -314,3 +321,96 @@ def test_forward_jumper_candidates_are_exactly_the_acyclic_new_edges(genome: Gen
             elif source not in direct:
                 with pytest.raises(ValueError, match="cycle"):
                     add_forward_jumper(genome, parent_gene=int(p), source_id=source)
+
+
+
+# ------------------------------------------------------- input connections
+def test_input_candidates_and_removable_inputs_of_figure_4() -> None:
+    g = fig4()  # N0 N1 N3 Ix Iy Iy N2 JF3 Ix Iy JR0
+    assert input_candidates(g) == [(0, 0), (0, 1), (1, 0)]  # N3 and N2 read both inputs already
+    assert removable_inputs(g).tolist() == [3, 4, 5, 8, 9]
+    assert removable_inputs(minimal(1, 2)).tolist() == []  # a neuron never loses its last child
+
+
+def test_add_and_remove_an_input_connection() -> None:
+    g = fig4(step_sizes=True)
+    added = add_input(g, parent_gene=1, input_index=0)
+    assert added.render() == "N0 N1 I0 N3 I0 I1 I1 N2 JF3 I0 I1 JR0"
+    assert added.arity[1] == 3 and added.weights[2] == 0.0 and np.isnan(added.step_sizes[2])
+    np.testing.assert_allclose(outputs(added), outputs(g), rtol=0, atol=1e-12)
+    assert remove_input(added, gene=2) == g
+    removed = remove_input(g, gene=5)  # Fig. 5: N1 loses its input Iy
+    assert removed.render() == "N0 N1 N3 I0 I1 N2 JF3 I0 I1 JR0" and removed.arity[1] == 1
+    assert removable_inputs(removed).tolist() == [3, 4, 7, 8]
+
+
+@pytest.mark.parametrize(("call", "message"), [
+    (lambda g: add_input(g, parent_gene=3, input_index=0), "parent_gene must be the index of a neuron gene"),
+    (lambda g: add_input(g, parent_gene=0, input_index=2), r"input_index must be an index in \[0, 2\)"),
+    (lambda g: add_input(g, parent_gene=0, input_index=True), "input_index"),
+    (lambda g: remove_input(g, gene=7), "gene must be the index of an input gene"),
+    (lambda g: remove_input(g, gene=11), "gene must be the index of an input gene"),
+])
+def test_input_connection_arguments_are_checked(call, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        call(fig4())
+
+
+def test_input_operator_descriptions_and_fallback() -> None:
+    rng = np.random.default_rng(0)
+    added = ONLY["add_input"].mutate(fig4(), rng, next_id=4)
+    assert added.operator == "add_input" and added.next_id == 4
+    assert added.description in ("add input I0 into N0", "add input I1 into N0", "add input I0 into N1")
+    removed = ONLY["remove_input"].mutate(fig4(), rng, next_id=4)
+    assert removed.operator == "remove_input" and len(removed.genome) == len(fig4()) - 1
+    assert re.fullmatch(r"remove input I[01] from N[123]", removed.description), removed.description
+    assert ONLY["remove_input"].mutate(minimal(2, 1), rng, next_id=1).operator == "remove_input"
+    for g in (minimal(1, 1), minimal(0, 2)):  # nothing to remove (last children) or to add (no inputs)
+        assert ONLY["remove_input"].mutate(g, rng, next_id=2).operator == "add_subnetwork"
+    assert ONLY["add_input"].mutate(minimal(2, 1), rng, next_id=1).operator == "add_subnetwork"
+
+
+EVERY = StructuralMutation(**{f"p_{o}": 0.5 for o in OPERATORS}, input_fraction=0.5)
+
+
+@settings(max_examples=60)
+@given(genomes(), st.integers(0, 2**32 - 1))
+def test_every_operator_keeps_the_genome_valid_and_compilable(genome: Genome, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    next_id = genome.max_neuron_id() + 1
+    for op in OPERATORS:
+        result = ONLY[op].mutate(genome, rng, next_id=next_id)
+        child = result.genome
+        assert Genome.from_dict(child.to_dict()) == child  # validates again from its JSON form
+        xs = np.random.default_rng(seed).normal(size=(1, 3, child.n_inputs))
+        with torch.inference_mode():
+            y = compile_genome(child, dtype=torch.float64)(torch.from_numpy(xs[0]))
+        np.testing.assert_allclose(y.numpy(), rollout(child, xs)[0], rtol=0, atol=1e-10)  # compiles, as specified
+        if result.operator == "add_input":
+            np.testing.assert_allclose(outputs(child, seed), outputs(genome, seed), rtol=0, atol=1e-12)
+        if result.operator == "remove_input":
+            assert len(child) == len(genome) - 1
+            assert np.count_nonzero(child.kind == INPUT) == np.count_nonzero(genome.kind == INPUT) - 1
+            assert np.all(child.arity[child.kind == NEURON] >= np.minimum(1, genome.arity[genome.kind == NEURON]))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_long_mutation_chains_with_every_operator_stay_valid(seed: int) -> None:
+    rng, g, next_id = np.random.default_rng(seed), minimal(4, 2), 2
+    seen = set()
+    for _ in range(200):
+        g, next_id, op, _ = EVERY.mutate(g, rng, next_id=next_id)
+        seen.add(op)
+    assert seen == set(OPERATORS)
+    assert Genome.from_dict(g.to_dict()) == g
+    y = compile_genome(g.with_weights(rng.normal(size=len(g))))(torch.randn(3, 4))
+    assert y.shape == (3, 2) and torch.isfinite(y).all()
+
+
+@pytest.mark.parametrize("name", ["p_add_input", "p_remove_input"])
+def test_input_operator_weights_are_validated(name: str) -> None:
+    for value in (-0.1, 1.5, "0.5", True):
+        with pytest.raises(ValueError, match=name):
+            StructuralMutation(**ALL, **{name: value})
+    assert getattr(StructuralMutation(p_add_subnetwork=0.0, p_add_forward=0.0, p_remove_forward=0.0,
+                                      **{name: 1.0}), name) == 1.0

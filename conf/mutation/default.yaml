@@ -7,5 +7,7 @@ p_add_forward: 1.0
 p_remove_forward: 0.5
 p_add_recurrent: 0.0
 p_remove_recurrent: 0.0
+p_add_input: 0.0       # add an input connection to an existing neuron (paper Fig. 5; off in the paper's runs)
+p_remove_input: 0.0    # remove one (never a neuron's last child)
 input_fraction: 0.5
 hidden_activation: tanh
