@@ -17,6 +17,7 @@ crossover_probability: 0.0    # off in the paper's experiments
 output_activation: linear     # activation of the output neurons of the initial network
 selection: paper              # paper: a structure at most doubles per generation, near-clones kept once; legacy: best first
 clone_tolerance: 1.0e-06      # near-clones: same structure, train fitness equal within this (relative)
+pruning: null                 # a tolerance (e.g. 0.005): prune the final champion into best_pruned.json
 resume: null                  # a run directory to continue from its last complete generation
 progress: true
 torch_threads: 1              # torch threads in this process (1: as in pool workers, same floats; null: torch's default)

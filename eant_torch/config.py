@@ -35,6 +35,7 @@ class RunConfig:
     selection: str = "paper"
     clone_tolerance: float = 1e-6
     initial_structure: Any = None
+    pruning: Any = None
     mutation: Any = None
     task: Any = None
     exploitation: Any = None
@@ -88,6 +89,9 @@ def check_run_config(cfg: DictConfig) -> None:
         raise ConfigError(f"selection must be paper or legacy, got {cfg.selection!r}")
     if not 0.0 <= cfg.clone_tolerance < 1.0:
         raise ConfigError(f"clone_tolerance must be in [0, 1), got {cfg.clone_tolerance}")
+    if cfg.pruning is not None and (isinstance(cfg.pruning, bool) or not isinstance(cfg.pruning, (int, float))
+                                    or not 0.0 <= cfg.pruning < 1.0):
+        raise ConfigError(f"pruning must be null or a tolerance in [0, 1), got {cfg.pruning!r}")
     for key in ("task", "exploitation", "executor", "mutation", "initial_structure"):
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:

@@ -24,7 +24,7 @@ from eant_torch.exploration import Exploration, ExplorationError, ExplorationSta
 from eant_torch.reporting import BestWriter, CheckpointWriter, HistoryWriter, Progress, TensorBoardReporter
 
 # Keys that do not change a run's result; all others must match to resume.
-NOT_IN_FINGERPRINT = ("generations", "resume", "progress", "executor", "export")
+NOT_IN_FINGERPRINT = ("generations", "resume", "progress", "executor", "export", "pruning")
 
 
 @dataclass
@@ -117,6 +117,11 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     started = time.perf_counter()
     try:
         state = exploration.run(cfg.generations, state)
+        if cfg.pruning is not None:
+            from eant_torch.prune import Pruner, prune_and_save
+
+            prune_and_save(state.champion.genome, built.task, built.test_task, run_dir / "best_pruned.json",
+                           pruner=Pruner(tolerance=float(cfg.pruning), seed=cfg.seed))
     finally:
         close = getattr(built.executor, "close", None)
         if close:

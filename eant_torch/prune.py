@@ -1,0 +1,257 @@
+"""Pruning a trained network (after Siebel, Bötel & Sommer 2009, EANT2 with pruning).
+
+``python -m eant_torch.prune best.json --task servo3dof --tolerance 0.005``
+writes ``best_pruned.json`` beside the input (``--output`` to choose; an
+existing file, the input included, is overwritten only with ``--overwrite``).
+
+What may go: every input gene, every jumper and every hidden neuron (with its
+sub-network and the jumpers that read any neuron of it); output neurons stay.
+Removing a gene computes exactly what setting its weight to 0 computes (a
+removed neuron's weight and those of the jumpers reading it), so one batched
+evaluation scores every candidate removal of a round with the remaining
+weights as they are. The rounds are greedy:
+
+1. score every candidate, best remaining fitness first;
+2. take the first candidate whose network still reaches the bound
+   ``f0 - tolerance * |f0|`` (``f0``: the input's fitness; ``absolute=True``:
+   ``f0 - tolerance``, for fitness near 0); if none does,
+   re-optimise the weights of the best ``reoptimise`` candidates' networks
+   with a short CMA-ES (``generations`` generations, ``sigma0``, starting from
+   the remaining weights; the result is never worse than its start) and take
+   the first that reaches the bound;
+3. repeat until no candidate reaches it.
+
+The bound is measured against the input's fitness, not the last round's, so
+the pruned network is at most ``tolerance`` (relative) worse than the input
+however many genes go. As a run option (``pruning: <tolerance>`` in the run
+config) the run's champion is pruned at the end and saved as
+``best_pruned.json`` with its train and test fitness.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from eant_torch.exploitation.cmaes import CMAES
+from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome, GenomeError
+from eant_torch.network import compile_genome
+from eant_torch.tasks.base import Task
+
+_SYMBOL = {INPUT: "I", JUMPER_FORWARD: "JF", JUMPER_RECURRENT: "JR", NEURON: "N"}
+
+
+@dataclass(frozen=True)
+class Removal:
+    """One candidate: the gene it names and every gene that goes with it."""
+
+    gene: int
+    genes: np.ndarray  # indices removed (the gene, a neuron's sub-network, jumpers reading removed neurons)
+
+    def describe(self, genome: Genome) -> str:
+        kind = int(genome.kind[self.gene])
+        parent = int(genome.parents()[self.gene])
+        what = f"{_SYMBOL[kind]}{genome.ref[self.gene]}"
+        where = "" if parent < 0 else f" from N{genome.ref[parent]}"
+        extra = "" if len(self.genes) == 1 else f" ({len(self.genes)} genes)"
+        return f"remove {what}{where}{extra}"
+
+
+@dataclass
+class PruneResult:
+    """The pruned genome, its fitness against the input's, and what went."""
+
+    genome: Genome
+    fitness: float
+    start_fitness: float
+    bound: float
+    removed: list[str] = field(default_factory=list)
+    fevals: int = 0
+
+    def record(self, start: Genome) -> dict[str, Any]:
+        return {"start_fitness": self.start_fitness, "fitness": self.fitness, "bound": self.bound,
+                "fevals": self.fevals, "removed": self.removed,
+                "weights": [len(start), len(self.genome)], "hidden": [start.n_hidden, self.genome.n_hidden],
+                "jumpers": [start.n_jumpers, self.genome.n_jumpers]}
+
+
+def subtree(genome: Genome, gene: int) -> slice:
+    """The genes of the sub-network that starts at ``gene``."""
+    values = genome.integer_values()
+    total, end = 0, gene
+    while True:
+        total += int(values[end])
+        end += 1
+        if total == 1:
+            return slice(gene, end)
+
+
+def removals(genome: Genome) -> list[Removal]:
+    """Every input gene, jumper and hidden neuron that may go, in gene order."""
+    outputs = set(genome.output_genes().tolist())
+    found = []
+    for gene in range(len(genome)):
+        if gene in outputs:
+            continue
+        if genome.kind[gene] != NEURON:
+            found.append(Removal(gene, np.array([gene])))
+            continue
+        block = np.arange(len(genome))[subtree(genome, gene)]
+        gone = set(genome.ref[block[genome.kind[block] == NEURON]].tolist())
+        readers = np.flatnonzero(np.isin(genome.kind, (JUMPER_FORWARD, JUMPER_RECURRENT))
+                                 & np.isin(genome.ref, list(gone)))
+        found.append(Removal(gene, np.union1d(block, readers)))
+    return found
+
+
+def remove(genome: Genome, genes: np.ndarray) -> Genome:
+    """Delete ``genes`` (closed: a neuron's sub-network and its readers included); parents lose arity."""
+    keep = np.ones(len(genome), dtype=bool)
+    keep[genes] = False
+    arity = genome.arity.copy()
+    parent = genome.parents()
+    for gene in genes:
+        if parent[gene] >= 0 and keep[parent[gene]]:
+            arity[parent[gene]] -= 1
+    return genome.replace(
+        kind=genome.kind[keep], ref=genome.ref[keep], arity=arity[keep], activation=genome.activation[keep],
+        weights=genome.weights[keep], step_sizes=None if genome.step_sizes is None else genome.step_sizes[keep],
+    )
+
+
+def fitness_of(task: Task, genome: Genome, weights: np.ndarray | None = None) -> np.ndarray:
+    """Fitness of weight rows ``[P, len(genome)]`` (default: the genome's own) in one batched call."""
+    rows = np.array(genome.weights[None] if weights is None else weights, dtype=np.float32)
+    with torch.inference_mode():
+        values = task.evaluate(compile_genome(genome), torch.from_numpy(rows))
+    return values.to(torch.float64).numpy()
+
+
+class Pruner:
+    """Greedy pruning within a relative fitness tolerance (keyword-only configuration)."""
+
+    def __init__(self, *, tolerance: float = 0.005, absolute: bool = False, reoptimise: int = 4,
+                 generations: int = 50, sigma0: float = 0.05, seed: int = 0):
+        if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not 0.0 <= tolerance < 1.0:
+            raise ValueError(f"tolerance must be a number in [0, 1), got {tolerance!r}")
+        if not isinstance(absolute, bool):
+            raise ValueError(f"absolute must be a bool, got {absolute!r}")
+        for name, value, low in (("reoptimise", reoptimise, 0), ("generations", generations, 1), ("seed", seed, 0)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        self.tolerance, self.absolute, self.reoptimise, self.seed = float(tolerance), bool(absolute), reoptimise, seed
+        self.optimiser = CMAES(sigma0=sigma0, window=generations, tol_improvement=0.0, tol_std=1e-6,
+                               max_generations=generations, runs=1, keep=1)
+
+    def prune(self, genome: Genome, task: Task) -> PruneResult:
+        """Remove what the tolerance allows (see the module notes)."""
+        if (genome.n_inputs, genome.n_outputs) != (task.n_inputs, task.n_outputs):
+            raise ValueError(f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs; the task "
+                             f"needs {task.n_inputs} and {task.n_outputs}")
+        start = float(fitness_of(task, genome)[0])
+        bound = start - self.tolerance * (1.0 if self.absolute else abs(start))
+        result = PruneResult(genome=genome, fitness=start, start_fitness=start, bound=bound, fevals=1)
+        step = 0
+        while True:
+            chosen = self._round(result, task, step)
+            if chosen is None:
+                return result
+            step += 1
+
+    def _round(self, result: PruneResult, task: Task, step: int) -> Genome | None:
+        genome = result.genome
+        candidates = removals(genome)
+        if not candidates:
+            return None
+        rows = np.repeat(genome.weights[None], len(candidates), axis=0)
+        for row, candidate in zip(rows, candidates):
+            row[candidate.genes] = 0.0
+        scores = fitness_of(task, genome, rows)
+        result.fevals += len(candidates)
+        order = np.argsort(-scores, kind="stable")
+        tries: list[tuple[Removal, Genome]] = []
+        for index in order:
+            candidate = candidates[int(index)]
+            child = remove(genome, candidate.genes)
+            if scores[index] >= result.bound:
+                return self._accept(result, genome, candidate, child, task)
+            if len(tries) < self.reoptimise:
+                tries.append((candidate, child))
+        for k, (candidate, child) in enumerate(tries):
+            seed = np.random.SeedSequence(self.seed, spawn_key=(step, k))
+            improved = self.optimiser.run_batch(child, task, [seed])[0]
+            result.fevals += improved.fevals
+            if improved.fitness >= result.bound:
+                return self._accept(result, genome, candidate, improved.genome, task)
+        return None
+
+    def _accept(self, result: PruneResult, genome: Genome, candidate: Removal, child: Genome,
+                task: Task) -> Genome | None:
+        fitness = float(fitness_of(task, child)[0])  # the same evaluation as the bound's
+        result.fevals += 1
+        if fitness < result.bound:
+            return None
+        result.removed.append(candidate.describe(genome))
+        result.genome, result.fitness = child, fitness
+        return child
+
+
+def prune_and_save(genome: Genome, task: Task, test_task: Task | None, path: Path, *,
+                   pruner: Pruner) -> dict[str, Any]:
+    """Prune ``genome`` on ``task`` and save it to ``path`` with its record (and test fitness)."""
+    result = pruner.prune(genome, task)
+    record = result.record(genome)
+    if test_task is not None:
+        record["test_fitness"] = [float(fitness_of(test_task, g)[0]) for g in (genome, result.genome)]
+    result.genome.save(path, fitness=result.fitness, pruning=record)
+    return record
+
+
+def default_output(path: Path) -> Path:
+    return path.with_name(f"{path.stem}_pruned.json")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from eant_torch.tasks.registry import make_task, task_names, task_options
+
+    parser = argparse.ArgumentParser(prog="python -m eant_torch.prune", description=__doc__.splitlines()[0])
+    parser.add_argument("genome", type=Path, help="an eant-genome/1 JSON file, e.g. a run's best.json")
+    parser.add_argument("--task", required=True, choices=task_names())
+    parser.add_argument("--tolerance", type=float, default=0.005,
+                        help="largest allowed fitness loss, relative to the input's |fitness| (default 0.005)")
+    parser.add_argument("--absolute", action="store_true", help="the tolerance is absolute, not relative")
+    parser.add_argument("--output", type=Path, default=None, help="where to write (default: <input>_pruned.json)")
+    parser.add_argument("--overwrite", action="store_true", help="allow replacing an existing file")
+    parser.add_argument("--generations", type=int, default=50, help="CMA-ES generations per re-optimisation")
+    parser.add_argument("--reoptimise", type=int, default=4, help="candidates re-optimised per round")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    output = args.output or default_output(args.genome)
+    try:
+        if output.exists() and not args.overwrite:
+            raise ValueError(f"{output} exists; pass --overwrite to replace it")
+        genome = Genome.load(args.genome)
+        pruner = Pruner(tolerance=args.tolerance, absolute=args.absolute, reoptimise=args.reoptimise, generations=args.generations,
+                        seed=args.seed)
+        options = {"compiled": False} if "compiled" in task_options(args.task) else {}
+        task = make_task(args.task, **options)
+        test_task = make_task(args.task, split="test", **options) if "split" in task_options(args.task) else None
+        record = prune_and_save(genome, task, test_task, output, pruner=pruner)
+    except (OSError, GenomeError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps({"output": str(output), **{k: v for k, v in record.items() if k != "removed"},
+                      "n_removed": len(record["removed"])}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
