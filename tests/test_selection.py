@@ -127,3 +127,13 @@ def test_the_legacy_rule_lets_one_structure_triple_and_keeps_near_clones() -> No
     _, populations = run(selection="legacy", p_structural=0.0, generations=2)
     assert doubling_violations(populations), [len(p) for p in populations]
     assert clone_pairs(populations)
+
+
+def test_exploration_refuses_a_bad_rule_or_tolerance() -> None:
+    base = dict(task=TASK, exploiter=CMAES(max_generations=2), executor=SerialExecutor(), seed=0,
+                mutation=StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0))
+    with pytest.raises(ValueError, match="selection must be one of paper, legacy"):
+        Exploration(**base, selection="tournament")
+    for bad in (-0.1, 1.0, True):
+        with pytest.raises(ValueError, match="clone_tolerance"):
+            Exploration(**base, clone_tolerance=bad)
