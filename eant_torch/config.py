@@ -85,8 +85,10 @@ def check_run_config(cfg: DictConfig) -> None:
         raise ConfigError(f"seed must be >= 0, got {cfg.seed}")
     probability("structural_mutation_probability", cfg.structural_mutation_probability)
     probability("crossover_probability", cfg.crossover_probability)
-    if cfg.selection not in ("paper", "legacy"):
-        raise ConfigError(f"selection must be paper or legacy, got {cfg.selection!r}")
+    from eant_torch.selection import SELECTION_RULES
+
+    if cfg.selection not in SELECTION_RULES:
+        raise ConfigError(f"selection must be {' or '.join(SELECTION_RULES)}, got {cfg.selection!r}")
     if not 0.0 <= cfg.clone_tolerance < 1.0:
         raise ConfigError(f"clone_tolerance must be in [0, 1), got {cfg.clone_tolerance}")
     if cfg.pruning is not None and (isinstance(cfg.pruning, bool) or not isinstance(cfg.pruning, (int, float))

@@ -3,8 +3,9 @@
 Genomes that descend from one minimal structure, with neuron ids drawn from
 one global counter, agree on what a neuron id means: a neuron keeps its
 parent and activation for life (structural mutation never moves or removes a
-neuron; it may add or remove its input and jumper genes). Crossover aligns the two parents on their neuron ids and
-builds a child holding the common and the disjoint parts of both:
+neuron; it may add or remove its input and jumper genes). Crossover aligns
+the two parents on their neuron ids and builds a child holding the common and
+the disjoint parts of both:
 
 - each neuron of either parent appears once, under the same parent neuron;
 - a neuron's inputs are the union of its inputs in both parents, matched by
