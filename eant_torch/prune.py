@@ -175,33 +175,37 @@ class Pruner:
         for row, candidate in zip(rows, candidates):
             row[candidate.genes] = 0.0
         scores = fitness_of(task, genome, rows)
+        scores = np.where(np.isfinite(scores), scores, -np.inf)
         result.fevals += len(candidates)
         order = np.argsort(-scores, kind="stable")
         tries: list[tuple[Removal, Genome]] = []
         for index in order:
             candidate = candidates[int(index)]
-            child = remove(genome, candidate.genes)
             if scores[index] >= result.bound:
-                return self._accept(result, genome, candidate, child, task)
-            if len(tries) < self.reoptimise:
-                tries.append((candidate, child))
+                child = remove(genome, candidate.genes)
+                if self._accept(result, genome, candidate, child, task):
+                    return child
+            elif len(tries) < self.reoptimise:
+                tries.append((candidate, remove(genome, candidate.genes)))
+            else:
+                break
         for k, (candidate, child) in enumerate(tries):
             seed = np.random.SeedSequence(self.seed, spawn_key=(step, k))
             improved = self.optimiser.run_batch(child, task, [seed])[0]
             result.fevals += improved.fevals
-            if improved.fitness >= result.bound:
-                return self._accept(result, genome, candidate, improved.genome, task)
+            if improved.fitness >= result.bound and self._accept(result, genome, candidate, improved.genome, task):
+                return improved.genome
         return None
 
-    def _accept(self, result: PruneResult, genome: Genome, candidate: Removal, child: Genome,
-                task: Task) -> Genome | None:
-        fitness = float(fitness_of(task, child)[0])  # the same evaluation as the bound's
+    def _accept(self, result: PruneResult, genome: Genome, candidate: Removal, child: Genome, task: Task) -> bool:
+        """Take ``child`` if its fitness, evaluated as the bound's was, reaches the bound."""
+        fitness = float(fitness_of(task, child)[0])
         result.fevals += 1
         if fitness < result.bound:
-            return None
+            return False
         result.removed.append(candidate.describe(genome))
         result.genome, result.fitness = child, fitness
-        return child
+        return True
 
 
 def prune_and_save(genome: Genome, task: Task, test_task: Task | None, path: Path, *,
@@ -239,8 +243,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if output.exists() and not args.overwrite:
             raise ValueError(f"{output} exists; pass --overwrite to replace it")
         genome = Genome.load(args.genome)
-        pruner = Pruner(tolerance=args.tolerance, absolute=args.absolute, reoptimise=args.reoptimise, generations=args.generations,
-                        seed=args.seed)
+        pruner = Pruner(tolerance=args.tolerance, absolute=args.absolute, reoptimise=args.reoptimise,
+                        generations=args.generations, seed=args.seed)
         options = {"compiled": False} if "compiled" in task_options(args.task) else {}
         task = make_task(args.task, **options)
         test_task = make_task(args.task, split="test", **options) if "split" in task_options(args.task) else None

@@ -57,7 +57,8 @@ def test_cmaes_fixed10_runs_on_a_pole_task_with_a_recurrent_layer(tmp_path: Path
     ("initial_structure.hidden=0", "initial_structure: hidden must be an integer >= 1"),
 ])
 def test_bad_new_keys_stop_with_one_line_before_any_file(tmp_path: Path, override: str, message: str) -> None:
-    overrides = [override] if override.startswith(("selection", "clone", "pruning")) else ["+experiment=cmaes_fixed5", override]
+    top_level = override.startswith(("selection", "clone", "pruning"))
+    overrides = [override] if top_level else ["+experiment=cmaes_fixed5", override]
     result = train(tmp_path / "run", *overrides, check=False)
     assert result.returncode == 2, result.stderr
     assert message in result.stderr and result.stderr.strip().count("\n") == 0, result.stderr

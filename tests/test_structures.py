@@ -106,3 +106,25 @@ def test_layered_recurrent_and_without_direct_connections() -> None:
 def test_bad_parameters_are_refused(build, message) -> None:
     with pytest.raises(ValueError, match=message):
         build()
+
+
+def test_the_exploration_starts_from_the_configured_structure() -> None:
+    from eant_torch.executor import SerialExecutor
+    from eant_torch.exploitation.cmaes import CMAES
+    from eant_torch.exploration import Exploration
+    from eant_torch.mutation import StructuralMutation
+    from eant_torch.tasks.regression import RegressionTask
+
+    task = RegressionTask.tanh_target(n_samples=32, n_inputs=3, n_outputs=2, seed=0)
+    grow = Grow(depth=2, width=2)
+    exploration = Exploration(
+        task=task, exploiter=CMAES(max_generations=5), executor=SerialExecutor(), seed=4, population=4,
+        mutation=StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0),
+        initial_structure=grow,
+    )
+    state = exploration.run(0)
+    rng = np.random.default_rng(np.random.SeedSequence(4, spawn_key=(0, 0, 2)))  # (generation, slot, STRUCTURE)
+    expected = grow.build(n_inputs=3, n_outputs=2, rng=rng)
+    assert state.lineage[0]["origin"] == "grow"
+    assert all(m.genome.replace(weights=expected.weights, step_sizes=None) == expected for m in state.population)
+    assert state.next_neuron_id == expected.max_neuron_id() + 1
