@@ -5,6 +5,7 @@ defaults:
   - task: servo3dof
   - exploitation: cmaes_few
   - mutation: default
+  - initial_structure: minimal
   - executor: serial
   - override hydra/job_logging: none   # no log file: nothing is written before the run's checks
   - _self_
@@ -14,7 +15,10 @@ generations: 11               # exploration generations after the initial exploi
 population: 20                # up to this many individuals in the exploration
 structural_mutation_probability: 0.5
 crossover_probability: 0.0    # off in the paper's experiments
-output_activation: linear     # activation of the output neurons of the minimal network
+output_activation: linear     # activation of the output neurons of the initial network
+selection: paper              # paper: a structure at most doubles per generation, near-clones kept once; legacy: best first
+clone_tolerance: 1.0e-06      # near-clones: same structure, train fitness equal within this (relative)
+pruning: null                 # a tolerance (e.g. 0.005): prune the final champion into best_pruned.json
 resume: null                  # a run directory to continue from its last complete generation
 overwrite: false              # true: clear a previous run's results from the run directory and start afresh
 progress: true

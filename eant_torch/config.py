@@ -34,6 +34,10 @@ class RunConfig:
     structural_mutation_probability: float = 0.5
     crossover_probability: float = 0.0
     output_activation: str = "linear"
+    selection: str = "paper"
+    clone_tolerance: float = 1e-6
+    initial_structure: Any = None
+    pruning: Any = None
     mutation: Any = None
     task: Any = None
     exploitation: Any = None
@@ -86,7 +90,16 @@ def check_run_config(cfg: DictConfig) -> None:
     probability("crossover_probability", cfg.crossover_probability)
     if cfg.output_activation not in ACTIVATIONS:
         raise ConfigError(f"output_activation must be one of {', '.join(ACTIVATIONS)}, got {cfg.output_activation!r}")
-    for key in ("task", "exploitation", "executor", "mutation"):
+    from eant_torch.selection import SELECTION_RULES
+
+    if cfg.selection not in SELECTION_RULES:
+        raise ConfigError(f"selection must be {' or '.join(SELECTION_RULES)}, got {cfg.selection!r}")
+    if not 0.0 <= cfg.clone_tolerance < 1.0:
+        raise ConfigError(f"clone_tolerance must be in [0, 1), got {cfg.clone_tolerance}")
+    if cfg.pruning is not None and (isinstance(cfg.pruning, bool) or not isinstance(cfg.pruning, (int, float))
+                                    or not 0.0 <= cfg.pruning < 1.0):
+        raise ConfigError(f"pruning must be null or a tolerance in [0, 1), got {cfg.pruning!r}")
+    for key in ("task", "exploitation", "executor", "mutation", "initial_structure"):
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:
             raise ConfigError(f"{key} must be a config group with a _target_ (choose one in conf/{key}/)")

@@ -27,7 +27,7 @@ from eant_torch.reporting import BestWriter, CheckpointWriter, HistoryWriter, Pr
 from eant_torch.run_dir import check_run_dir, clear_artefacts
 
 # Keys that do not change a run's result; all others must match to resume.
-NOT_IN_FINGERPRINT = ("generations", "resume", "overwrite", "progress", "executor", "export")
+NOT_IN_FINGERPRINT = ("generations", "resume", "overwrite", "progress", "executor", "export", "pruning")
 
 
 @dataclass
@@ -39,6 +39,7 @@ class Built:
     exploiter: Any
     mutation: Any
     executor: Any
+    initial_structure: Any = None
 
 
 def fingerprint(cfg: DictConfig) -> dict[str, Any]:
@@ -58,7 +59,9 @@ def build(cfg: DictConfig) -> Built:
     if "split" in inspect.signature(task_class).parameters:
         test_task = instantiate(cfg, "task", split="test")
     executor = instantiate(cfg, "executor")
-    return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor)
+    initial_structure = instantiate(cfg, "initial_structure")
+    return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor,
+                 initial_structure=initial_structure)
 
 
 def exploitation_budget(exploiter: Any) -> int | None:
@@ -123,11 +126,17 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
         structural_mutation_probability=cfg.structural_mutation_probability,
         crossover_probability=cfg.crossover_probability,
         crossover=crossover_operator() if cfg.crossover_probability > 0 else None,
-        output_activation=cfg.output_activation, reporters=reporters,
+        output_activation=cfg.output_activation, initial_structure=built.initial_structure,
+        selection=cfg.selection, clone_tolerance=cfg.clone_tolerance, reporters=reporters,
     )
     started = time.perf_counter()
     try:
         state = exploration.run(cfg.generations, state)
+        if cfg.pruning is not None:
+            from eant_torch.prune import Pruner, prune_and_save
+
+            prune_and_save(state.champion.genome, built.task, built.test_task, run_dir / "best_pruned.json",
+                           pruner=Pruner(tolerance=float(cfg.pruning), seed=cfg.seed))
     finally:
         close = getattr(built.executor, "close", None)
         if close:
