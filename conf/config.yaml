@@ -12,6 +12,7 @@ defaults:
 
 seed: 0                       # determines the whole run (with the config)
 generations: 11               # exploration generations after the initial exploitation
+max_fevals: null              # a budget: the run ends once this many fitness evaluations are spent (resumable)
 population: 20                # up to this many individuals in the exploration
 structural_mutation_probability: 0.5
 crossover_probability: 0.0    # off in the paper's experiments

@@ -30,6 +30,7 @@ class RunConfig:
 
     seed: int = 0
     generations: int = 11
+    max_fevals: Any = None
     population: int = 20
     structural_mutation_probability: float = 0.5
     crossover_probability: float = 0.0
@@ -82,6 +83,9 @@ def check_run_config(cfg: DictConfig) -> None:
     positive("population", cfg.population)
     if cfg.generations < 0:
         raise ConfigError(f"generations must be >= 0, got {cfg.generations}")
+    if cfg.max_fevals is not None and (isinstance(cfg.max_fevals, bool) or not isinstance(cfg.max_fevals, int)
+                                       or cfg.max_fevals < 1):
+        raise ConfigError(f"max_fevals must be null or an integer >= 1, got {cfg.max_fevals!r}")
     if cfg.torch_threads is not None and (not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 1):
         raise ConfigError(f"torch_threads must be null or an integer >= 1, got {cfg.torch_threads!r}")
     if cfg.seed < 0:

@@ -158,6 +158,8 @@ class Offspring:
     origin: str
     boost: bool
     seeds: tuple[np.random.SeedSequence, ...]
+    max_fevals: int | None = None  # this job's share of what is left of the run's budget
+    expected_fevals: int = 0  # its parent's last exploitation: the executor starts long jobs first
 
 
 @dataclass(frozen=True)
@@ -172,7 +174,7 @@ def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring,
                 progress: Callable[[Mapping[str, float]], None] | None = None) -> JobResult:
     """Run one offspring's optimisations; keep the best ``exploiter.keep`` results, best first."""
     results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost,
-                                  progress=progress)
+                                  progress=progress, max_fevals=offspring.max_fevals)
     kept = best_first(results, exploiter.keep)
     solvers = [r for r in results if r.stats.get("stop") == "solved"]
     solver = min(solvers, key=lambda r: r.stats.get("fevals_at_solve", r.fevals), default=None)
@@ -209,6 +211,7 @@ class Exploration:
         initial_structure: InitialStructure | None = None,
         selection: str = "paper",
         clone_tolerance: float = CLONE_TOLERANCE,
+        max_fevals: int | None = None,
         reporters: Sequence[Any] = (),
     ):
         if population < 1:
@@ -220,6 +223,9 @@ class Exploration:
         if crossover_probability > 0 and crossover is None:
             raise ValueError("crossover_probability > 0 needs a crossover operator")
         check_rule(selection)
+        if max_fevals is not None and (isinstance(max_fevals, bool) or not isinstance(max_fevals, int)
+                                       or max_fevals < 1):
+            raise ValueError(f"max_fevals must be null or an integer >= 1, got {max_fevals!r}")
         if isinstance(clone_tolerance, bool) or not isinstance(clone_tolerance, (int, float)) or not (
             0.0 <= clone_tolerance < 1.0
         ):
@@ -234,6 +240,7 @@ class Exploration:
         self.output_activation = output_activation
         self.initial_structure = Minimal() if initial_structure is None else initial_structure
         self.selection, self.clone_tolerance = selection, float(clone_tolerance)
+        self.max_fevals = max_fevals
         self.reporters = list(reporters)
 
     # ------------------------------------------------------------ randomness
@@ -253,17 +260,27 @@ class Exploration:
         self._emit("on_start", state)
         if state is None:
             state = self._initial()
-        while state.generation < generations and state.solved_by is None:
+        while state.generation < generations and state.solved_by is None and not self.budget_spent(state):
             state = self.next_generation(state)
         self._emit("on_end", state)
         return state
+
+    def budget_spent(self, state: ExplorationState) -> bool:
+        """Whether the run's ``max_fevals`` are used up (never, without a budget)."""
+        return self.max_fevals is not None and state.fevals >= self.max_fevals
+
+    def _share(self, state_fevals: int, n_jobs: int) -> int | None:
+        """Each of ``n_jobs`` jobs' share of the budget left (equal shares: independent of the executor)."""
+        if self.max_fevals is None:
+            return None
+        return max(1, (self.max_fevals - state_fevals) // n_jobs)
 
     def _initial(self) -> ExplorationState:
         genome = self.initial_structure.build(n_inputs=self.task.n_inputs, n_outputs=self.task.n_outputs,
                                               output_activation=self.output_activation,
                                               rng=self._rng(0, 0, STRUCTURE))
         jobs = [Offspring(slot=0, parent=None, genome=genome, origin=self.initial_structure.name, boost=False,
-                          seeds=self._seeds(0, 0, False))]
+                          seeds=self._seeds(0, 0, False), max_fevals=self._share(0, 1))]
         empty = ExplorationState(generation=-1, population=[], next_member_id=0,
                                  next_neuron_id=genome.max_neuron_id() + 1, fevals=0, wall_seconds=0.0,
                                  history=[], lineage=[])
@@ -288,7 +305,9 @@ class Exploration:
                 origin = mutated.description if origin == "copy" else f"{origin} + {mutated.description}"
             boost = bool(needs_boost(parent.stats)) if needs_boost else False
             jobs.append(Offspring(slot=slot, parent=parent.id, genome=genome, origin=origin, boost=boost,
-                                  seeds=self._seeds(generation, slot, boost)))
+                                  seeds=self._seeds(generation, slot, boost),
+                                  max_fevals=self._share(state.fevals, len(state.population)),
+                                  expected_fevals=parent.fevals))
         return self._exploit_and_select(state, generation, jobs, next_id)
 
     def _exploit_and_select(self, state: ExplorationState, generation: int, jobs: list[Offspring],
@@ -297,14 +316,18 @@ class Exploration:
         self._emit("on_generation_start", generation, len(jobs))
         results: list[JobResult | None] = [None] * len(jobs)
         in_process = getattr(self.executor, "in_process", False)
-        arguments = [(self.exploiter, self.task, job, self._progress(generation, job) if in_process else None)
-                     for job in jobs]
+        # longest expected first, so that with several workers a long job does not start last
+        order = sorted(range(len(jobs)), key=lambda i: -jobs[i].expected_fevals) if not in_process \
+            else list(range(len(jobs)))
+        arguments = [(self.exploiter, self.task, jobs[i], self._progress(generation, jobs[i]) if in_process else None)
+                     for i in order]
         try:
-            for index, result in self.executor.run(exploit_job, arguments):
+            for submitted, result in self.executor.run(exploit_job, arguments):
+                index = order[submitted]
                 results[index] = result
                 self._emit("on_job_done", generation, jobs[index], result.kept)
         except JobError as error:
-            job = jobs[error.index]
+            job = jobs[order[error.index]]
             who = f"the {job.origin} network" if job.parent is None else f"the offspring of member {job.parent}"
             raise ExplorationError(
                 f"generation {generation}: exploitation of {who} (slot {job.slot}, {job.origin}) failed: "

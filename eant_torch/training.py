@@ -27,7 +27,7 @@ from eant_torch.reporting import BestWriter, CheckpointWriter, HistoryWriter, Pr
 from eant_torch.run_dir import check_run_dir, clear_artefacts
 
 # Keys that do not change a run's result; all others must match to resume.
-NOT_IN_FINGERPRINT = ("generations", "resume", "overwrite", "progress", "executor", "export", "pruning")
+NOT_IN_FINGERPRINT = ("generations", "max_fevals", "resume", "overwrite", "progress", "executor", "export", "pruning")
 
 
 @dataclass
@@ -127,7 +127,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
         crossover_probability=cfg.crossover_probability,
         crossover=crossover_operator() if cfg.crossover_probability > 0 else None,
         output_activation=cfg.output_activation, initial_structure=built.initial_structure,
-        selection=cfg.selection, clone_tolerance=cfg.clone_tolerance, reporters=reporters,
+        selection=cfg.selection, clone_tolerance=cfg.clone_tolerance, max_fevals=cfg.max_fevals,
+        reporters=reporters,
     )
     started = time.perf_counter()
     try:
@@ -141,11 +142,11 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
         close = getattr(built.executor, "close", None)
         if close:
             close()
-    print(summary(state, run_dir, time.perf_counter() - started), file=sys.stderr, flush=True)
+    print(summary(state, run_dir, time.perf_counter() - started, cfg.max_fevals), file=sys.stderr, flush=True)
     return state
 
 
-def summary(state: ExplorationState, run_dir: Path, seconds: float) -> str:
+def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: int | None = None) -> str:
     """The short table printed at the end of a run."""
     best = state.champion
     test = "n/a" if best.test_fitness is None else f"{best.test_fitness:.4f}"
@@ -156,7 +157,8 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float) -> str:
         ("generations", str(state.generation)),
         *([("solved by", f"member {state.solved_by} at fitness evaluation {state.fevals_at_solve:,}")]
           if state.solved_by is not None and state.fevals_at_solve is not None else []),
-        ("fitness evaluations", f"{state.fevals:,}"),
+        ("fitness evaluations", f"{state.fevals:,}" + (f" (budget {max_fevals:,}: spent)" if max_fevals is not None
+                                                        and state.fevals >= max_fevals else "")),
         ("wall time", f"{state.wall_seconds:.1f} s in all ({seconds:.1f} s in this session)"),
         ("artefacts", str(run_dir)),
         ("network", best.genome.render()[:100]),
