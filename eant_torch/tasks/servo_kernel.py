@@ -49,12 +49,16 @@ def sanitise(u: Tensor, scale: Tensor) -> tuple[Tensor, Tensor | None]:
     return torch.where(invalid[..., None], 0.0, moves), invalid
 
 
-def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool = False) -> Tensor:
+def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool = False,
+            focal: Tensor | None = None, keep: bool = False) -> Tensor | tuple[Tensor, Tensor, Tensor]:
     """Per-pair ``mean_j d_j^2 + b`` ``[P, n]`` for ``commands [P, dof, n]`` (controller units).
 
-    ``points [3M, n]`` holds the markers' start coordinates (x1, y1, z1, x2, ...)
-    and ``target [2M, n]`` the desired features, in the simulation dtype;
-    ``shared_depth``: every pose has all its markers at one depth. The
+    ``points [3M, n]`` (or ``[3M, P, n]``, one pose per pair) holds the markers'
+    start coordinates (x1, y1, z1, x2, ...) and ``target [2M, n]`` the desired
+    features, in the simulation dtype; ``shared_depth``: every pose has all its
+    markers at one depth; ``focal [n]``: per-task focal lengths (None: the
+    nominal one); ``keep``: also return the moved points ``[3M, P, n]`` and
+    their (clamped) features ``[2M, P, n]``, for the next look-and-move step. The
     same geometry as ``camera.move_points``, ``camera.project`` and
     ``camera.badness``, written as float elementwise ops on ``[P, n]`` planes,
     marker by marker, so that ``torch.compile`` fuses it into one vectorised
@@ -79,6 +83,9 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool
             (sy * cp, -sp, cy * cp),
         )
     squared = badness = nearest = 0.0
+    focal_length = camera.FOCAL_LENGTH if focal is None else focal
+    moved: list[Tensor] = []
+    seen: list[Tensor] = []
     for j in range(n_markers):
         new_depth = j == 0 or bool(angles) or not shared_depth  # else: translated markers share one depth
         px, py, pz = points[3 * j] - tx, points[3 * j + 1] - ty, points[3 * j + 2] - tz
@@ -87,7 +94,7 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool
         else:
             x, y, z = px, py, (pz if new_depth else z)
         if new_depth:
-            inverse = camera.FOCAL_LENGTH / z.clamp_min(camera.MIN_DEPTH)
+            inverse = focal_length / z.clamp_min(camera.MIN_DEPTH)
         u = (x * inverse).clamp(-camera.FEATURE_LIMIT_X, camera.FEATURE_LIMIT_X)
         v = (y * inverse).clamp(-camera.FEATURE_LIMIT_Y, camera.FEATURE_LIMIT_Y)
         du, dv = u - target[2 * j], v - target[2 * j + 1]
@@ -100,29 +107,72 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool
         squared = squared + (du * du + dv * dv)
         badness = badness + torch.where(z >= camera.MIN_DEPTH, marker, behind)
         nearest = distance if j == 0 else torch.minimum(nearest, distance)
+        if keep:
+            moved += [x, y, z]
+            seen += [u, v]
     nearest = nearest.sqrt()
     close = camera.CLOSE_PENALTY + (camera.SAFETY_DISTANCE - nearest) * (1.0 / camera.BADNESS_DEPTH_UNIT)
     badness = badness + torch.where(nearest < camera.SAFETY_DISTANCE, close, 0.0) + invalid * INVALID_PENALTY
-    return squared * (1.0 / n_markers) + badness
+    errors = squared * (1.0 / n_markers) + badness
+    if keep:
+        shape = errors.shape
+        return errors, torch.stack([m.expand(shape) for m in moved]), torch.stack([f.expand(shape) for f in seen])
+    return errors
 
 
-def _errors_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool) -> tuple[Tensor, Tensor]:
+def _errors_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                        focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """:func:`_errors` ``[P, n]`` and eq. (1), ``-sqrt(mean over tasks)`` ``[P]``, in one pass."""
-    errors = _errors(commands, points, target, shared_depth)
+    errors = _errors(commands, points, target, shared_depth, focal)
     return errors, -errors.mean(dim=-1).sqrt()
 
 
-def _translation_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool) -> tuple[Tensor, Tensor]:
-    return _errors_and_fitness(commands, points, target, shared_depth)
+def _step_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                      focal: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """One look-and-move step: errors ``[P, n]``, eq. (1) ``[P]``, moved points and their features."""
+    errors, moved, features = _errors(commands, points, target, shared_depth, focal, keep=True)
+    return errors, -errors.mean(dim=-1).sqrt(), moved, features
 
 
-def _rigid_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool) -> tuple[Tensor, Tensor]:
-    return _errors_and_fitness(commands, points, target, shared_depth)
+def _translation_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                        focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    return _errors_and_fitness(commands, points, target, shared_depth, focal)
 
 
-# One entry point per DOF: torch.compile keeps at most 8 graphs per function (dtypes x task counts).
-_ENTRY = {3: _translation_errors, 6: _rigid_errors}
-_compiled: dict[int, Callable[[Tensor, Tensor, Tensor, bool], tuple[Tensor, Tensor]]] = {}
+def _rigid_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                  focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    return _errors_and_fitness(commands, points, target, shared_depth, focal)
+
+
+def _translation_errors_focal(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                              focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    return _errors_and_fitness(commands, points, target, shared_depth, focal)
+
+
+def _rigid_errors_focal(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                        focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    return _errors_and_fitness(commands, points, target, shared_depth, focal)
+
+
+def _translation_step(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                      focal: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    return _step_and_fitness(commands, points, target, shared_depth, focal)
+
+
+def _rigid_step(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
+                focal: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    return _step_and_fitness(commands, points, target, shared_depth, focal)
+
+
+# One entry point per (DOF, kind): torch.compile keeps at most 8 graphs per function (dtypes x task
+# counts), so the ideal one-step fitness, the one with per-task focal lengths and the closed-loop
+# step each have their own.
+_ENTRY: dict[tuple[int, str], Callable[..., tuple[Tensor, ...]]] = {
+    (3, "ideal"): _translation_errors, (6, "ideal"): _rigid_errors,
+    (3, "focal"): _translation_errors_focal, (6, "focal"): _rigid_errors_focal,
+    (3, "step"): _translation_step, (6, "step"): _rigid_step,
+}
+_compiled: dict[tuple[int, str], Callable[..., tuple[Tensor, ...]]] = {}
 _compile_failed = False
 
 
@@ -132,8 +182,10 @@ def compile_enabled() -> bool:
 
 
 def _run(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-         compiled: bool) -> tuple[Tensor, Tensor]:
-    """(errors ``[P, n]``, fitness ``[P]``): compiled once per process and DOF, else eager in cache-sized chunks.
+         compiled: bool, focal: Tensor | None = None, step: bool = False) -> tuple[Tensor, ...]:
+    """(errors ``[P, n]``, fitness ``[P]``[, moved, features]): compiled once per process, DOF and kind.
+
+    Eager: in cache-sized chunks for the one-step fitness, in one pass for a step.
 
     Compiled graphs are static in everything but the population size: the
     task count and the dtypes get a graph each (a static inner loop is
@@ -141,21 +193,24 @@ def _run(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
     into graph inputs, about 100 us a call).
     """
     global _compile_failed
+    key = (commands.shape[1], "step" if step else "ideal" if focal is None else "focal")
     if compiled and compile_enabled():
-        dof = commands.shape[1]
-        if dof not in _compiled:
-            _compiled[dof] = torch.compile(_ENTRY[dof], fullgraph=True)
+        if key not in _compiled:
+            _compiled[key] = torch.compile(_ENTRY[key], fullgraph=True)
         try:
             torch._dynamo.maybe_mark_dynamic(commands, 0)
             torch._dynamo.mark_static(commands, 2)
-            return _compiled[dof](commands, points, target, shared_depth)
+            return _compiled[key](commands, points, target, shared_depth, focal)
         except Exception as error:  # no C++ compiler, unsupported platform, ...
             _compile_failed = True
             first_line = (str(error).splitlines() or [""])[0][:200]
             warnings.warn(f"torch.compile failed ({type(error).__name__}: {first_line}); the servo fitness "
                           f"runs eagerly (slower). Set {COMPILE_ENV}=0 to skip compiling.", RuntimeWarning, stacklevel=3)
+    if step:
+        return _step_and_fitness(commands, points, target, shared_depth, focal)
     chunk = max(1, EAGER_CHUNK // commands.shape[0])  # tasks per chunk: each chunk stays in cache
-    parts = [_errors(commands[..., i : i + chunk], points[:, i : i + chunk], target[:, i : i + chunk], shared_depth)
+    parts = [_errors(commands[..., i : i + chunk], points[:, i : i + chunk], target[:, i : i + chunk], shared_depth,
+                     None if focal is None else focal[i : i + chunk])
              for i in range(0, commands.shape[-1], chunk)]
     errors = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
     return errors, -errors.mean(dim=-1).sqrt()
@@ -165,12 +220,14 @@ class MoveErrors:
     """Per-task ``mean_j d_j^2 + b`` (mm^2) after executing commands from fixed start poses.
 
     ``points [s, M, 3]`` are the markers in the start camera frames and
-    ``desired [s, 2M]`` the taught features, both in the simulation dtype.
-    ``compiled=False`` runs the kernel eagerly (no compile cost at start-up).
+    ``desired [s, 2M]`` the taught features, both in the simulation dtype;
+    ``focal [s]``: the true focal length of each task's camera (None: the
+    nominal one). ``compiled=False`` runs the kernel eagerly (no compile cost at start-up).
     """
 
-    def __init__(self, *, points: Tensor, desired: Tensor, compiled: bool = True):
+    def __init__(self, *, points: Tensor, desired: Tensor, focal: Tensor | None = None, compiled: bool = True):
         self.points, self.desired, self.compiled = points, desired, compiled
+        self.focal = None if focal is None else focal.to(points.dtype).contiguous()
         self.rows = points.permute(1, 2, 0).reshape(-1, points.shape[0]).contiguous()  # [3M, s]
         self.target = desired.t().contiguous()  # [2M, s]
         depth = points[..., 2]
@@ -192,5 +249,25 @@ class MoveErrors:
         if rows == 1:  # a 2-row batch keeps one compiled graph (no size-1 specialisation)
             flat = flat.expand(2, n, dof)
         commands = flat.transpose(1, 2).contiguous()  # free for network outputs: they are [P, dof, s] inside
-        errors, fitness = _run(commands, self.rows, self.target, self.shared_depth, self.compiled)
+        errors, fitness = _run(commands, self.rows, self.target, self.shared_depth, self.compiled, self.focal)
         return errors[:rows].reshape(*lead, n), fitness[:rows].reshape(lead)
+
+    def step(self, u: Tensor, rows: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """One look-and-move step of ``P`` candidates: commands ``u [P, s, dof]`` from poses ``rows``.
+
+        ``rows``: marker coordinates ``[3M, P, s]`` (None: the start poses).
+        Returns (errors ``[P, s]``, eq. (1) ``[P]``, moved points ``[3M, P, s]``,
+        their features ``[2M, P, s]``), all in the simulation dtype.
+        """
+        population, n, dof = u.shape
+        rows = self.rows if rows is None else rows
+        single = population == 1
+        if single:  # as above: no size-1 specialisation
+            u = u.expand(2, n, dof)
+            rows = rows if rows.dim() == 2 else rows.expand(-1, 2, -1)
+        commands = u.transpose(1, 2).contiguous()
+        errors, fitness, moved, features = _run(commands, rows, self.target, self.shared_depth, self.compiled,
+                                                self.focal, step=True)
+        if single:
+            return errors[:1], fitness[:1], moved[:, :1], features[:, :1]
+        return errors, fitness, moved, features
