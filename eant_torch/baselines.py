@@ -4,10 +4,17 @@
 - the paper's Image Jacobian controller (section 5.5): ``u = J^+ (y* - y)``
   with the exact-depth Jacobian, undamped, and damped by the constant
   ``alpha`` in (0, 1.5] that is best on the training set;
+- the interaction-matrix choices practitioners use (Chaumette & Hutchinson
+  2006; ViSP's ``vpServo``), built from the measured features and the nominal
+  focal length (:data:`DEPTH_MODES`): the exact current depth (an oracle),
+  the desired depth Z* of the teach pose (a constant matrix per task,
+  ``u = L*^+ (y* - y)``), the mean of the current matrix (at Z*) and the
+  desired one (Malis), and one constant coarse depth; each undamped and damped;
 - :func:`closed_loop`: up to K look-and-move steps of any controller from the
   start poses (success rate, steps to success, final RMS error).
 
-CLI: ``python -m eant_torch.baselines --task servo3dof --split train [--json] [--closed-loop K]``.
+CLI: ``python -m eant_torch.baselines --task servo3dof --split test [--json] [--closed-loop K]
+[--conditions real]``.
 """
 
 from __future__ import annotations
@@ -25,10 +32,19 @@ import torch
 from torch import Tensor, nn
 
 from eant_torch.tasks import camera
-from eant_torch.tasks.servo import TASK_NAMES, ServoTask, make_servo_task, rms_error
+from eant_torch.tasks.registry import make_task
+from eant_torch.tasks.servo import ALL_SPLITS, DEFAULT_PARAMS, TASK_NAMES, ServoTask, make_servo_task, rms_error
 
 SUCCESS_RMS = 0.02  # mm: a task is solved when the RMS marker error is below this (about 5 px of a VGA sensor)
 ALPHA_RANGE = (1e-3, 1.5)
+DEPTH_MODES = {
+    "exact_depth": "current matrix, true current depth of every marker (an oracle)",
+    "desired_depth": "constant matrix L* at the teach pose: taught features, taught depth Z*",
+    "mean_matrix": "(L(y, Z*) + L*) / 2: current features at the taught depth, averaged with L* (Malis)",
+    "coarse_depth": "current matrix with one constant depth for every marker and task",
+}
+COARSE_DEPTH = math.sqrt(DEFAULT_PARAMS.teach_depth[0] * DEFAULT_PARAMS.teach_depth[1])  # mm: 707, mid-range
+CONDITIONS = ("ideal", "real")  # real: the task config <task>_real (conf/task/servo*_real.yaml)
 
 
 # ---------------------------------------------------------------- controllers
@@ -41,6 +57,51 @@ def image_jacobian_motion(task: ServoTask, points: Tensor | None = None) -> Tens
     points = task.marker_points if points is None else points
     error = task.desired_features - camera.project(points, task.focal_length)
     return torch.linalg.lstsq(task.image_jacobian(points), error[..., None]).solution[..., 0]
+
+
+def interaction_motion(task: ServoTask, mode: str, *, points: Tensor | None = None,
+                       features: Tensor | None = None, coarse_depth: float = COARSE_DEPTH) -> Tensor:
+    """``u = L^+ (y* - y)`` ``[s, dof]`` (controller units) for one of :data:`DEPTH_MODES`.
+
+    ``features``: what the camera reports (default: look 0 at the start,
+    noise included); ``points``: the true marker points, read only by the
+    ``exact_depth`` oracle (default: the start poses). ``L`` uses the
+    nominal focal length, as a controller without the true one must.
+    """
+    if mode not in DEPTH_MODES:
+        raise ValueError(f"mode must be one of {sorted(DEPTH_MODES)}, got {mode!r}")
+    points = task.marker_points if points is None else points
+    features = task.sense(task.start_features) if features is None else features
+    f, dof, desired = task.focal_length, task.dof, task.desired_features
+    taught = task.teach_points[..., 2]
+    if mode == "exact_depth":
+        matrix = camera.interaction_matrix(features, points[..., 2], dof, f)
+    elif mode == "desired_depth":
+        matrix = camera.interaction_matrix(desired, taught, dof, f)
+    elif mode == "mean_matrix":
+        matrix = 0.5 * (camera.interaction_matrix(features, taught, dof, f)
+                        + camera.interaction_matrix(desired, taught, dof, f))
+    else:
+        matrix = camera.interaction_matrix(features, torch.full_like(taught, coarse_depth), dof, f)
+    matrix = matrix * task.output_scale
+    return torch.linalg.lstsq(matrix, (desired - features)[..., None]).solution[..., 0]
+
+
+class InteractionController:
+    """``alpha L^+ (y* - y)`` from the measured features (:func:`interaction_motion`) as a closed-loop controller."""
+
+    uses_pose = True
+    uses_features = True
+
+    def __init__(self, *, task: ServoTask, mode: str, alpha: float = 1.0):
+        if mode not in DEPTH_MODES:
+            raise ValueError(f"mode must be one of {sorted(DEPTH_MODES)}, got {mode!r}")
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha!r}")
+        self.task, self.mode, self.alpha = task, mode, float(alpha)
+
+    def __call__(self, inputs: Tensor, *, points: Tensor, features: Tensor) -> Tensor:
+        return self.alpha * interaction_motion(self.task, self.mode, points=points, features=features)
 
 
 class ImageJacobianController:
@@ -160,10 +221,14 @@ def closed_loop(
     """Run ``controller`` for ``steps`` look-and-move steps from every start pose.
 
     ``controller(inputs [s, n_inputs]) -> u [s, dof]`` sees the network inputs
-    of the current image (float32); a controller with ``uses_pose = True``
-    (the Image Jacobian) is called ``controller(inputs, points=points)`` with
-    the current marker points ``[s, 4, 3]``. The state between steps is the
-    marker points in the current camera frame.
+    of the current image as the camera reports it (``task.sense``: noise
+    drawn afresh at every look; float32); a controller with ``uses_pose =
+    True`` (the Image Jacobian) is called ``controller(inputs, points=points)``
+    with the current marker points ``[s, 4, 3]``, and with ``uses_features =
+    True`` also gets ``features=`` (the reported image). Each command is
+    executed with that move's actuation error (``task.step``). The state
+    between steps is the marker points in the current camera frame; the
+    error is measured on the true image.
     """
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
@@ -175,14 +240,19 @@ def closed_loop(
     error = rms_error(features, task.desired_features)
     ever_bad = torch.zeros(task.n_tasks, dtype=torch.bool)
     first = torch.where(error < threshold, 0, -1)
-    fitness = [task.no_move_fitness()]
+    start = torch.zeros(task.n_tasks, dtype=task.dtype)
+    fitness = [task.no_move_fitness() if task.conditions.ideal
+               else float(-task.task_errors(features, start).mean().sqrt())]
     for step in range(1, steps + 1):
-        inputs = task.observe(features).float()
-        if getattr(controller, "uses_pose", False):
+        seen = task.sense(features, step - 1)
+        inputs = task.observe(seen).float()
+        if getattr(controller, "uses_features", False):
+            u = controller(inputs, points=points, features=seen)
+        elif getattr(controller, "uses_pose", False):
             u = controller(inputs, points=points)
         else:
             u = controller(inputs)
-        points, features, bad = task.step(torch.as_tensor(u).to(task.dtype), points)
+        points, features, bad = task.step(torch.as_tensor(u).to(task.dtype), points, step - 1)
         ever_bad |= bad > 0
         error = rms_error(features, task.desired_features)
         fitness.append(float(-task.task_errors(features, bad).mean().sqrt()))
@@ -201,39 +271,78 @@ def closed_loop_report(task: ServoTask, net: nn.Module, weights: Tensor, *, step
     return asdict(closed_loop(task, NetworkController(net=net, weights=weights), steps=steps))
 
 
+# ------------------------------------------------------- practitioners' table
+def conditions_task(name: str, *, split: str, seed: int = 0, conditions: str = "ideal") -> ServoTask:
+    """The task ``name`` under ``conditions``: ``ideal`` (the paper's) or ``real`` (``conf/task/<name>_real.yaml``)."""
+    if conditions not in CONDITIONS:
+        raise ValueError(f"conditions must be one of {CONDITIONS}, got {conditions!r}")
+    if conditions == "ideal":
+        return make_servo_task(name, split=split, seed=seed, compiled=False)
+    return make_task(f"{name}_real", split=split, seed=seed, compiled=False)
+
+
+def controller_table(name: str, *, split: str = "test", seed: int = 0, conditions: str = "ideal",
+                     steps: int = 0) -> list[dict[str, Any]]:
+    """One row per controller: no move and every :data:`DEPTH_MODES` choice, undamped and ``_damped``.
+
+    ``one_step``: eq. (1) after one move on ``split``; ``alpha`` of the damped
+    variants is fitted on the training split (same conditions); with ``steps``
+    the row also holds :func:`closed_loop`'s fields for that many steps.
+    """
+    task = conditions_task(name, split=split, seed=seed, conditions=conditions)
+    train = task if split == "train" else conditions_task(name, split="train", seed=seed, conditions=conditions)
+    head = {"task": name, "split": split, "seed": seed, "conditions": conditions}
+    zero = torch.zeros(task.n_tasks, task.dof, dtype=task.dtype)
+    rows = [{**head, "controller": "no_move", "alpha": 0.0, "one_step": float(task.fitness_of_motion(zero))}]
+    if steps:
+        rows[0].update(asdict(closed_loop(task, lambda inputs: zero, steps=steps)))
+    for mode in DEPTH_MODES:
+        alpha = damped_alpha(train, interaction_motion(train, mode))
+        motion = interaction_motion(task, mode)
+        for label, gain in ((mode, 1.0), (f"{mode}_damped", alpha)):
+            row = {**head, "controller": label, "alpha": gain, "one_step": float(task.fitness_of_motion(gain * motion))}
+            if steps:
+                row.update(asdict(closed_loop(task, InteractionController(task=task, mode=mode, alpha=gain),
+                                              steps=steps)))
+            rows.append(row)
+    return rows
+
+
 # ------------------------------------------------------------------------ CLI
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eant_torch.baselines", description=__doc__.splitlines()[0])
     parser.add_argument("--task", required=True, choices=sorted(TASK_NAMES))
-    parser.add_argument("--split", default="train", choices=("train", "test"))
+    parser.add_argument("--split", default="train", choices=ALL_SPLITS, help="hard: 6 DOF only")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", action="store_true", help="one JSON object per line")
+    parser.add_argument("--conditions", default="ideal", choices=CONDITIONS,
+                        help="real: noise, focal and actuation errors of conf/task/<task>_real.yaml")
+    parser.add_argument("--json", action="store_true", help="one JSON object per controller")
     parser.add_argument("--closed-loop", type=int, default=0, metavar="K", help="also run K look-and-move steps")
     args = parser.parse_args(argv)
-    result = baselines(args.task, split=args.split, seed=args.seed)
-    loops: dict[str, ClosedLoopResult] = {}
-    if args.closed_loop:
-        task = make_servo_task(args.task, split=args.split, seed=args.seed)
-        loops = {
-            "image_jacobian": closed_loop(task, ImageJacobianController(task=task), steps=args.closed_loop),
-            "image_jacobian_damped": closed_loop(
-                task, ImageJacobianController(task=task, alpha=result["alpha"]), steps=args.closed_loop
-            ),
-        }
+    if args.split == "hard" and args.task != "servo6dof":
+        parser.error("--split hard exists for servo6dof only")
+    if args.closed_loop < 0:
+        parser.error("--closed-loop must be >= 0")
+    rows = controller_table(args.task, split=args.split, seed=args.seed, conditions=args.conditions,
+                            steps=args.closed_loop)
     if args.json:
-        print(json.dumps(result))
-        for controller, loop in loops.items():
-            print(json.dumps({"task": args.task, "split": args.split, "controller": controller, **asdict(loop)}))
+        for row in rows:
+            print(json.dumps(row))
         return 0
-    print(f"{args.task} ({args.split}, seed {args.seed}): one-step fitness, eq. (1)")
-    print(f"  no move                      {result['no_move']:.4f}")
-    print(f"  Image Jacobian (undamped)    {result['image_jacobian']:.4f}")
-    print(f"  Image Jacobian, alpha={result['alpha']:.3f}   {result['image_jacobian_damped']:.4f}  (alpha from train)")
-    for controller, loop in loops.items():
-        steps = "-" if loop.mean_steps is None else f"{loop.mean_steps:.2f}"
-        print(f"closed loop, {controller}, {loop.steps} steps: success {100 * loop.success_rate:.1f}% "
-              f"(RMS < {loop.threshold} mm, no badness), mean steps {steps}, "
-              f"final RMS {loop.final_rms:.4f} mm, badness on the way {100 * loop.bad_rate:.1f}%")
+    print(f"{args.task} ({args.split}, seed {args.seed}, {args.conditions} conditions): one-step fitness, eq. (1)"
+          + (f"; closed loop, {args.closed_loop} steps (success: RMS < {SUCCESS_RMS} mm, no badness)"
+             if args.closed_loop else "") + "; alpha fitted on train")
+    header = f"  {'controller':<22} {'alpha':>6} {'one step':>9}"
+    if args.closed_loop:
+        header += f" {'success':>8} {'steps':>6} {'final RMS':>10} {'bad':>6}"
+    print(header)
+    for row in rows:
+        line = f"  {row['controller']:<22} {row['alpha']:>6.3f} {row['one_step']:>9.4f}"
+        if args.closed_loop:
+            steps = "-" if row["mean_steps"] is None else f"{row['mean_steps']:.2f}"
+            line += (f" {100 * row['success_rate']:>7.1f}% {steps:>6} {row['final_rms']:>10.4f} "
+                     f"{100 * row['bad_rate']:>5.1f}%")
+        print(line)
     return 0
 
 

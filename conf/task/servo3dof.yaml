@@ -6,3 +6,10 @@ dof: 3
 split: train
 seed: 0
 compiled: true  # fused fitness kernel via torch.compile (false: eager, no start-up compile)
+objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps (docs/servo.md)
+steps: 10  # look-and-move steps of the closed-loop objective
+# Realistic sensing and actuation (all 0: the paper's ideal camera and robot; see servo*dof_real.yaml):
+feature_noise: 0.0  # px of a 640 x 480 sensor, std per image coordinate
+focal_error: 0.0  # true focal length = nominal x U(1 +- this), per task
+gain_error: 0.0  # executed move = commanded x U(1 +- this), per task and axis
+move_noise: 0.0  # mm, std per translation component and move

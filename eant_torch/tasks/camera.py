@@ -138,3 +138,28 @@ def image_jacobian(points: Tensor, dof: int, focal_length: float = FOCAL_LENGTH)
     jac_u = torch.stack(rows_u, dim=-1)
     jac_v = torch.stack(rows_v, dim=-1)
     return focal_length * torch.stack((jac_u, jac_v), dim=-2).flatten(-3, -2)
+
+
+def interaction_matrix(features: Tensor, depth: Tensor, dof: int, focal_length: float = FOCAL_LENGTH) -> Tensor:
+    """The Image Jacobian ``[..., 2M, dof]`` a controller builds from measured features and depth estimates.
+
+    ``features [..., 2M]`` (mm on the sensor) are turned into normalised
+    coordinates with ``focal_length`` (the nominal one: a controller does not
+    know the true one), ``depth [..., M]`` is whatever depth the controller
+    assumes per marker (true, taught, constant). With exact features, focal
+    length and depths it equals :func:`image_jacobian` at the true points.
+    """
+    if dof not in (3, 6):
+        raise ValueError(f"dof must be 3 or 6, got {dof}")
+    image = features.unflatten(-1, (-1, 2)) / focal_length
+    u, v = image[..., 0], image[..., 1]
+    inv = 1.0 / depth.clamp_min(MIN_DEPTH)
+    zero = torch.zeros_like(u)
+    rows_u = [-inv, zero, u * inv]
+    rows_v = [zero, -inv, v * inv]
+    if dof == 6:
+        rows_u += [-(1.0 + u * u), u * v, v]
+        rows_v += [-u * v, 1.0 + v * v, -u]
+    jac_u = torch.stack(rows_u, dim=-1)
+    jac_v = torch.stack(rows_v, dim=-1)
+    return focal_length * torch.stack((jac_u, jac_v), dim=-2).flatten(-3, -2)
