@@ -11,7 +11,11 @@ import pytest
 import torch
 
 from eant_torch.baselines import (
+    COARSE_DEPTH,
+    DEPTH_MODES,
     ImageJacobianController,
+    InteractionController,
+    interaction_motion,
     NetworkController,
     baseline_levels,
     baselines,
@@ -22,6 +26,7 @@ from eant_torch.baselines import (
 )
 from eant_torch.genome import minimal
 from eant_torch.network import compile_genome
+from eant_torch.tasks import camera
 from eant_torch.tasks.servo import ServoTask
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -99,6 +104,53 @@ def test_closed_loop_of_the_zero_network_never_moves(task6_test: ServoTask) -> N
         closed_loop(task6_test, controller, steps=0)
 
 
+def _hand_matrix(image: list[float], depths: list[float], f: float) -> torch.Tensor:
+    """The 3 DOF translation interaction matrix written out point by point (mm on the sensor)."""
+    rows = []
+    for j, z in enumerate(depths):
+        x, y = image[2 * j] / f, image[2 * j + 1] / f
+        rows += [[-f / z, 0.0, f * x / z], [0.0, -f / z, f * y / z]]
+    return torch.tensor(rows, dtype=torch.float64)
+
+
+def test_desired_depth_and_mean_matrix_baselines_against_a_hand_computation() -> None:
+    task = ServoTask(dof=3, split="test", compiled=False, feature_noise=1.0, focal_error=0.05)
+    measured = task.sense(task.start_features)
+    f = task.focal_length  # nominal: the controllers do not know the true focal length
+    for i in (0, 17, 512, 1022):
+        desired, current = task.desired_features[i].tolist(), measured[i].tolist()
+        taught = task.teach_points[i, :, 2].tolist()
+        error = task.desired_features[i] - measured[i]
+        scale = task.output_scale
+        l_star = _hand_matrix(desired, taught, f)
+        expected = {
+            "desired_depth": torch.linalg.pinv(l_star) @ error / scale,
+            "mean_matrix": torch.linalg.pinv(0.5 * (_hand_matrix(current, taught, f) + l_star)) @ error / scale,
+            "coarse_depth": torch.linalg.pinv(_hand_matrix(current, [COARSE_DEPTH] * 4, f)) @ error / scale,
+            "exact_depth": torch.linalg.pinv(_hand_matrix(current, task.marker_points[i, :, 2].tolist(), f))
+            @ error / scale,
+        }
+        for mode, want in expected.items():
+            torch.testing.assert_close(interaction_motion(task, mode)[i], want, rtol=1e-8, atol=1e-10)
+    # Ideal conditions: the exact-depth matrix is the paper's Image Jacobian.
+    ideal = ServoTask(dof=6, split="test", compiled=False)
+    torch.testing.assert_close(interaction_motion(ideal, "exact_depth"), image_jacobian_motion(ideal),
+                               rtol=1e-8, atol=1e-10)
+    torch.testing.assert_close(
+        camera.interaction_matrix(ideal.start_features, ideal.marker_points[..., 2], 6),
+        camera.image_jacobian(ideal.marker_points, 6), rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="mode"):
+        interaction_motion(ideal, "true_depth")
+
+
+def test_desired_depth_jacobian_levels_on_the_3dof_test_split() -> None:
+    """The issue's hand computation: one-step fitness about -0.22; converges on every test task in 2.27 steps."""
+    task = ServoTask(dof=3, split="test", compiled=False)
+    assert float(task.fitness_of_motion(interaction_motion(task, "desired_depth"))) == pytest.approx(-0.22, abs=0.01)
+    result = closed_loop(task, InteractionController(task=task, mode="desired_depth"), steps=10)
+    assert result.success_rate == 1.0 and result.mean_steps == pytest.approx(2.27, abs=0.01)
+
+
 def _cli(*args: str) -> list[dict]:
     completed = subprocess.run(
         [sys.executable, "-m", "eant_torch.baselines", *args, "--json"],
@@ -108,11 +160,16 @@ def _cli(*args: str) -> list[dict]:
 
 
 def test_cli_prints_sane_json() -> None:
-    [result] = _cli("--task", "servo3dof", "--split", "test")
-    assert set(result) == {"task", "split", "no_move", "image_jacobian", "image_jacobian_damped", "alpha"}
-    assert (result["task"], result["split"]) == ("servo3dof", "test")
-    assert result["no_move"] == pytest.approx(-0.85, abs=0.01)
-    assert -0.7 < result["image_jacobian"] < result["image_jacobian_damped"] < 0.0
-    lines = _cli("--task", "servo3dof", "--closed-loop", "3")
-    assert len(lines) == 3 and lines[1]["controller"] == "image_jacobian" and lines[2]["steps"] == 3
-    assert 0.0 <= lines[2]["success_rate"] <= 1.0
+    rows = _cli("--task", "servo3dof", "--split", "test")
+    names = ["no_move"] + [name + suffix for name in DEPTH_MODES for suffix in ("", "_damped")]
+    assert [row["controller"] for row in rows] == names
+    by_name = {row["controller"]: row for row in rows}
+    assert by_name["no_move"]["one_step"] == pytest.approx(-0.85, abs=0.01)
+    levels = baselines("servo3dof", split="test")
+    assert by_name["exact_depth"]["one_step"] == pytest.approx(levels["image_jacobian"], abs=1e-9)
+    assert by_name["exact_depth_damped"]["alpha"] == pytest.approx(levels["alpha"], abs=1e-6)
+    assert all(row["split"] == "test" and row["conditions"] == "ideal" for row in rows)
+    lines = _cli("--task", "servo3dof", "--closed-loop", "3", "--conditions", "real")
+    assert len(lines) == 9 and lines[3]["controller"] == "desired_depth" and lines[3]["steps"] == 3
+    assert all(0.0 <= line["success_rate"] <= 1.0 and line["conditions"] == "real" for line in lines)
+    assert lines[3]["success_rate"] > 0.9
