@@ -56,8 +56,13 @@ def reference_us() -> float:
     return 1e6 * timeit(lambda: torch.add(a, b), min_time=0.05, repeats=5)
 
 
-def measure(dof: int, dtype: torch.dtype, compiled: bool) -> dict[str, Any]:
-    task = ServoTask(dof=dof, split="train", dtype=dtype, compiled=compiled)
+CLOSED_LOOP_STEPS = (5, 10)
+
+
+def measure(dof: int, dtype: torch.dtype, compiled: bool, steps: int = 0) -> dict[str, Any]:
+    """One row; ``steps``: the closed-loop objective (``objective="closed_loop"``) with that many steps."""
+    options = {"objective": "closed_loop", "steps": steps} if steps else {}
+    task = ServoTask(dof=dof, split="train", dtype=dtype, compiled=compiled, **options)
     genome = genome_54(input_weight=0.01) if dof == 3 else minimal(16, 6, weight=0.01)
     net = compile_genome(genome)
     generator = torch.Generator().manual_seed(0)
@@ -71,12 +76,13 @@ def measure(dof: int, dtype: torch.dtype, compiled: bool) -> dict[str, Any]:
     min_time = 0.3 if dof == 3 else 1.0
     total, cpu = timed(lambda: task.evaluate(net, weights), min_time=min_time)
     sim, _ = timed(lambda: task.fitness_of_motion(outputs), min_time=min_time)
-    row = {"task": f"servo{dof}dof", "tasks": task.n_tasks, "weights": len(genome), "P": P,
+    row = {"task": f"servo{dof}dof", "objective": f"closed loop K={steps}" if steps else "one step",
+           "tasks": task.n_tasks, "weights": len(genome), "P": P,
            "sim_dtype": str(dtype).removeprefix("torch."), "kernel": "compiled" if compiled else "eager",
            "fevals_per_s": P / total, "ms_per_feval": 1e3 * total / P, "cpu_ms_per_feval": 1e3 * cpu / P,
            "sim_ms_per_feval": 1e3 * sim / P, "first_call_s": first_call_s,
            "reference_us": reference_us()}
-    print(f"  {row['task']} {row['sim_dtype']} {row['kernel']}: {row['fevals_per_s']:.0f} fevals/s, "
+    print(f"  {row['task']} {row['objective']} {row['sim_dtype']} {row['kernel']}: {row['fevals_per_s']:.0f} fevals/s, "
           f"{row['ms_per_feval']:.3f} ms/feval (cpu {row['cpu_ms_per_feval']:.3f}, sim {row['sim_ms_per_feval']:.3f}), "
           f"reference op {row['reference_us']:.0f} us", flush=True)
     return row
@@ -89,17 +95,18 @@ def main() -> None:
     generation_s = time.perf_counter() - start
     rows = [measure(dof, dtype, compiled) for dof in (3, 6) for dtype in (torch.float64, torch.float32)
             for compiled in (True, False)]
+    rows += [measure(dof, torch.float64, True, steps) for dof in (3, 6) for steps in CLOSED_LOOP_STEPS]
     table = markdown_table(
-        ["task", "tasks", "weights", "sim dtype", "kernel", "fevals/s", "ms/feval", "cpu ms/feval",
+        ["task", "objective", "tasks", "weights", "sim dtype", "kernel", "fevals/s", "ms/feval", "cpu ms/feval",
          "sim only ms/feval", "first call s", "reference op us"],
-        [[r["task"], r["tasks"], r["weights"], r["sim_dtype"], r["kernel"], round(r["fevals_per_s"]),
+        [[r["task"], r["objective"], r["tasks"], r["weights"], r["sim_dtype"], r["kernel"], round(r["fevals_per_s"]),
           r["ms_per_feval"], r["cpu_ms_per_feval"], r["sim_ms_per_feval"], round(r["first_call_s"], 2),
           round(r["reference_us"])] for r in rows],
     )
 
     def best(task: str, key: str) -> float:
         return min(r[key] for r in rows if r["task"] == task and r["sim_dtype"] == "float64"
-                   and r["kernel"] == "compiled")
+                   and r["kernel"] == "compiled" and r["objective"] == "one step")
 
     notes = (f"P = {P} weight rows per call, 1 torch thread. Targets: >= {TARGET_3DOF_FEVALS:,} fevals/s on 3 DOF "
              f"(compiled float64: "
