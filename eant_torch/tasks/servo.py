@@ -17,15 +17,14 @@ from torch import Tensor, nn
 from eant_torch.tasks import camera
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights
 from eant_torch.tasks.sensing import Conditions, Disturbances
-from eant_torch.tasks.servo_kernel import INVALID_PENALTY, MoveErrors, output_scale, sanitise
+from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MoveErrors, output_scale, sanitise
 from eant_torch.tasks.servo_scene import (  # noqa: F401 (re-exported: the task's public names)
     ALL_SPLITS, DEFAULT_PARAMS, MARKERS, N_TASKS, N_TEACH, SPLITS, Scene, SceneParams, build_scene, rms_error,
     scene, teach_points,
 )
 
 TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
-INPUT_SCALE = 1.0  # network inputs are image quantities in mm times this
-# Output scales, clamping and the NaN penalty of the robot: servo_kernel.py.
+# Output and input scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
 OBJECTIVES = ("one_step", "closed_loop")
 
@@ -93,6 +92,7 @@ class ServoTask(BuiltFromArguments):
         self.desired_features = self.project(self.teach_points)
         self.inputs = self.observe(self.sense(self.start_features)).float()
         self._inputs = {torch.float32: self.inputs}
+        self._noise: dict[int, Tensor | None] = {}
         self._errors = MoveErrors(points=self.marker_points, desired=self.desired_features,
                                   focal=self.true_focal_length, compiled=compiled)
 
@@ -225,10 +225,12 @@ class ServoTask(BuiltFromArguments):
         at an error pays it at every remaining step; with ``K = 1`` it is the
         one-step fitness. Batched: ``K`` network passes (``net.step``, so
         recurrent state is carried from step to step) and ``K`` fused kernel
-        calls for the whole population. ``weights`` in the network's dtype.
+        calls for the whole population, each of which also makes the next
+        image's network inputs (``MoveErrors.step``: the poses, features and
+        inputs never leave the kernel's layout). ``weights`` in the network's dtype.
         """
         dtype = weights.dtype
-        inputs, rows, state = self.inputs_as(dtype), None, None
+        inputs, pose, state = self.inputs_as(dtype), None, None
         total = torch.zeros(weights.shape[0], dtype=torch.float64)
         stepper = getattr(net, "step", None)
         with torch.no_grad():
@@ -237,11 +239,21 @@ class ServoTask(BuiltFromArguments):
                     outputs, state = stepper(inputs, state, weights)
                 else:
                     outputs = net(inputs, weights=weights)
-                _, fitness, rows, features = self._errors.step(self.actuate(outputs, look), rows)
+                commands = self.actuate(outputs, look)
+                if look + 1 < self.steps:  # the kernel also makes the next image's inputs
+                    fitness, pose, inputs = self._errors.step(commands, pose, noise=self._noise_rows(look + 1),
+                                                              dtype=dtype)
+                else:
+                    fitness = self._errors.last_step(commands, pose)
                 total += fitness.to(torch.float64)
-                if look + 1 < self.steps:
-                    inputs = self.observe(self.sense(features.permute(1, 2, 0), look + 1)).to(dtype)
         return total / self.steps
+
+    def _noise_rows(self, look: int) -> Tensor | None:
+        """The feature noise of look ``look`` as the kernel reads it, ``[8, s]`` in ``dtype`` (cached)."""
+        if look not in self._noise:
+            noise = self.disturbances.feature_noise(look)
+            self._noise[look] = None if noise is None else noise.to(self.dtype).t().contiguous()
+        return self._noise[look]
 
     def inputs_as(self, dtype: torch.dtype) -> Tensor:
         """:attr:`inputs` in ``dtype`` (converted once, then cached)."""

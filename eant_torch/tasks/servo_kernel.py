@@ -15,6 +15,7 @@ badness included, so it equals ``task_errors(*move(u))`` up to rounding.
 from __future__ import annotations
 
 import os
+import types
 import warnings
 from collections.abc import Callable
 
@@ -28,6 +29,7 @@ ROTATION_SCALE = 0.25  # rad per unit of network output (6 DOF)
 MAX_MOVE = 2000.0  # the robot clamps each commanded component to +-this (mm; rad, before wrapping)
 INVALID_PENALTY = 1000.0  # mm^2 of badness for a command with a NaN component (not executed)
 EAGER_CHUNK = 32_768  # candidate-task pairs per chunk of the eager kernel (keeps it in cache)
+INPUT_SCALE = 1.0  # network inputs are image quantities in mm times this
 COMPILE_ENV = "EANT_TORCH_COMPILE"  # set to 0 to run the eager kernel everywhere
 
 
@@ -50,15 +52,19 @@ def sanitise(u: Tensor, scale: Tensor) -> tuple[Tensor, Tensor | None]:
 
 
 def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool = False,
-            focal: Tensor | None = None, keep: bool = False) -> Tensor | tuple[Tensor, Tensor, Tensor]:
+            focal: Tensor | None = None, keep: bool = False, offset: Tensor | None = None
+            ) -> Tensor | tuple[Tensor, list[Tensor], list[Tensor]]:
     """Per-pair ``mean_j d_j^2 + b`` ``[P, n]`` for ``commands [P, dof, n]`` (controller units).
 
     ``points [3M, n]`` (or ``[3M, P, n]``, one pose per pair) holds the markers'
     start coordinates (x1, y1, z1, x2, ...) and ``target [2M, n]`` the desired
     features, in the simulation dtype; ``shared_depth``: every pose has all its
     markers at one depth; ``focal [n]``: per-task focal lengths (None: the
-    nominal one); ``keep``: also return the moved points ``[3M, P, n]`` and
-    their (clamped) features ``[2M, P, n]``, for the next look-and-move step. The
+    nominal one); ``offset [3, P, n]`` (3 DOF): the camera translation
+    already made since ``points`` (None: none); ``keep``: also return the
+    pose after the move and its (clamped) features as lists of planes (each
+    ``[P, n]`` or broadcastable to it), for the next look-and-move step: 3 DOF
+    the 3 planes of the new ``offset``, 6 DOF the ``3M`` of the moved points. The
     same geometry as ``camera.move_points``, ``camera.project`` and
     ``camera.badness``, written as float elementwise ops on ``[P, n]`` planes,
     marker by marker, so that ``torch.compile`` fuses it into one vectorised
@@ -71,6 +77,8 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool
     for part in parts[1:]:
         invalid = torch.maximum(invalid, torch.where(part != part, 1.0, 0.0))
     tx, ty, tz, *angles = (torch.where(invalid > 0.0, 0.0, part) for part in parts)
+    if offset is not None:  # translations add up: 3 planes carry a 3 DOF pose instead of 3M
+        tx, ty, tz = offset[0] + tx, offset[1] + ty, offset[2] + tz
     if angles:
         # p' = R^T (p - t) with R = R_y(yaw) R_x(pitch) R_z(roll): row i of R^T is column i of R.
         yaw, pitch, roll = angles
@@ -115,62 +123,65 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool
     badness = badness + torch.where(nearest < camera.SAFETY_DISTANCE, close, 0.0) + invalid * INVALID_PENALTY
     errors = squared * (1.0 / n_markers) + badness
     if keep:
-        shape = errors.shape
-        return errors, torch.stack([m.expand(shape) for m in moved]), torch.stack([f.expand(shape) for f in seen])
+        return errors, moved if angles else [tx, ty, tz], seen
     return errors
 
 
+def _step_inputs(seen: list[Tensor], target: Tensor, noise: Tensor | None, population: int, dof: int,
+                 dtype: torch.dtype) -> Tensor:
+    """Network inputs ``[P, n_inputs, n]`` in ``dtype`` for features ``seen`` (``2M`` planes) plus ``noise``.
+
+    ``servo.ServoTask.observe`` of ``sense`` written plane by plane, in its
+    order: the camera reports ``y = seen + noise`` (``noise [2M, n]``; None:
+    exact) and the inputs are ``y* - y`` followed, with 3 DOF, by the two
+    diagonal marker distances of ``y``, with 6 DOF by ``y`` itself.
+    """
+    sensed = seen if noise is None else [f + noise[k] for k, f in enumerate(seen)]
+    planes = [target[k] - f for k, f in enumerate(sensed)]
+    if dof == 3:
+        planes += [((sensed[a] - sensed[b]) ** 2 + (sensed[a + 1] - sensed[b + 1]) ** 2).sqrt() for a, b in ((0, 4), (2, 6))]
+    else:
+        planes += sensed
+    n = target.shape[-1]
+    return torch.stack([(plane * INPUT_SCALE).to(dtype).expand(population, n) for plane in planes], dim=1)
+
+
 def _errors_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                        focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                        focal: Tensor | None = None, offset: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """:func:`_errors` ``[P, n]`` and eq. (1), ``-sqrt(mean over tasks)`` ``[P]``, in one pass."""
-    errors = _errors(commands, points, target, shared_depth, focal)
+    errors = _errors(commands, points, target, shared_depth, focal, offset=offset)
     return errors, -errors.mean(dim=-1).sqrt()
 
 
 def _step_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                      focal: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """One look-and-move step: errors ``[P, n]``, eq. (1) ``[P]``, moved points and their features."""
-    errors, moved, features = _errors(commands, points, target, shared_depth, focal, keep=True)
-    return errors, -errors.mean(dim=-1).sqrt(), moved, features
+                      focal: Tensor | None = None, offset: Tensor | None = None, noise: Tensor | None = None,
+                      dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor]:
+    """One look-and-move step: eq. (1) ``[P]``, the new pose (:func:`_errors`'s ``keep``) and the next inputs.
+
+    The pose is stacked, ``[3, P, n]`` or ``[3M, P, n]``; the inputs ``[P,
+    n_inputs, n]`` (in ``dtype``, the network's) are those of the moved image
+    with feature noise ``noise [2M, n]`` (:func:`_step_inputs`).
+    """
+    errors, moved, seen = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
+    population, dof, n = commands.shape
+    rows = torch.stack([m.expand(population, n) for m in moved])
+    return -errors.mean(dim=-1).sqrt(), rows, _step_inputs(seen, target, noise, population, dof, dtype)
 
 
-def _translation_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                        focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    return _errors_and_fitness(commands, points, target, shared_depth, focal)
+def _own_code(fn: Callable[..., tuple[Tensor, ...]], name: str) -> Callable[..., tuple[Tensor, ...]]:
+    """``fn`` with a code object of its own: torch.compile keeps its graphs per code object."""
+    code = fn.__code__.replace(co_name=name, co_qualname=name)
+    return types.FunctionType(code, fn.__globals__, name, fn.__defaults__, fn.__closure__)
 
 
-def _rigid_errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                  focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    return _errors_and_fitness(commands, points, target, shared_depth, focal)
-
-
-def _translation_errors_focal(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                              focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    return _errors_and_fitness(commands, points, target, shared_depth, focal)
-
-
-def _rigid_errors_focal(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                        focal: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    return _errors_and_fitness(commands, points, target, shared_depth, focal)
-
-
-def _translation_step(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                      focal: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    return _step_and_fitness(commands, points, target, shared_depth, focal)
-
-
-def _rigid_step(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-                focal: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    return _step_and_fitness(commands, points, target, shared_depth, focal)
-
-
-# One entry point per (DOF, kind): torch.compile keeps at most 8 graphs per function (dtypes x task
-# counts), so the ideal one-step fitness, the one with per-task focal lengths and the closed-loop
-# step each have their own.
+# One entry point per (DOF, kind): torch.compile keeps at most 8 graphs per code object (dtypes x task
+# counts x optional tensors), so the ideal one-step fitness, the one with per-task focal lengths and
+# the first, middle and last closed-loop steps (start poses shared by all candidates or one pose per
+# candidate; the last needs no next image) each get their own.
+_KINDS = {"ideal": _errors_and_fitness, "focal": _errors_and_fitness, "first": _step_and_fitness,
+          "step": _step_and_fitness, "last": _errors_and_fitness}
 _ENTRY: dict[tuple[int, str], Callable[..., tuple[Tensor, ...]]] = {
-    (3, "ideal"): _translation_errors, (6, "ideal"): _rigid_errors,
-    (3, "focal"): _translation_errors_focal, (6, "focal"): _rigid_errors_focal,
-    (3, "step"): _translation_step, (6, "step"): _rigid_step,
+    (dof, kind): _own_code(fn, f"servo{dof}_{kind}") for dof in (3, 6) for kind, fn in _KINDS.items()
 }
 _compiled: dict[tuple[int, str], Callable[..., tuple[Tensor, ...]]] = {}
 _compile_failed = False
@@ -181,11 +192,15 @@ def compile_enabled() -> bool:
     return not _compile_failed and os.environ.get(COMPILE_ENV, "1") != "0"
 
 
-def _run(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
-         compiled: bool, focal: Tensor | None = None, step: bool = False) -> tuple[Tensor, ...]:
-    """(errors ``[P, n]``, fitness ``[P]``[, moved, features]): compiled once per process, DOF and kind.
+def _run(kind: str, commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool, compiled: bool,
+         focal: Tensor | None = None, *extra: object) -> tuple[Tensor, ...]:
+    """The kernel ``kind`` (see ``_KINDS``) on ``commands [P, dof, n]``: compiled once per process, DOF and kind.
 
-    Eager: in cache-sized chunks for the one-step fitness, in one pass for a step.
+    ``extra``: the further arguments of the kind's function (``offset``; for
+    steps also ``noise``, ``dtype``). One-step kinds and the last step return
+    (errors ``[P, n]``, fitness ``[P]``), the other steps
+    :func:`_step_and_fitness`'s triple. Eager: in cache-sized chunks for the
+    errors, in one pass for a step.
 
     Compiled graphs are static in everything but the population size: the
     task count and the dtypes get a graph each (a static inner loop is
@@ -193,27 +208,29 @@ def _run(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
     into graph inputs, about 100 us a call).
     """
     global _compile_failed
-    key = (commands.shape[1], "step" if step else "ideal" if focal is None else "focal")
+    key = (commands.shape[1], kind)
     if compiled and compile_enabled():
         if key not in _compiled:
             _compiled[key] = torch.compile(_ENTRY[key], fullgraph=True)
         try:
             torch._dynamo.maybe_mark_dynamic(commands, 0)
             torch._dynamo.mark_static(commands, 2)
-            return _compiled[key](commands, points, target, shared_depth, focal)
+            return _compiled[key](commands, points, target, shared_depth, focal, *extra)
         except Exception as error:  # no C++ compiler, unsupported platform, ...
             _compile_failed = True
             first_line = (str(error).splitlines() or [""])[0][:200]
             warnings.warn(f"torch.compile failed ({type(error).__name__}: {first_line}); the servo fitness "
                           f"runs eagerly (slower). Set {COMPILE_ENV}=0 to skip compiling.", RuntimeWarning, stacklevel=3)
-    if step:
-        return _step_and_fitness(commands, points, target, shared_depth, focal)
+    if _KINDS[kind] is _step_and_fitness:
+        return _step_and_fitness(commands, points, target, shared_depth, focal, *extra)  # type: ignore[arg-type]
     chunk = max(1, EAGER_CHUNK // commands.shape[0])  # tasks per chunk: each chunk stays in cache
-    parts = [_errors(commands[..., i : i + chunk], points[:, i : i + chunk], target[:, i : i + chunk], shared_depth,
-                     None if focal is None else focal[i : i + chunk])
+    offset = extra[0] if extra else None
+    parts = [_errors(*(None if t is None else t[..., i : i + chunk] for t in (commands, points, target)),
+                     shared_depth, None if focal is None else focal[i : i + chunk],
+                     offset=None if offset is None else offset[..., i : i + chunk])  # type: ignore[index]
              for i in range(0, commands.shape[-1], chunk)]
     errors = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
-    return errors, -errors.mean(dim=-1).sqrt()
+    return errors, -errors.mean(dim=-1).sqrt()  # type: ignore[union-attr]
 
 
 class MoveErrors:
@@ -249,25 +266,47 @@ class MoveErrors:
         if rows == 1:  # a 2-row batch keeps one compiled graph (no size-1 specialisation)
             flat = flat.expand(2, n, dof)
         commands = flat.transpose(1, 2).contiguous()  # free for network outputs: they are [P, dof, s] inside
-        errors, fitness = _run(commands, self.rows, self.target, self.shared_depth, self.compiled, self.focal)
+        errors, fitness = _run("ideal" if self.focal is None else "focal", commands, self.rows, self.target,
+                               self.shared_depth, self.compiled, self.focal)
         return errors[:rows].reshape(*lead, n), fitness[:rows].reshape(lead)
 
-    def step(self, u: Tensor, rows: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """One look-and-move step of ``P`` candidates: commands ``u [P, s, dof]`` from poses ``rows``.
+    def step(self, u: Tensor, pose: Tensor | None = None, *, noise: Tensor | None = None,
+             dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor]:
+        """One look-and-move step of ``P`` candidates: commands ``u [P, s, dof]`` from ``pose``.
 
-        ``rows``: marker coordinates ``[3M, P, s]`` (None: the start poses).
-        Returns (errors ``[P, s]``, eq. (1) ``[P]``, moved points ``[3M, P, s]``,
-        their features ``[2M, P, s]``), all in the simulation dtype.
+        ``pose``: where each candidate's camera is, as this method returns it
+        (None: the start poses): 3 DOF the translation made so far ``[3, P,
+        s]``, 6 DOF the marker coordinates ``[3M, P, s]`` (simulation dtype).
+        ``noise [2M, s]``: the feature noise of the next image (None: none).
+        Returns (eq. (1) ``[P]``, the new pose, the network inputs ``[P, s,
+        n_inputs]`` of the next image in ``dtype``, i.e.
+        ``ServoTask.observe(features + noise)``: a transposed view whose
+        ``transpose(1, 2)`` is contiguous, as the network's batched matmul reads it).
         """
-        population, n, dof = u.shape
-        rows = self.rows if rows is None else rows
-        single = population == 1
-        if single:  # as above: no size-1 specialisation
-            u = u.expand(2, n, dof)
-            rows = rows if rows.dim() == 2 else rows.expand(-1, 2, -1)
-        commands = u.transpose(1, 2).contiguous()
-        errors, fitness, moved, features = _run(commands, rows, self.target, self.shared_depth, self.compiled,
-                                                self.focal, step=True)
+        commands, points, offset, single = self._batch(u, pose)
+        kind = "first" if pose is None else "step"
+        fitness, pose, inputs = _run(kind, commands, points, self.target, self.shared_depth, self.compiled,
+                                     self.focal, offset, noise, dtype)
         if single:
-            return errors[:1], fitness[:1], moved[:, :1], features[:, :1]
-        return errors, fitness, moved, features
+            return fitness[:1], pose[:, :1], inputs[:1].transpose(1, 2)
+        return fitness, pose, inputs.transpose(1, 2)
+
+    def last_step(self, u: Tensor, pose: Tensor | None = None) -> Tensor:
+        """Eq. (1) ``[P]`` after a step as in :meth:`step`, without the next image (a closed loop's last)."""
+        commands, points, offset, single = self._batch(u, pose)
+        kind = "last" if pose is not None else "ideal" if self.focal is None else "focal"
+        extra = () if pose is None else (offset,)
+        fitness = _run(kind, commands, points, self.target, self.shared_depth, self.compiled, self.focal, *extra)[1]
+        return fitness[:1] if single else fitness
+
+    def _batch(self, u: Tensor, pose: Tensor | None) -> tuple[Tensor, Tensor, Tensor | None, bool]:
+        """Commands ``[P, dof, s]``, points and offset for a step; ``P = 1`` runs as 2 (no size-1 graph)."""
+        population, n, dof = u.shape
+        single = population == 1
+        if single:
+            u = u.expand(2, n, dof)
+            pose = None if pose is None else pose.expand(-1, 2, -1).contiguous()
+        commands = u.transpose(1, 2).contiguous()
+        if dof == 3:
+            return commands, self.rows, pose, single
+        return commands, self.rows if pose is None else pose, None, single
