@@ -22,7 +22,7 @@ its own fresh draw. Look 0 is the start image, the one the one-step fitness sees
 
 from __future__ import annotations
 
-import functools
+import copy
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -67,7 +67,10 @@ IDEAL = Conditions()
 
 
 class Disturbances:
-    """The draws of one task set: per-task focal lengths and gains, per-look noise (float64, cached)."""
+    """The draws of one task set: per-task focal lengths and gains, per-look noise (float64, cached).
+
+    Caches live on the instance (one per task set), never in a module-level cache.
+    """
 
     def __init__(self, *, conditions: Conditions, dof: int, split_index: int, seed: int,
                  start_features: Tensor, desired_features: Tensor):
@@ -87,23 +90,45 @@ class Disturbances:
             draws = self._rng("gain").random((self.n_tasks, dof))
             self.gain = torch.from_numpy(1.0 + c.gain_error * (2.0 * draws - 1.0))
         self._move_std = torch.tensor([c.move_noise] * 3 + [c.turn_noise] * (dof - 3), dtype=torch.float64)
+        self._cache: dict[tuple[str, int], Tensor] = {}
+        self._parent: Disturbances | None = None  # set by subset(): the full set, and these tasks' rows in it
+        self._rows: Tensor | None = None
 
     def _rng(self, kind: str, look: int = 0) -> np.random.Generator:
         sequence = np.random.SeedSequence(entropy=self.seed, spawn_key=(*self._key, 100 + _KINDS[kind], look))
         return np.random.default_rng(sequence)
 
-    @functools.lru_cache(maxsize=64)  # noqa: B019 (one small object per task; the cache dies with it)
+    def subset(self, rows: Tensor) -> Disturbances:
+        """The draws of tasks ``rows`` (indices into this set): every task keeps its own draws.
+
+        Per-look noise is drawn (and cached) for the whole set once and
+        indexed, so a fresh subset every generation costs no new draws.
+        """
+        sub = copy.copy(self)
+        sub._parent, sub._rows = (self, rows) if self._parent is None else (self._parent, self._rows[rows])
+        sub.n_tasks, sub._cache = len(rows), {}
+        sub.focal_factor = None if self.focal_factor is None else self.focal_factor[rows]
+        sub.gain = None if self.gain is None else self.gain[rows]
+        return sub
+
     def feature_noise(self, look: int) -> Tensor | None:
         """Noise ``[s, 8]`` (mm) added to the image at look ``look``; None without feature noise."""
         if not self.conditions.feature_noise:
             return None
-        draws = self._rng("features", look).standard_normal((self.n_tasks, 8))
-        return torch.from_numpy(draws) * (self.conditions.feature_noise * PIXEL)
+        return self._cached("features", look, 8, self.conditions.feature_noise * PIXEL)
 
-    @functools.lru_cache(maxsize=64)  # noqa: B019
     def move_noise(self, look: int) -> Tensor | None:
         """Additive noise ``[s, dof]`` (mm, rad) of the move made after look ``look``; None without."""
         if not (self.conditions.move_noise or self.conditions.turn_noise):
             return None
-        draws = self._rng("move", look).standard_normal((self.n_tasks, self.dof))
-        return torch.from_numpy(draws) * self._move_std
+        return self._cached("move", look, self.dof, self._move_std)
+
+    def _cached(self, kind: str, look: int, width: int, scale: float | Tensor) -> Tensor:
+        """Standard normal draws ``[s, width]`` of ``kind`` at ``look``, times ``scale`` (cached per look)."""
+        if (kind, look) not in self._cache:
+            if self._parent is not None:
+                self._cache[kind, look] = self._parent._cached(kind, look, width, scale)[self._rows]
+            else:
+                draws = self._rng(kind, look).standard_normal((self.n_tasks, width))
+                self._cache[kind, look] = torch.from_numpy(draws) * scale
+        return self._cache[kind, look]

@@ -29,6 +29,15 @@ TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
 OBJECTIVES = ("one_step", "closed_loop")
 
 
+def _is_integer(tensor: Tensor) -> bool:
+    return not (tensor.dtype == torch.bool or tensor.is_floating_point() or tensor.is_complex())
+
+
+def _subset_of(task: ServoTask, indices: list[int]) -> ServoTask:
+    """Unpickle a :meth:`ServoTask.subset` (``task`` arrives rebuilt from its arguments, once per process)."""
+    return task.subset(indices)
+
+
 class ServoTask(BuiltFromArguments):
     """One split of the visuo-motor control task (``Task`` protocol): 3 or 6 DOF.
 
@@ -95,11 +104,58 @@ class ServoTask(BuiltFromArguments):
         self._noise: dict[int, Tensor | None] = {}
         self._errors = MoveErrors(points=self.marker_points, desired=self.desired_features,
                                   focal=self.true_focal_length, compiled=compiled)
+        self._source: tuple[ServoTask, Tensor] | None = None  # a subset: the full task and these tasks' rows in it
 
     def __repr__(self) -> str:
         extra = "" if self.objective == "one_step" else f", objective='closed_loop', steps={self.steps}"
         extra += "" if self.conditions.ideal else f", {self.conditions}"
+        extra += "" if self._source is None else f", subset of {self._source[0].n_tasks}"
         return f"ServoTask(dof={self.dof}, split={self.split!r}, seed={self.seed}, n_tasks={self.n_tasks}{extra})"
+
+    # --------------------------------------------------------------- subsets
+    def subset(self, indices: Any) -> ServoTask:
+        """The same task on the tasks ``indices`` of this one only: eq. (1) averages over those tasks.
+
+        For evaluating CMA-ES candidates on a subsample of the training moves
+        (issue #15): ``task.subset(idx).evaluate(net, W)`` is eq. (1) (one step
+        or closed loop) over tasks ``idx`` (1-D integers in ``[0, n_tasks)``,
+        any order; in order and complete it is bit for bit the full fitness).
+        Every task keeps its own start and teach pose, true focal length,
+        gains and per-look noise draws, so a subset's fitness is exactly the
+        full set's per-task errors averaged over ``idx``. Cheap enough for
+        every generation: it indexes this task's tensors (nothing is
+        regenerated or redrawn) and builds no new kernel; compiled graphs are
+        per task count, so a fixed subsample size compiles once and every
+        later subset of that size reuses the graph. A subset pickles as this
+        task's arguments plus ``indices`` (workers build the full set once).
+        ``subset`` of a subset indexes into the subset.
+        """
+        rows = torch.as_tensor(indices)
+        if rows.dim() != 1 or len(rows) == 0 or not _is_integer(rows):
+            raise ValueError(f"indices must be a non-empty 1-D sequence of task indices, got {rows.dtype} "
+                             f"{tuple(rows.shape)}")
+        rows = rows.long()
+        if int(rows.min()) < 0 or int(rows.max()) >= self.n_tasks:
+            raise ValueError(f"indices must lie in [0, {self.n_tasks}), got {int(rows.min())} to {int(rows.max())}")
+        sub = object.__new__(type(self))
+        sub.__dict__.update(self.__dict__)
+        sub._source = (self, rows) if self._source is None else (self._source[0], self._source[1][rows])
+        sub.n_tasks = len(rows)
+        for name in ("teach_index", "start_rotation", "marker_points", "teach_points", "true_focal_length",
+                     "start_features", "desired_features"):
+            value = getattr(self, name)
+            setattr(sub, name, None if value is None else value[rows])
+        sub.disturbances = self.disturbances.subset(rows)
+        sub._inputs = {dtype: inputs[rows] for dtype, inputs in self._inputs.items()}
+        sub.inputs, sub._noise = sub._inputs[torch.float32], {}
+        sub._errors = MoveErrors(points=sub.marker_points, desired=sub.desired_features,
+                                 focal=sub.true_focal_length, compiled=self._errors.compiled)
+        return sub
+
+    def __reduce__(self):
+        if self._source is None:
+            return super().__reduce__()
+        return _subset_of, (self._source[0], self._source[1].tolist())
 
     # ------------------------------------------------------------ simulation
     def observe(self, features: Tensor) -> Tensor:
