@@ -11,7 +11,9 @@ with worker processes), for the simulation's float64 (default) and float32,
 with the fused kernel compiled by ``torch.compile`` (default) and, as the
 baseline in the same run, the same kernel run eagerly (``compiled=False``:
 plain torch ops in cache-sized chunks); "sim only" is ``fitness_of_motion``
-on precomputed network outputs. Wall time is best-of-5; "cpu ms/feval" is the
+on precomputed network outputs. Closed-loop rows: ``task.objective=closed_loop``
+with K steps; subset rows: 6 DOF on a fresh random subsample of the training
+moves at every call (``task.subset``), the subset's construction timed too. Wall time is best-of-5; "cpu ms/feval" is the
 process CPU time of the same best repeat. A reference op (adding two
 131,072-element float64 tensors) is timed with each row: larger values mean
 the machine was busy.
@@ -57,12 +59,21 @@ def reference_us() -> float:
 
 
 CLOSED_LOOP_STEPS = (5, 10)
+SUBSET_6DOF = 5_000  # training moves per evaluation on a subsample (issue #15)
 
 
-def measure(dof: int, dtype: torch.dtype, compiled: bool, steps: int = 0) -> dict[str, Any]:
-    """One row; ``steps``: the closed-loop objective (``objective="closed_loop"``) with that many steps."""
+def measure(dof: int, dtype: torch.dtype, compiled: bool, steps: int = 0, subset: int = 0) -> dict[str, Any]:
+    """One row; ``steps``: the closed-loop objective (``objective="closed_loop"``) with that many steps;
+    ``subset``: evaluate on that many training tasks (``task.subset``, a fresh random draw per call, as a
+    CMA-ES generation would), the subset's construction included in the time."""
     options = {"objective": "closed_loop", "steps": steps} if steps else {}
-    task = ServoTask(dof=dof, split="train", dtype=dtype, compiled=compiled, **options)
+    full = ServoTask(dof=dof, split="train", dtype=dtype, compiled=compiled, **options)
+    draw = torch.Generator().manual_seed(1)
+
+    def make() -> ServoTask:
+        return full.subset(torch.randperm(full.n_tasks, generator=draw)[:subset]) if subset else full
+
+    task = make()
     genome = genome_54(input_weight=0.01) if dof == 3 else minimal(16, 6, weight=0.01)
     net = compile_genome(genome)
     generator = torch.Generator().manual_seed(0)
@@ -74,9 +85,11 @@ def measure(dof: int, dtype: torch.dtype, compiled: bool, steps: int = 0) -> dic
     task.evaluate(net, weights)  # compiled: traces and compiles (or loads from torch's on-disk cache)
     first_call_s = time.perf_counter() - start
     min_time = 0.3 if dof == 3 else 1.0
-    total, cpu = timed(lambda: task.evaluate(net, weights), min_time=min_time)
+    total, cpu = timed(lambda: make().evaluate(net, weights), min_time=min_time)
     sim, _ = timed(lambda: task.fitness_of_motion(outputs), min_time=min_time)
-    row = {"task": f"servo{dof}dof", "objective": f"closed loop K={steps}" if steps else "one step",
+    objective = f"closed loop K={steps}" if steps else "one step"
+    objective += f", subset of {subset:,}" if subset else ""
+    row = {"task": f"servo{dof}dof", "objective": objective,
            "tasks": task.n_tasks, "weights": len(genome), "P": P,
            "sim_dtype": str(dtype).removeprefix("torch."), "kernel": "compiled" if compiled else "eager",
            "fevals_per_s": P / total, "ms_per_feval": 1e3 * total / P, "cpu_ms_per_feval": 1e3 * cpu / P,
@@ -96,6 +109,7 @@ def main() -> None:
     rows = [measure(dof, dtype, compiled) for dof in (3, 6) for dtype in (torch.float64, torch.float32)
             for compiled in (True, False)]
     rows += [measure(dof, torch.float64, True, steps) for dof in (3, 6) for steps in CLOSED_LOOP_STEPS]
+    rows += [measure(6, dtype, True, subset=SUBSET_6DOF) for dtype in (torch.float64, torch.float32)]
     table = markdown_table(
         ["task", "objective", "tasks", "weights", "sim dtype", "kernel", "fevals/s", "ms/feval", "cpu ms/feval",
          "sim only ms/feval", "first call s", "reference op us"],

@@ -59,6 +59,8 @@ class ServoTask(BuiltFromArguments):
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
     (``sensing.py``; all 0, the default, is the paper's ideal setup).
     ``split="hard"`` (6 DOF): large rotations and depth changes (``servo_scene.py``).
+    :meth:`subset` gives the same task on a subsample of its moves (CMA-ES
+    candidates scored on a fresh subsample each generation, issue #15).
     """
 
     def __init__(
