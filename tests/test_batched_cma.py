@@ -65,8 +65,9 @@ def test_first_candidates_equal_pycmas_for_the_same_generator():
     np.testing.assert_allclose(ours.ask()[0].numpy(), np.asarray(es.ask()), rtol=0, atol=1e-15)
 
 
-def test_runs_are_independent_of_their_company():
-    """A run's trajectory depends only on its own generator, not on the other runs or their starts."""
+@pytest.mark.parametrize("n", [8, 30, 54])
+def test_runs_are_independent_of_their_company(n):
+    """A run's trajectory depends only on its own generator, bit for bit, not on the other runs or their starts."""
     def trajectory(rngs, x0, generations=60):
         cma = BatchedCMA(x0=x0, sigma0=0.5, rngs=rngs)
         for _ in range(generations):
@@ -74,9 +75,9 @@ def test_runs_are_independent_of_their_company():
             cma.tell(x, torch.from_numpy(rosenbrock(x.numpy())))
         return cma.mean[0].clone(), cma.C[0].clone()
 
-    alone = trajectory([np.random.default_rng(1)], np.zeros(8))
+    alone = trajectory([np.random.default_rng(1)], np.zeros(n))
     company = trajectory([np.random.default_rng(1), np.random.default_rng(2), np.random.default_rng(3)],
-                         np.stack([np.zeros(8), np.ones(8), -np.ones(8)]))
+                         np.stack([np.zeros(n), np.ones(n), -np.ones(n)]))
     assert torch.equal(alone[0], company[0]) and torch.equal(alone[1], company[1])
 
 

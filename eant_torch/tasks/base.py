@@ -25,6 +25,17 @@ class Task(Protocol):
     def evaluate(self, net: nn.Module, weights: torch.Tensor) -> torch.Tensor: ...
 
 
+@runtime_checkable
+class Subsampled(Protocol):
+    """A task whose fitness averages over ``n_tasks`` cases and that can be restricted to some of them."""
+
+    n_tasks: int
+
+    def subset(self, indices: Any) -> Task:
+        """The same fitness over the cases ``indices`` only."""
+        ...
+
+
 _BUILT: dict[bytes, Any] = {}
 
 
