@@ -203,7 +203,9 @@ class ClosedLoopResult:
     on the way; ``mean_steps``: over the successes, the first step at which
     the error was below ``threshold``; ``final_rms``: RMS over tasks of the
     final RMS marker error (mm); ``bad_rate``: tasks that had badness at some
-    step; ``fitness``: eq. (1) after each step (``fitness[0]`` = no move).
+    step; ``fitness``: eq. (1) after each step (``fitness[0]`` = no move);
+    ``median_final_rms``, ``p95_final_rms``: the median and 95th percentile
+    over tasks of the final RMS marker error (mm).
     """
 
     steps: int
@@ -213,6 +215,8 @@ class ClosedLoopResult:
     final_rms: float
     bad_rate: float
     fitness: list[float]
+    median_final_rms: float
+    p95_final_rms: float
 
 
 def closed_loop(
@@ -263,6 +267,7 @@ def closed_loop(
         steps=steps, threshold=threshold, success_rate=n_success / task.n_tasks,
         mean_steps=float(first[success].double().mean()) if n_success else None,
         final_rms=float(error.square().mean().sqrt()), bad_rate=float(ever_bad.double().mean()), fitness=fitness,
+        median_final_rms=float(error.double().quantile(0.5)), p95_final_rms=float(error.double().quantile(0.95)),
     )
 
 

@@ -1,0 +1,139 @@
+"""Evolved controllers against the practitioners' baselines in closed loop (docs/results/closed_loop/).
+
+``python -m bench.closed_loop_study [--workers 2]`` trains one network per
+(objective, conditions) on 3 DOF with ``train.py`` (the real entry point;
+``outputs/closed_loop/<name>/``, resumed if already there), copies each
+run's artefacts to ``docs/results/closed_loop/<name>/``, then runs every
+network and every baseline of :func:`eant_torch.baselines.controller_table`
+for 10 look-and-move steps on the test split, under ideal and under
+realistic conditions (``conf/task/servo3dof_real.yaml``), and writes
+``results.json``, ``results.md`` and ``rms_per_step.png``. A network is
+named ``<task>_<objective>_<conditions it was trained under>``. The 6 DOF
+rows are the baselines only (no 6 DOF network has been evolved for closed
+loop yet).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from bench.common import ROOT, markdown_table
+from eant_torch.baselines import NetworkController, closed_loop, conditions_task, controller_table
+from eant_torch.genome import Genome
+from eant_torch.network import compile_genome
+
+OUT = ROOT / "docs" / "results" / "closed_loop"
+RUNS = ROOT / "outputs" / "closed_loop"
+STEPS = 10
+# the evolution budget of every network: cmaes_few at a reduced size (the same for every objective)
+BUDGET = ["+experiment=cmaes_few", "population=10", "generations=4", "exploitation.max_generations=500"]
+NETWORKS = {
+    "servo3dof_one_step_ideal": ["task=servo3dof"],
+    "servo3dof_closed_loop_ideal": ["task=servo3dof", "task.objective=closed_loop", "task.steps=5"],
+    "servo3dof_one_step_real": ["task=servo3dof_real"],
+    "servo3dof_closed_loop_real": ["task=servo3dof_real", "task.objective=closed_loop", "task.steps=5"],
+}
+COPIED = ("best.json", "run.json", "config.yaml", "history.jsonl")
+
+
+def train(name: str, overrides: list[str], workers: int) -> Path:
+    run_dir = RUNS / name
+    executor = ["executor=process", f"executor.workers={workers}"] if workers > 1 else []
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", *BUDGET, *overrides,
+               *executor, "progress=false", "export=false"]
+    print(" ".join(command[1:]), flush=True)
+    subprocess.run(command, cwd=ROOT, check=True)
+    target = OUT / name
+    target.mkdir(parents=True, exist_ok=True)
+    for file in COPIED:
+        shutil.copy2(run_dir / file, target / file)
+    return target / "best.json"
+
+
+def network_rows(name: str, genome: Genome, conditions: str) -> dict[str, Any]:
+    task = conditions_task("servo3dof", split="test", conditions=conditions)
+    net = compile_genome(genome)
+    weights = torch.tensor(genome.weights, dtype=torch.float32)[None]
+    with torch.inference_mode():
+        one_step = float(task.evaluate(net, weights)[0])
+    result = asdict(closed_loop(task, NetworkController(net=net), steps=STEPS))
+    return {"task": "servo3dof", "split": "test", "conditions": conditions, "controller": f"network: {name}",
+            "alpha": None, "one_step": one_step, **result}
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(r["task"], r["conditions"]) for r in rows})
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.5), squeeze=False)
+    for ax, (task, conditions) in zip(axes[0], panels):
+        for row in (r for r in rows if (r["task"], r["conditions"]) == (task, conditions)):
+            if row["controller"] == "no_move":
+                continue
+            rms = [-f for f in row["fitness"]]
+            network = row["controller"].startswith("network")
+            ax.semilogy(range(len(rms)), rms, lw=2.2 if network else 1.0, ls="-" if network else "--",
+                        label=row["controller"].removeprefix("network: "))
+        ax.set_title(f"{task}, {conditions} conditions (test split)")
+        ax.set_xlabel("look-and-move step")
+        ax.set_ylabel("RMS image error incl. badness (mm)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    def pct(v: float) -> str:
+        return f"{100 * v:.1f} %"
+
+    return markdown_table(
+        ["task", "conditions", "controller", "one-step test", f"success in {STEPS}", "mean steps",
+         "median final RMS (mm)", "95th pct final RMS (mm)", "badness"],
+        [[r["task"], r["conditions"], r["controller"], f"{r['one_step']:.4f}", pct(r["success_rate"]),
+          "-" if r["mean_steps"] is None else f"{r['mean_steps']:.2f}", f"{r['median_final_rms']:.4f}",
+          f"{r['p95_final_rms']:.4f}", pct(r["bad_rate"])] for r in rows])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--workers", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    genomes = {name: Genome.load(train(name, overrides, args.workers)) for name, overrides in NETWORKS.items()}
+    rows: list[dict[str, Any]] = []
+    for task in ("servo3dof", "servo6dof"):
+        for conditions in ("ideal", "real"):
+            if task == "servo3dof":
+                rows += [network_rows(name, genome, conditions) for name, genome in genomes.items()]
+            rows += controller_table(task, split="test", conditions=conditions, steps=STEPS)
+            print(f"{task}, {conditions}: done", flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    command = "python -m bench.closed_loop_study" + (f" --workers {args.workers}" if args.workers > 1 else "")
+    (OUT / "results.json").write_text(json.dumps({"command": command, "budget": BUDGET, "networks": NETWORKS,
+                                                  "rows": rows}, indent=1) + "\n")
+    plot(rows, OUT / "rms_per_step.png")
+    text = ["# Closed loop: evolved networks against the practitioners' controllers", "",
+            f"Command: `{command}`", "", __doc__.split("\n\n", 1)[1].strip(), "",
+            f"Evolution budget of every network: `{' '.join(BUDGET)}` (closed-loop objective: eq. (1) averaged "
+            "over 5 look-and-move steps). Success: final RMS marker error below 0.02 mm after at most "
+            f"{STEPS} steps and no badness on the way.", "", table(rows), "",
+            "![RMS error per step](rms_per_step.png)", ""]
+    (OUT / "results.md").write_text("\n".join(text))
+    print("\n".join(text))
+
+
+if __name__ == "__main__":
+    main()
