@@ -4,7 +4,8 @@
 3-output structure plus two hidden tanh neurons) on the 3 DOF visual-servoing
 training set (1023 tasks; the regression stand-in with the same shapes if
 ``ServoTask`` is not available), for 1 run, 3 lockstep runs (one batched
-evaluation per generation) and 3 runs one after another. Then pycma's own
+evaluation per generation) and 3 runs one after another, on each backend
+(pycma and the batched torch CMA-ES). Then pycma's own
 cost per generation (ask, tell, stop, no evaluation) for n = 33, 54, 200
 weights. Every measurement runs in a fresh child process, with numpy's BLAS
 and torch at their default thread counts, with ``OPENBLAS_NUM_THREADS=1``,
@@ -14,6 +15,7 @@ threads compete with torch's for the cores.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -52,9 +54,9 @@ def servo_task() -> tuple[Any, str]:
     return ServoTask(dof=3, split="train", seed=0), "ServoTask(dof=3, split='train', seed=0), 1023 tasks"
 
 
-def time_runs(genome: Genome, task: Any, n_runs: int, *, lockstep: bool) -> dict[str, float]:
+def time_runs(genome: Genome, task: Any, n_runs: int, *, lockstep: bool, backend: str) -> dict[str, float]:
     """Best-of-REPEATS wall time for GENERATIONS generations of ``n_runs`` runs, with its split."""
-    cma = CMAES(runs=n_runs, max_generations=GENERATIONS, tol_std=0.0, window=GENERATIONS + 1)
+    cma = CMAES(runs=n_runs, max_generations=GENERATIONS, tol_std=0.0, window=GENERATIONS + 1, backend=backend)
     seeds = np.random.SeedSequence(0).spawn(n_runs)
     best: dict[str, float] = {}
     for _ in range(REPEATS):
@@ -124,16 +126,16 @@ def speed_rows() -> list[dict[str, Any]]:
     genome = perturbed_genome_54(np.random.default_rng(0))
     task, task_name = servo_task()
     rows = []
-    for label, n_runs, lockstep in _CASES:
-        t = time_runs(genome, task, n_runs, lockstep=lockstep)
+    for (label, n_runs, lockstep), backend in itertools.product(_CASES, ("pycma", "torch")):
+        t = time_runs(genome, task, n_runs, lockstep=lockstep, backend=backend)
         run_gens = n_runs * GENERATIONS
-        rows.append({"case": label, "task": task_name, "torch_threads": torch.get_num_threads(),
+        rows.append({"case": label, "backend": backend, "task": task_name, "torch_threads": torch.get_num_threads(),
                      "n_weights": len(genome), "runs": n_runs,
                      "generations": GENERATIONS, "wall_s": t["wall_s"], "cpu_s": t["cpu_s"],
                      "run_generations_per_s": run_gens / t["wall_s"],
-                     "pycma_share": t["cma_s"] / t["wall_s"], "eval_share": t["eval_s"] / t["wall_s"],
+                     "cma_share": t["cma_s"] / t["wall_s"], "eval_share": t["eval_s"] / t["wall_s"],
                      "eval_ms_per_run_generation": 1e3 * t["eval_s"] / run_gens,
-                     "pycma_ms_per_run_generation": 1e3 * t["cma_s"] / run_gens,
+                     "cma_ms_per_run_generation": 1e3 * t["cma_s"] / run_gens,
                      "cpu_ms_per_run_generation": 1e3 * t["cpu_s"] / run_gens})
     return rows
 
@@ -147,9 +149,9 @@ def main() -> None:
     for blas, threads in _SETTINGS:
         for row in in_child("b.speed_rows()", blas_threads=blas, torch_threads=threads):
             rows.append({**row, "blas_threads": _label(blas)})
-            table.append([row["case"], _label(blas), row["torch_threads"], row["run_generations_per_s"],
-                          row["eval_ms_per_run_generation"], row["pycma_ms_per_run_generation"],
-                          row["cpu_ms_per_run_generation"], f"{100 * row['pycma_share']:.0f} %",
+            table.append([row["case"], row["backend"], _label(blas), row["torch_threads"], row["run_generations_per_s"],
+                          row["eval_ms_per_run_generation"], row["cma_ms_per_run_generation"],
+                          row["cpu_ms_per_run_generation"], f"{100 * row['cma_share']:.0f} %",
                           f"{100 * row['eval_share']:.0f} %"])
     for n in (33, 54, 200):
         for blas, gap in ((None, 1), (1, 1), (1, 10)):
@@ -158,14 +160,14 @@ def main() -> None:
                          "n_weights": n, **cost})
             cost_table.append([n, cost["popsize"], _label(blas), gap, cost["eigendecompositions"], cost["ask"],
                                cost["tell"], cost["stop"], cost["ask"] + cost["tell"] + cost["stop"], cost["cpu"]])
-    speed = markdown_table(["CMA-ES, 54 weights", "BLAS threads", "torch threads", "run-generations/s",
-                            "eval ms/run-gen", "pycma ms/run-gen", "CPU ms/run-gen", "wall in pycma",
+    speed = markdown_table(["CMA-ES, 54 weights", "backend", "BLAS threads", "torch threads", "run-generations/s",
+                            "eval ms/run-gen", "CMA-ES ms/run-gen", "CPU ms/run-gen", "wall in CMA-ES",
                             "wall in evaluation"], table)
     overhead = markdown_table(["n", "popsize", "BLAS threads", "eigen gap x", "eigendecompositions / 300 gens",
                                "ask ms", "tell ms", "stop ms", "total ms/gen", "CPU ms/gen"], cost_table)
     notes = (f"Task: {rows[0]['task']}. Best of {REPEATS} repeats of {GENERATIONS} generations, pycma's default "
              "population (15 for 54 weights), stop criteria off; a run-generation is one generation of one run. "
-             "'pycma' is ask + tell + the stop checks, 'evaluation' is task.evaluate on the batched weights, "
+             "'CMA-ES' is the backend's ask + tell + stop checks (pycma: one optimiser per run; torch: all runs as one batched state), 'evaluation' is task.evaluate on the batched weights, "
              "the rest is glue. Each thread setting runs in a fresh process: 'BLAS threads' is numpy's "
              "OpenBLAS (OPENBLAS_NUM_THREADS), 'torch threads' torch's intra-op pool. Timings on a shared "
              "machine vary with its load; the one-thread settings vary least. The second table is pycma "
