@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from eant_torch.checks import is_int, is_real, short_repr
 from eant_torch.exploration import ExplorationState
 from eant_torch.genome import Genome, GenomeError
 
@@ -95,25 +96,16 @@ def _get(data: dict[str, Any], key: str, where: str, check: str, *, optional: bo
         return None
     test, wanted = _CHECKS[check]
     if not test(value):
-        raise _FieldError(f"{name} must be {wanted}, got {_short(value)}")
+        raise _FieldError(f"{name} must be {wanted}, got {short_repr(value)}")
     return value
 
 
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isnan(value)
+    return is_real(value) and not math.isnan(value)
 
 
 _CHECKS = {
-    "count": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+    "count": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
     "number": (_is_number, "a number"),
     "seconds": (lambda v: _is_number(v) and 0 <= v < math.inf, "a finite number >= 0"),
     "text": (lambda v: isinstance(v, str), "a string"),
@@ -135,7 +127,7 @@ def _check_payload(payload: dict[str, Any]) -> None:
     for index, member in enumerate(population):
         where = f"state.population[{index}]"
         if not isinstance(member, dict):
-            raise _FieldError(f"{where} must be an object, got {_short(member)}")
+            raise _FieldError(f"{where} must be an object, got {short_repr(member)}")
         member_id = _get(member, "id", where, "count")
         if member_id in ids:
             raise _FieldError(f"{where}.id {member_id} is used twice")

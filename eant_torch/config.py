@@ -17,6 +17,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 
+from eant_torch.checks import check_choice, check_in_range, check_int, check_probability
 from eant_torch.genome import ACTIVATIONS
 
 
@@ -66,39 +67,26 @@ def register_resolvers() -> None:
 
 
 def check_run_config(cfg: DictConfig) -> None:
-    """Validate the top-level values (sizes, probabilities)."""
-    def positive(key: str, value: int) -> None:
-        if value < 1:
-            raise ConfigError(f"{key} must be >= 1, got {value}")
-
-    def probability(key: str, value: float) -> None:
-        if not 0.0 <= value <= 1.0:
-            raise ConfigError(f"{key} must be a probability in [0, 1], got {value}")
+    """Validate the top-level values (sizes, probabilities, choices)."""
+    from eant_torch.selection import SELECTION_RULES
 
     known = {f.name for f in fields(RunConfig)}
     for key in cfg:
         if key not in known:
             raise ConfigError(f"{key}: unknown top-level key (known: {', '.join(sorted(known))})")
-    positive("population", cfg.population)
-    if cfg.generations < 0:
-        raise ConfigError(f"generations must be >= 0, got {cfg.generations}")
-    if cfg.torch_threads is not None and (not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 1):
-        raise ConfigError(f"torch_threads must be null or an integer >= 1, got {cfg.torch_threads!r}")
-    if cfg.seed < 0:
-        raise ConfigError(f"seed must be >= 0, got {cfg.seed}")
-    probability("structural_mutation_probability", cfg.structural_mutation_probability)
-    probability("crossover_probability", cfg.crossover_probability)
-    if cfg.output_activation not in ACTIVATIONS:
-        raise ConfigError(f"output_activation must be one of {', '.join(ACTIVATIONS)}, got {cfg.output_activation!r}")
-    from eant_torch.selection import SELECTION_RULES
-
-    if cfg.selection not in SELECTION_RULES:
-        raise ConfigError(f"selection must be {' or '.join(SELECTION_RULES)}, got {cfg.selection!r}")
-    if not 0.0 <= cfg.clone_tolerance < 1.0:
-        raise ConfigError(f"clone_tolerance must be in [0, 1), got {cfg.clone_tolerance}")
-    if cfg.pruning is not None and (isinstance(cfg.pruning, bool) or not isinstance(cfg.pruning, (int, float))
-                                    or not 0.0 <= cfg.pruning < 1.0):
-        raise ConfigError(f"pruning must be null or a tolerance in [0, 1), got {cfg.pruning!r}")
+    try:
+        check_int("population", cfg.population, 1)
+        check_int("generations", cfg.generations, 0)
+        check_int("torch_threads", cfg.torch_threads, 1, none_ok=True)
+        check_int("seed", cfg.seed, 0)
+        check_probability("structural_mutation_probability", cfg.structural_mutation_probability)
+        check_probability("crossover_probability", cfg.crossover_probability)
+        check_choice("output_activation", cfg.output_activation, ACTIVATIONS)
+        check_choice("selection", cfg.selection, SELECTION_RULES)
+        check_in_range("clone_tolerance", cfg.clone_tolerance, 0.0, 1.0, high_open=True)
+        check_in_range("pruning", cfg.pruning, 0.0, 1.0, high_open=True, none_ok=True)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
     for key in ("task", "exploitation", "executor", "mutation", "initial_structure"):
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:

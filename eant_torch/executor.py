@@ -23,6 +23,8 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from eant_torch.checks import check_int
+
 
 class JobError(RuntimeError):
     """A job raised; ``index`` is its place in the submitted list."""
@@ -75,12 +77,8 @@ class ProcessExecutor(_Executor):
     """
 
     def __init__(self, *, workers: int | None = None, max_restarts: int = 3):
-        if workers is not None and workers < 1:
-            raise ValueError(f"workers must be >= 1, got {workers}")
-        if max_restarts < 0:
-            raise ValueError(f"max_restarts must be >= 0, got {max_restarts}")
-        self.workers = workers or os.cpu_count() or 1
-        self.max_restarts = max_restarts
+        self.workers = check_int("workers", workers, 1, none_ok=True) or os.cpu_count() or 1
+        self.max_restarts = check_int("max_restarts", max_restarts, 0)
         self._pool: futures.ProcessPoolExecutor | None = None
 
     def _ensure_pool(self) -> futures.ProcessPoolExecutor:
@@ -148,8 +146,7 @@ class RayExecutor(_Executor):
             import ray
         except ImportError:
             raise ValueError("executor=ray needs the ray extra: pip install 'eant-torch[ray]'") from None
-        if workers is not None and workers < 1:
-            raise ValueError(f"workers must be >= 1, got {workers}")
+        check_int("workers", workers, 1, none_ok=True)
         self._ray = ray
         self._started_here = not ray.is_initialized()
         if self._started_here:

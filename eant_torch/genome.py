@@ -39,6 +39,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from eant_torch.checks import is_int, is_real, short_repr
+
 FORMAT = "eant-genome/1"
 
 NEURON, INPUT, JUMPER_FORWARD, JUMPER_RECURRENT = 0, 1, 2, 3
@@ -170,11 +172,11 @@ class Genome:
         if not isinstance(genes, list):
             raise GenomeError("'genes' must be a list")
         for key, value, high in (("n_inputs", n_inputs, MAX_INPUTS), ("n_outputs", n_outputs, max(1, len(genes)))):
-            if not _is_int(value):
-                raise GenomeError(f"{key} must be an integer, got {_short(value)}")
+            if not is_int(value):
+                raise GenomeError(f"{key} must be an integer, got {short_repr(value)}")
             if not 0 <= value <= high:
                 raise GenomeError(f"{key} must be between 0 and {high:,} (the genome has {len(genes)} genes), "
-                                  f"got {_short(value)}")
+                                  f"got {short_repr(value)}")
         return cls.from_genes(genes, n_inputs=n_inputs, n_outputs=n_outputs)
 
     @classmethod
@@ -508,22 +510,13 @@ def _validate_acyclic(genome: Genome) -> None:
 
 
 # -------------------------------------------------------------- JSON parsing
-def _is_int(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
 def _number(value: Any, index: int, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise GenomeError(f"{key!r} must be a number, got {_short(value)}", gene=index)
+    if not is_real(value):
+        raise GenomeError(f"{key!r} must be a number, got {short_repr(value)}", gene=index)
     try:
         return float(value)
     except OverflowError:
-        raise GenomeError(f"{key!r} is too large for a float64, got {_short(value)}", gene=index) from None
+        raise GenomeError(f"{key!r} is too large for a float64, got {short_repr(value)}", gene=index) from None
 
 
 def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int, float]:
@@ -531,7 +524,7 @@ def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int
         raise GenomeError(f"a gene must be an object, got {type(gene).__name__}", gene=index)
     name = gene.get("kind")
     if not isinstance(name, str) or name not in KIND_CODES:
-        raise GenomeError(f"unknown gene kind {_short(name)}; expected one of {KIND_NAMES}", gene=index)
+        raise GenomeError(f"unknown gene kind {short_repr(name)}; expected one of {KIND_NAMES}", gene=index)
     kind = KIND_CODES[name]
     for key in GENE_KEYS[name]:
         if key not in gene:
@@ -542,14 +535,14 @@ def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int
     for key in GENE_KEYS[name]:
         if key in integers:
             value = gene[key]
-            if not _is_int(value):
-                raise GenomeError(f"{key!r} must be an integer, got {_short(value)}", gene=index)
+            if not is_int(value):
+                raise GenomeError(f"{key!r} must be an integer, got {short_repr(value)}", gene=index)
             if not -integers[key] <= value <= integers[key]:
-                raise GenomeError(f"{key!r} is out of range, got {_short(value)}", gene=index)
+                raise GenomeError(f"{key!r} is out of range, got {short_repr(value)}", gene=index)
     weight = _number(gene["weight"], index, "weight")
     if kind == NEURON:
         act_name = gene["activation"]
         if not isinstance(act_name, str) or act_name not in ACTIVATION_CODES:
-            raise GenomeError(f"unknown activation {_short(act_name)}; expected one of {ACTIVATIONS}", gene=index)
+            raise GenomeError(f"unknown activation {short_repr(act_name)}; expected one of {ACTIVATIONS}", gene=index)
         return kind, int(gene["id"]), int(gene["inputs"]), ACTIVATION_CODES[act_name], weight
     return kind, int(gene[GENE_KEYS[name][0]]), 0, 0, weight

@@ -34,6 +34,7 @@ from eant_torch.connections import (  # noqa: F401 (re-exported: part of this mo
     recurrent_jumper_candidates,
     removable_inputs,
 )
+from eant_torch.checks import check, check_choice, check_in_range, check_probability, is_int
 from eant_torch.genome import (
     ACTIVATION_CODES,
     ACTIVATIONS,
@@ -43,6 +44,13 @@ from eant_torch.genome import (
     NEURON,
     Genome,
 )
+
+def new_input_count(n_inputs: int, fraction: float) -> int:
+    """How many of ``n_inputs`` network inputs a new hidden neuron reads: ``fraction`` of them, rounded, at least 1."""
+    if n_inputs == 0:
+        return 0
+    return min(n_inputs, max(1, math.floor(fraction * n_inputs + 0.5)))
+
 
 OPERATORS = ("add_subnetwork", "add_forward", "remove_forward", "add_recurrent", "remove_recurrent",
              "add_input", "remove_input")
@@ -74,12 +82,9 @@ def add_subnetwork(
     all new weights are 0.
     """
     _check_neuron_gene(genome, parent_gene)
-    if activation not in ACTIVATION_CODES:
-        raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
-    if isinstance(new_id, bool) or not isinstance(new_id, (int, np.integer)) or new_id < 0 or (
-        int(new_id) in genome.neuron_index()
-    ):
-        raise ValueError(f"new_id must be an unused non-negative neuron id, got {new_id!r}")
+    check_choice("activation", activation, ACTIVATIONS)
+    check("new_id", is_int(new_id) and new_id >= 0 and int(new_id) not in genome.neuron_index(),
+          "an unused non-negative neuron id", new_id)
     inputs = [int(i) for i in inputs]
     bad = [i for i in inputs if not 0 <= i < genome.n_inputs]
     if bad:
@@ -118,24 +123,20 @@ def add_recurrent_jumper(genome: Genome, *, parent_gene: int, source_id: int) ->
 def add_input(genome: Genome, *, parent_gene: int, input_index: int) -> Genome:
     """Add an input gene reading network input ``input_index`` as a new input of ``parent_gene`` (weight 0)."""
     _check_neuron_gene(genome, parent_gene)
-    if isinstance(input_index, bool) or not isinstance(input_index, (int, np.integer)) or not (
-        0 <= input_index < genome.n_inputs
-    ):
-        raise ValueError(f"input_index must be an index in [0, {genome.n_inputs}), got {input_index!r}")
+    check("input_index", is_int(input_index) and 0 <= input_index < genome.n_inputs,
+          f"an index in [0, {genome.n_inputs})", input_index)
     return _insert_child(genome, parent_gene, [(INPUT, int(input_index), 0, 0)])
 
 
 def remove_input(genome: Genome, *, gene: int) -> Genome:
     """Remove the input gene at ``gene``; its parent's arity shrinks by one."""
-    if not (isinstance(gene, (int, np.integer)) and 0 <= gene < len(genome)) or genome.kind[gene] != INPUT:
-        raise ValueError(f"gene must be the index of an input gene, got {gene!r}")
+    _check_gene(genome, "gene", gene, (INPUT,), "an input gene")
     return _remove_child(genome, int(gene))
 
 
 def remove_jumper(genome: Genome, *, gene: int) -> Genome:
     """Remove the forward or recurrent jumper at ``gene``; its parent's arity shrinks by one."""
-    if not 0 <= gene < len(genome) or genome.kind[gene] not in (JUMPER_FORWARD, JUMPER_RECURRENT):
-        raise ValueError(f"gene must be the index of a jumper gene, got {gene!r}")
+    _check_gene(genome, "gene", gene, (JUMPER_FORWARD, JUMPER_RECURRENT), "a jumper gene")
     return _remove_child(genome, int(gene))
 
 
@@ -154,11 +155,14 @@ def _remove_child(genome: Genome, gene: int) -> Genome:
     )
 
 
-def _check_neuron_gene(genome: Genome, parent_gene: int) -> None:
-    if not (isinstance(parent_gene, (int, np.integer)) and 0 <= parent_gene < len(genome)) or (
-        genome.kind[parent_gene] != NEURON
-    ):
-        raise ValueError(f"parent_gene must be the index of a neuron gene, got {parent_gene!r}")
+def _check_gene(genome: Genome, name: str, gene: object, kinds: tuple[int, ...], what: str) -> None:
+    """``gene`` is the index of a gene of one of ``kinds``."""
+    ok = is_int(gene) and 0 <= gene < len(genome) and int(genome.kind[gene]) in kinds
+    check(name, ok, f"the index of {what}", gene)
+
+
+def _check_neuron_gene(genome: Genome, parent_gene: object) -> None:
+    _check_gene(genome, "parent_gene", parent_gene, (NEURON,), "a neuron gene")
 
 
 def _check_source(genome: Genome, source_id: int) -> int:
@@ -222,16 +226,11 @@ class StructuralMutation:
             p_add_input=p_add_input, p_remove_input=p_remove_input,
         )
         for name, value in weights.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+            check_probability(name, value)
         if not any(weights.values()):
             raise ValueError(f"{', '.join(weights)} are all zero; at least one must be positive")
-        if isinstance(input_fraction, bool) or not isinstance(input_fraction, (int, float)) or not (
-            0.0 < input_fraction <= 1.0
-        ):
-            raise ValueError(f"input_fraction must be in (0, 1], got {input_fraction!r}")
-        if hidden_activation not in ACTIVATION_CODES:
-            raise ValueError(f"hidden_activation must be one of {ACTIVATIONS}, got {hidden_activation!r}")
+        check_in_range("input_fraction", input_fraction, 0.0, 1.0, low_open=True)
+        check_choice("hidden_activation", hidden_activation, ACTIVATIONS)
         self.p_add_subnetwork = float(p_add_subnetwork)
         self.p_add_forward = float(p_add_forward)
         self.p_remove_forward = float(p_remove_forward)
@@ -251,17 +250,15 @@ class StructuralMutation:
 
     def n_new_inputs(self, n_inputs: int) -> int:
         """How many inputs a new hidden neuron gets."""
-        if n_inputs == 0:
-            return 0
-        return min(n_inputs, max(1, math.floor(self.input_fraction * n_inputs + 0.5)))
+        return new_input_count(n_inputs, self.input_fraction)
 
     def mutate(self, genome: Genome, rng: np.random.Generator, *, next_id: int) -> MutationResult:
         """Apply one structural change; ``next_id`` must exceed every neuron id in ``genome``."""
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         top = genome.max_neuron_id()
-        if isinstance(next_id, bool) or not isinstance(next_id, (int, np.integer)) or next_id <= top:
-            raise ValueError(f"next_id must be an integer above the genome's largest neuron id {top}, got {next_id!r}")
+        check("next_id", is_int(next_id) and next_id > top,
+              f"an integer above the genome's largest neuron id {top}", next_id)
         next_id = int(next_id)
         forward = candidate_matrix(genome, forward=True) if self.p_add_forward > 0 else None
         recurrent = candidate_matrix(genome, forward=False) if self.p_add_recurrent > 0 else None

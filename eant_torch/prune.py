@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from eant_torch.checks import check_bool, check_in_range, check_int
 from eant_torch.exploitation.cmaes import CMAES
 from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome, GenomeError
 from eant_torch.network import compile_genome
@@ -140,14 +141,11 @@ class Pruner:
 
     def __init__(self, *, tolerance: float = 0.005, absolute: bool = False, reoptimise: int = 4,
                  generations: int = 50, sigma0: float = 0.05, seed: int = 0):
-        if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not 0.0 <= tolerance < 1.0:
-            raise ValueError(f"tolerance must be a number in [0, 1), got {tolerance!r}")
-        if not isinstance(absolute, bool):
-            raise ValueError(f"absolute must be a bool, got {absolute!r}")
-        for name, value, low in (("reoptimise", reoptimise, 0), ("generations", generations, 1), ("seed", seed, 0)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-        self.tolerance, self.absolute, self.reoptimise, self.seed = float(tolerance), bool(absolute), reoptimise, seed
+        self.tolerance = check_in_range("tolerance", tolerance, 0.0, 1.0, high_open=True)
+        self.absolute = check_bool("absolute", absolute)
+        self.reoptimise = check_int("reoptimise", reoptimise, 0)
+        check_int("generations", generations, 1)
+        self.seed = check_int("seed", seed, 0)
         self.optimiser = CMAES(sigma0=sigma0, window=generations, tol_improvement=0.0, tol_std=1e-6,
                                max_generations=generations, runs=1, keep=1)
 

@@ -48,6 +48,7 @@ from typing import Protocol
 
 import numpy as np
 
+from eant_torch.checks import check_choice
 from eant_torch.genome import Genome
 
 SELECTION_RULES = ("paper", "legacy")
@@ -82,8 +83,7 @@ def _equal_fitness(a: Candidate, b: Candidate, tolerance: float) -> bool:
 
 def check_rule(rule: str) -> None:
     """Raise ``ValueError`` unless ``rule`` is one of :data:`SELECTION_RULES`."""
-    if rule not in SELECTION_RULES:
-        raise ValueError(f"selection must be one of {', '.join(SELECTION_RULES)}, got {rule!r}")
+    check_choice("selection", rule, SELECTION_RULES)
 
 
 def select(previous: Sequence[Candidate], newborn: Sequence[Candidate], *, size: int, rule: str = "paper",

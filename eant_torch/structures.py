@@ -34,10 +34,10 @@ the largest.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
+from eant_torch.checks import check_choice, check_in_range, check_int
 from eant_torch.genome import (
     ACTIVATION_CODES,
     ACTIVATIONS,
@@ -49,25 +49,9 @@ from eant_torch.genome import (
     GenomeError,
     minimal,
 )
+from eant_torch.mutation import new_input_count
 
 Gene = tuple[int, int, int, int, float]  # kind, ref, arity, activation code, weight
-
-
-def _check_activation(name: str, value: str) -> None:
-    if value not in ACTIVATION_CODES:
-        raise ValueError(f"{name} must be one of {ACTIVATIONS}, got {value!r}")
-
-
-def _check_int(name: str, value: object, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
-def _check_fraction(name: str, value: object, *, open_low: bool) -> None:
-    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and (
-        (0.0 < value <= 1.0) if open_low else (0.0 <= value <= 1.0))
-    if not ok:
-        raise ValueError(f"{name} must be in {'(0, 1]' if open_low else '[0, 1]'}, got {value!r}")
 
 
 def _genome(n_inputs: int, n_outputs: int, genes: list[Gene]) -> Genome:
@@ -101,11 +85,11 @@ class Grow:
 
     def __init__(self, *, depth: int = 2, width: int = 2, p_leaf: float = 0.5, input_fraction: float = 1.0,
                  hidden_activation: str = "tanh"):
-        _check_int("depth", depth, 0)
-        _check_int("width", width, 1)
-        _check_fraction("p_leaf", p_leaf, open_low=False)
-        _check_fraction("input_fraction", input_fraction, open_low=True)
-        _check_activation("hidden_activation", hidden_activation)
+        check_int("depth", depth, 0)
+        check_int("width", width, 1)
+        check_in_range("p_leaf", p_leaf, 0.0, 1.0)
+        check_in_range("input_fraction", input_fraction, 0.0, 1.0, low_open=True)
+        check_choice("hidden_activation", hidden_activation, ACTIVATIONS)
         self.depth, self.width, self.p_leaf = int(depth), int(width), float(p_leaf)
         self.input_fraction, self.hidden_activation = float(input_fraction), hidden_activation
 
@@ -120,10 +104,10 @@ class Grow:
               rng: np.random.Generator | None = None) -> Genome:
         """The genome, outputs first (ids 0..n_outputs-1), hidden neurons numbered as they are made."""
         _check_sizes(n_inputs, n_outputs)
-        _check_activation("output_activation", output_activation)
+        check_choice("output_activation", output_activation, ACTIVATIONS)
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        k = 0 if n_inputs == 0 else min(n_inputs, max(1, math.floor(self.input_fraction * n_inputs + 0.5)))
+        k = new_input_count(n_inputs, self.input_fraction)
         genes: list[Gene] = []
         next_id = n_outputs
 
@@ -169,8 +153,8 @@ class Layered:
 
     def __init__(self, *, hidden: int = 5, hidden_activation: str = "tanh", direct: bool = True,
                  recurrent: bool = False):
-        _check_int("hidden", hidden, 1)
-        _check_activation("hidden_activation", hidden_activation)
+        check_int("hidden", hidden, 1)
+        check_choice("hidden_activation", hidden_activation, ACTIVATIONS)
         self.hidden, self.hidden_activation = int(hidden), hidden_activation
         self.direct, self.recurrent = bool(direct), bool(recurrent)
 
@@ -182,7 +166,7 @@ class Layered:
               rng: np.random.Generator | None = None) -> Genome:
         """Hidden neurons ids ``n_outputs ..``, under output 0; ``direct``: outputs also read the inputs."""
         _check_sizes(n_inputs, n_outputs)
-        _check_activation("output_activation", output_activation)
+        check_choice("output_activation", output_activation, ACTIVATIONS)
         out, act = ACTIVATION_CODES[output_activation], ACTIVATION_CODES[self.hidden_activation]
         hidden_ids = range(n_outputs, n_outputs + self.hidden)
         direct = [(INPUT, i, 0, 0, 0.0) for i in range(n_inputs)] if self.direct else []

@@ -51,9 +51,9 @@ def test_cmaes_fixed10_runs_on_a_pole_task_with_a_recurrent_layer(tmp_path: Path
 
 
 @pytest.mark.parametrize(("override", "message"), [
-    ("selection=best", "selection must be paper or legacy"),
-    ("clone_tolerance=-1", "clone_tolerance must be in [0, 1)"),
-    ("pruning=2", "pruning must be null or a tolerance in [0, 1)"),
+    ("selection=best", "selection must be one of paper, legacy"),
+    ("clone_tolerance=-1", "clone_tolerance must be a number in [0, 1)"),
+    ("pruning=2", "pruning must be a number in [0, 1) or None"),
     ("initial_structure.hidden=0", "initial_structure: hidden must be an integer >= 1"),
 ])
 def test_bad_new_keys_stop_with_one_line_before_any_file(tmp_path: Path, override: str, message: str) -> None:

@@ -108,7 +108,7 @@ def test_unwritable_run_directory_is_refused(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("overrides", "message"), [
     (["output_activation=relu"], "output_activation must be one of linear, tanh, sigmoid, got 'relu'"),
-    (["executor=process", "executor.workers=0"], "workers must be >= 1"),
+    (["executor=process", "executor.workers=0"], "workers must be an integer >= 1 or None"),
 ])
 def test_bad_values_stop_before_any_file_is_written(tmp_path: Path, overrides: list[str], message: str) -> None:
     run_dir = tmp_path / "run"

@@ -98,8 +98,8 @@ def test_layered_recurrent_and_without_direct_connections() -> None:
 @pytest.mark.parametrize(("build", "message"), [
     (lambda: Full(depth=-1), "depth must be an integer >= 0"),
     (lambda: Grow(width=0), "width must be an integer >= 1"),
-    (lambda: Grow(p_leaf=1.5), "p_leaf must be in"),
-    (lambda: Full(input_fraction=0.0), "input_fraction must be in"),
+    (lambda: Grow(p_leaf=1.5), "p_leaf must be a number in"),
+    (lambda: Full(input_fraction=0.0), "input_fraction must be a number in"),
     (lambda: Layered(hidden=0), "hidden must be an integer >= 1"),
     (lambda: Layered(hidden_activation="relu"), "hidden_activation must be one of"),
 ])

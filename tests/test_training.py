@@ -116,9 +116,9 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("population=-3", "population must be >= 1"),
-        ("generations=-1", "generations must be >= 0"),
-        ("structural_mutation_probability=1.5", "structural_mutation_probability must be a probability"),
+        ("population=-3", "population must be an integer >= 1"),
+        ("generations=-1", "generations must be an integer >= 0"),
+        ("structural_mutation_probability=1.5", "structural_mutation_probability must be a number in [0, 1]"),
         ("mutation.input_fraction=2", "input_fraction"),
         ("mutation.p_add_forward=-0.1", "p_add_forward"),
         ("+exploitation.sigma_zero=1", "exploitation.sigma_zero: unknown key"),

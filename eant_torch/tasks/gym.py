@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from eant_torch.checks import check_finite, check_int
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights, network_dtype
 
 try:
@@ -58,23 +59,17 @@ class GymTask(BuiltFromArguments):
                  solve_return: float | None = None, seed: int = 0):
         if gymnasium is None:
             raise ValueError("GymTask needs the gym extra: pip install 'eant-torch[gym]'")
-        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-            raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int)
-                                              or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps must be an integer >= 1 or None, got {max_episode_steps!r}")
+        episodes = check_int("episodes", episodes, 1)
+        max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1, none_ok=True)
         try:
             spec = gymnasium.spec(env_id)
         except gymnasium.error.Error as error:
             raise ValueError(f"unknown env_id {env_id!r} ({error})") from None
         if max_episode_steps is None and spec.max_episode_steps is None:
             raise ValueError(f"env_id {env_id!r} has no time limit; pass max_episode_steps")
-        if solve_return is not None and (isinstance(solve_return, bool) or not isinstance(solve_return, (int, float))
-                                         or not np.isfinite(solve_return)):
-            raise ValueError(f"solve_return must be a finite number or None, got {solve_return!r}")
         self.env_id, self.episodes, self.max_episode_steps, self.seed = env_id, episodes, max_episode_steps, int(seed)
         #: Fitness at which the exploiters ask :meth:`is_solved` (None: never solved).
-        self.solve_threshold = None if solve_return is None else float(solve_return)
+        self.solve_threshold = check_finite("solve_return", solve_return, none_ok=True)
         probe = self._make(1)
         try:
             self.observation_space, self.action_space = probe.single_observation_space, probe.single_action_space
@@ -104,8 +99,7 @@ class GymTask(BuiltFromArguments):
         weights = torch.as_tensor(weights_1d)
         if weights.ndim != 1:
             raise ValueError(f"weights_1d must have shape [L], got {list(weights.shape)}")
-        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-            raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+        episodes = check_int("episodes", episodes, 1)
         weights = self._check(net, weights[None].to(network_dtype(net, weights)))
         seeds = self.episode_seeds(episodes, stream=_CHECK, seed=seed)
         return float(self._returns(net, weights, seeds).mean())

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from eant_torch.checks import check_choice, check_int
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights, network_dtype
 from eant_torch.tasks.cartpole_physics import DOUBLE_POLE, SINGLE_POLE, CartPoleParams, simulate
 
@@ -133,16 +134,13 @@ class PoleTask(BuiltFromArguments):
 
     def __init__(self, *, variant: str = "double_pole_nv", max_steps: int | None = None,
                  force_map: str = "logistic", solve_steps: int | None = None, seed: int = 0):
-        if variant not in VARIANTS:
-            raise ValueError(f"unknown variant {variant!r}; choose one of {tuple(VARIANTS)}")
-        if force_map not in _FORCE_MAPS:
-            raise ValueError(f"unknown force_map {force_map!r}; choose one of {_FORCE_MAPS}")
-        self.variant = VARIANTS[variant]
-        self.max_steps = self.variant.max_steps if max_steps is None else _positive_int("max_steps", max_steps)
+        self.variant = VARIANTS[check_choice("variant", variant, VARIANTS)]
+        check_choice("force_map", force_map, _FORCE_MAPS)
+        self.max_steps = check_int("max_steps", max_steps, 1, none_ok=True) or self.variant.max_steps
         if self.variant.fitness == "gruau" and self.max_steps < JIGGLE_WINDOW:
             raise ValueError(f"max_steps must be >= {JIGGLE_WINDOW} for Gruau's fitness, got {self.max_steps}")
         self.force_map = force_map
-        self._solve_steps = None if solve_steps is None else _positive_int("solve_steps", solve_steps)
+        self._solve_steps = check_int("solve_steps", solve_steps, 1, none_ok=True)
         self.seed = int(seed)
         self.n_inputs = len(self.variant.columns)
         self.n_outputs = 1
@@ -199,7 +197,7 @@ class PoleTask(BuiltFromArguments):
     def balanced_steps(self, net: nn.Module, weights: torch.Tensor, *, max_steps: int) -> torch.Tensor:
         """Steps balanced ``[P]`` (int64, at most ``max_steps``) from the variant's start."""
         weights = self._check(net, weights)
-        steps, _ = self._run(net, weights, self.start()[None], _positive_int("max_steps", max_steps))
+        steps, _ = self._run(net, weights, self.start()[None], check_int("max_steps", max_steps, 1))
         return torch.from_numpy(steps[:, 0])
 
     def generalisation_starts(self) -> np.ndarray:
@@ -242,7 +240,7 @@ class PoleTask(BuiltFromArguments):
         for ``max_steps`` (default: the task's) actions.
         """
         weights = self._one(net, weights_1d)
-        max_steps = self.max_steps if max_steps is None else _positive_int("max_steps", max_steps)
+        max_steps = check_int("max_steps", max_steps, 1, none_ok=True) or self.max_steps
         first = self.start() if start is None else np.asarray(start, dtype=np.float64)
         if first.shape != (6,):
             raise ValueError(f"start must have shape [6], got {list(first.shape)}")
@@ -350,8 +348,3 @@ def _key(row: torch.Tensor) -> bytes:
     """The exact bytes of one weight row (dtype included by length), to recognise it again."""
     return row.detach().cpu().contiguous().numpy().tobytes()
 
-
-def _positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)

@@ -6,6 +6,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from eant_torch.checks import check_int
+
 
 class RegressionTask:
     """Fit ``targets [B, n_out]`` from ``inputs [B, n_in]``; fitness is ``-RMSE`` over all cases and outputs.
@@ -36,8 +38,7 @@ class RegressionTask:
         (input weights ``A``); a linear one only approximately.
         """
         for name, value in (("n_samples", n_samples), ("n_inputs", n_inputs), ("n_outputs", n_outputs)):
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            check_int(name, value, 1)
         rng = np.random.default_rng(seed)
         x = rng.uniform(-1.0, 1.0, size=(n_samples, n_inputs))
         a = scale * rng.standard_normal((n_inputs, n_outputs)) / np.sqrt(n_inputs)
