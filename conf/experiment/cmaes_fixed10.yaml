@@ -9,8 +9,6 @@ defaults:
   - override /exploitation: cmaes_few
   - override /initial_structure: layered
 experiment: cmaes_fixed10
-population: 20
 structural_mutation_probability: 0.0
-crossover_probability: 0.0
 initial_structure:
   hidden: 10

@@ -10,11 +10,8 @@ defaults:
 experiment: gym
 population: 4
 generations: 10
-structural_mutation_probability: 0.5
 task:
-  env_id: CartPole-v1
-  episodes: 5
-  solve_return: 475
+  solve_return: 475           # CartPole-v1, task/gym.yaml's env_id
 mutation:
   p_add_recurrent: 0.5        # recurrent jumpers allowed (partially observed variants need them)
   p_remove_recurrent: 0.2
@@ -24,5 +21,3 @@ exploitation:
   tol_improvement: 1.0e-03
   tol_std: 1.0e-03
   max_generations: 100
-  runs: 3
-  keep: 2

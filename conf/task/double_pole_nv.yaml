@@ -1,6 +1,6 @@
-# Pole balancing (double_pole_nv), see docs/pole.md: Wieland's physics, RK4, 0.02 s per action.
-_target_: eant_torch.tasks.pole.PoleTask
+# Pole balancing with two poles, no velocities observed (the network needs memory);
+# everything else as double_pole.yaml.
+defaults:
+  - double_pole
+  - _self_
 variant: double_pole_nv
-max_steps: null        # null: the literature's episode cap for this variant
-force_map: logistic    # force = 10 tanh(y / 2) N from the linear output y; "clip": NEAT's (a - 0.5) * 20
-seed: 0

@@ -1,6 +1,5 @@
-# Pole balancing (single_pole), see docs/pole.md: Wieland's physics, RK4, 0.02 s per action.
-_target_: eant_torch.tasks.pole.PoleTask
+# Pole balancing with one pole (velocities observed); everything else as double_pole.yaml.
+defaults:
+  - double_pole
+  - _self_
 variant: single_pole
-max_steps: null        # null: the literature's episode cap for this variant
-force_map: logistic    # force = 10 tanh(y / 2) N from the linear output y; "clip": NEAT's (a - 0.5) * 20
-seed: 0
