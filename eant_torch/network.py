@@ -25,12 +25,9 @@ reading the same input, add up); slices of ``F`` viewed as dense matrices give
 
 Python work per pass is therefore proportional to the number of levels, not
 to the genome's size, and there is no loop over ``P`` or ``B``. Slices are
-taken with ``narrow`` (``tensor[:, a:b]`` costs microseconds per call). On the
-2-core CPU this dense form ran EANT-grown networks of 55 and 202 weights
-(P=15, B=1023) 2.5-3.5x faster than per-edge ``index_select`` / ``index_add_``
-gathers in the same layout (about 14x faster than gathers in a ``[P, B, columns]``
-layout); a hybrid that gathers only the sparse levels showed no gain beyond
-timing noise. ``bench/bench_network.py`` has the comparison.
+taken with ``narrow`` (cheaper per call than ``tensor[:, a:b]``). For the
+networks EANT grows this dense form is faster than per-edge gathers
+(measurements: ``docs/benchmarks.md``).
 
 Non-finite inputs: a NaN or infinite input value makes the outputs that depend
 on it NaN (or inf), and may make every output of that sample NaN, because the
@@ -61,16 +58,17 @@ class _Level(NamedTuple):
     """One level of the DAG, as the plain ints the forward pass reads.
 
     Neuron columns ``[start, start + m)``: linear first, then ``n_tanh`` tanh
-    neurons from ``tanh``, then ``n_sigmoid`` sigmoid neurons from ``sigmoid``.
+    neurons from column ``tanh_start``, then ``n_sigmoid`` sigmoid neurons from
+    column ``sigmoid_start``.
     Inputs from lower-level neurons: the weight block ``F[:, offset:offset + m * k]``
     viewed ``[m, k]`` times neuron columns ``[lo, lo + k)`` (``k == 0``: none).
     """
 
     start: int
     m: int
-    tanh: int
+    tanh_start: int
     n_tanh: int
-    sigmoid: int
+    sigmoid_start: int
     n_sigmoid: int
     lo: int
     k: int
@@ -137,13 +135,14 @@ def _plan(genome: Genome) -> _Plan:
         members = members_of[lv]
         start, m = column[members[0]], len(members)
         acts = [int(genome.activation[g]) for g in members]
-        tanh = start + acts.count(_LINEAR)
-        sigmoid = tanh + acts.count(_TANH)
+        tanh_start = start + acts.count(_LINEAR)
+        sigmoid_start = tanh_start + acts.count(_TANH)
         lo = min((source_column(i) for i in groups[lv]), default=start)
         k = start - lo
         for i in groups[lv]:
             slots[i] = offset + (column[int(parent[i])] - start) * k + source_column(i) - lo
-        levels.append(_Level(start, m, tanh, sigmoid - tanh, sigmoid, start + m - sigmoid, lo, k, offset))
+        levels.append(_Level(start, m, tanh_start, sigmoid_start - tanh_start, sigmoid_start,
+                             start + m - sigmoid_start, lo, k, offset))
         offset += m * k
     outputs = genome.output_genes()
     slots[outputs] = offset + np.arange(len(outputs))
@@ -277,14 +276,14 @@ class CompiledNetwork(nn.Module):
             lo, rows, offset = self._rec
             w_rec = slots.narrow(1, offset, rows * self.n_state).view(population, rows, self.n_state)
             acts.narrow(1, lo, rows).add_(torch.bmm(w_rec, state))
-        for start, m, tanh, n_tanh, sigmoid, n_sigmoid, lo, k, offset in self._levels:
+        for start, m, tanh_start, n_tanh, sigmoid_start, n_sigmoid, lo, k, offset in self._levels:
             if k:
                 w = slots.narrow(1, offset, m * k).view(population, m, k)
                 acts.narrow(1, start, m).add_(torch.bmm(w, acts.narrow(1, lo, k)))
             if n_tanh:
-                acts.narrow(1, tanh, n_tanh).tanh_()
+                acts.narrow(1, tanh_start, n_tanh).tanh_()
             if n_sigmoid:
-                acts.narrow(1, sigmoid, n_sigmoid).sigmoid_()
+                acts.narrow(1, sigmoid_start, n_sigmoid).sigmoid_()
         out_w = slots.narrow(1, self._out_offset, self.n_outputs).unsqueeze(-1)
         if self._output_start is not None:  # one op instead of a gather (index_select is slow along dim 1)
             y = acts.narrow(1, self._output_start, self.n_outputs) * out_w

@@ -68,8 +68,8 @@ class BestWriter:
     (pole balancing), otherwise the one with the best train fitness.
     """
 
-    def __init__(self, *, run_dir: Path, export: bool = True, input_names: Sequence[str] | None = None):
-        self.run_dir, self.export, self.input_names = Path(run_dir), export, input_names
+    def __init__(self, *, run_dir: Path, export: bool = True):
+        self.run_dir, self.export = Path(run_dir), export
         self._best_id: int | None = None
 
     def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
@@ -82,7 +82,7 @@ class BestWriter:
             from eant_torch.network import compile_genome, export_network
 
             export_network(compile_genome(best.genome), self.run_dir / "best_network.pt2")
-        figure = _topology_figure(best, self.input_names)
+        figure = _topology_figure(best)
         if figure is not None:
             figure.savefig(self.run_dir / "best_topology.png", dpi=100)
 
@@ -90,9 +90,9 @@ class BestWriter:
 class TensorBoardReporter:
     """Scalars grouped by prefix (``fitness/``, ``topology/``, ``<optimiser>/``, ``perf/``)."""
 
-    def __init__(self, *, run_dir: Path, config_text: str, optimiser: str, input_names: Sequence[str] | None = None):
+    def __init__(self, *, run_dir: Path, config_text: str, optimiser: str):
         self.log_dir = Path(run_dir) / "tensorboard"
-        self.config_text, self.optimiser, self.input_names = config_text, optimiser, input_names
+        self.config_text, self.optimiser = config_text, optimiser
         self.writer = None
 
     def on_start(self, state: ExplorationState | None) -> None:
@@ -125,7 +125,7 @@ class TensorBoardReporter:
         if row["fevals_per_second"] is not None:
             add("perf/fevals_per_second", row["fevals_per_second"], step)
         add("perf/fevals", row["fevals"], step)
-        figure = _topology_figure(state.best, self.input_names)
+        figure = _topology_figure(state.best)
         if figure is not None:
             self.writer.add_figure("topology/best_network", figure, step)  # closes the figure
         self.writer.flush()
@@ -135,7 +135,7 @@ class TensorBoardReporter:
             self.writer.close()
 
 
-class Progress:
+class ProgressBars:
     """Progress bars per exploration generation (jobs done, best fitness, ETA) and per exploitation.
 
     On a terminal they are tqdm bars (the exploitation bar, with fevals and
@@ -207,11 +207,10 @@ class Progress:
             print(text, file=self.stream, flush=True)
 
 
-def _topology_figure(member: Member, input_names: Sequence[str] | None):
+def _topology_figure(member: Member):
     try:
         from eant_torch.plotting import draw_network
     except ImportError:  # matplotlib (the `plot` extra) not installed: no pictures
         return None
-    return draw_network(member.genome, input_names=input_names,
-                        title=f"member {member.id}: train {member.fitness:.4f}")
+    return draw_network(member.genome, title=f"member {member.id}: train {member.fitness:.4f}")
 

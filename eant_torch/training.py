@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from eant_torch.checkpoint import CHECKPOINT, CheckpointError, check_fingerprint, load_checkpoint
 from eant_torch.config import ConfigError, check_run_config, instantiate
 from eant_torch.exploration import Exploration, ExplorationError, ExplorationState
-from eant_torch.reporting import BestWriter, CheckpointWriter, HistoryWriter, Progress, TensorBoardReporter
+from eant_torch.reporters import BestWriter, CheckpointWriter, HistoryWriter, ProgressBars, TensorBoardReporter
 from eant_torch.run_dir import check_run_dir, clear_artefacts
 
 # Keys that do not change a run's result; all others must match to resume.
@@ -111,14 +111,13 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     run_info = {"experiment": cfg.experiment, "task": task_name, "seed": cfg.seed}
     (run_dir / "run.json").write_text(json.dumps(run_info) + "\n")
     optimiser = getattr(built.exploiter, "name", "exploitation")
-    input_names = getattr(built.task, "input_names", None)
     reporters = [
         HistoryWriter(run_dir=run_dir),
-        TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=optimiser, input_names=input_names),
-        BestWriter(run_dir=run_dir, export=cfg.export, input_names=input_names),
+        TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=optimiser),
+        BestWriter(run_dir=run_dir, export=cfg.export),
         CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
-        Progress(generations=cfg.generations, enabled=cfg.progress,
-                 exploitation_budget=exploitation_budget(built.exploiter)),
+        ProgressBars(generations=cfg.generations, enabled=cfg.progress,
+                     exploitation_budget=exploitation_budget(built.exploiter)),
     ]
     exploration = Exploration(
         task=built.task, test_task=built.test_task, exploiter=built.exploiter, mutation=built.mutation,

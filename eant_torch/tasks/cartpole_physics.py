@@ -39,8 +39,8 @@ import numpy as np
 
 from eant_torch.checks import check_finite, check_int, check_positive
 
-#: At most this many rows are simulated with Python floats, more with numpy (the measured
-#: break-even: ~12 us per row in Python against ~180 us + 1 us per row in numpy).
+#: At most this many rows are simulated with Python floats, more with numpy rows
+#: (the break-even of numpy's per-call overhead; docs/benchmarks.md).
 SCALAR_ROWS = 16
 
 
