@@ -27,7 +27,7 @@ Python work per pass is therefore proportional to the number of levels, not
 to the genome's size, and there is no loop over ``P`` or ``B``. Slices are
 taken with ``narrow`` (cheaper per call than ``tensor[:, a:b]``). For the
 networks EANT grows this dense form is faster than per-edge gathers
-(measurements: ``docs/benchmarks.md``).
+(measurements: ``docs/measurements.md``).
 
 Non-finite inputs: a NaN or infinite input value makes the outputs that depend
 on it NaN (or inf), and may make every output of that sample NaN, because the

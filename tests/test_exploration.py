@@ -12,12 +12,12 @@ from eant_torch.crossover import crossover
 from eant_torch.executor import SerialExecutor
 from eant_torch.exploitation.cmaes import CMAES
 from eant_torch.exploitation.es import EvolutionStrategy
-from eant_torch.exploration import Exploration, ExplorationError, ExplorationState
+from eant_torch.exploration import Exploration, ExplorationError, ExplorationState, evaluate_genome
 from eant_torch.mutation import StructuralMutation
 from eant_torch.tasks.regression import RegressionTask
 
 TASK = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)
-TEST = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)
+TEST = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=2)  # other cases and targets: a train/test mix-up fails
 
 
 def exploration(**overrides) -> Exploration:
@@ -55,6 +55,8 @@ def test_every_member_is_recorded_with_lineage_and_test_fitness() -> None:
         if record["born"] > 0:
             assert record["parent"] in ids[: record["id"]]
     assert all(r["test_fitness"] is not None for r in state.lineage)
+    for member in state.population:  # scored on the test task, not the training task
+        assert member.test_fitness == evaluate_genome(TEST, member.genome) != evaluate_genome(TASK, member.genome)
     grown = [r for r in state.lineage if r["origin"].startswith("add")]
     assert grown, "no structural mutation happened"
     assert all(r["weights"] >= 6 for r in state.lineage)

@@ -60,8 +60,9 @@ def test_returns_are_masked_after_each_episode_ends():
     net = linear_net(4, 1)
     angle_only = torch.tensor([[1.0, 0.0, 0.0, 1.0, 0.0]], dtype=torch.float64)  # lasts 40-50 steps
     weights = torch.cat([BALANCER, WRONG_WAY, angle_only])
-    got = task._returns(net, weights, task.episode_seeds(3))
+    got = task.evaluate(net, weights)  # mean return over the 3 episodes
     env = gymnasium.make("CartPole-v1", max_episode_steps=60)
+    expected = np.zeros((3, 3))
     for p in range(3):
         for e, seed in enumerate(task.episode_seeds(3)):
             obs, _ = env.reset(seed=seed)
@@ -71,8 +72,9 @@ def test_returns_are_masked_after_each_episode_ends():
                 action = int(w[0] * float(np.asarray(obs, dtype=np.float64) @ w[1:]) > 0)
                 obs, reward, terminated, truncated, _ = env.step(action)
                 total, done = total + reward, terminated or truncated
-            assert got[p, e] == total
-    assert got[0].tolist() == [60.0] * 3 and got[1].max() < 30 and 30 < got[2].min() < 60
+            expected[p, e] = total
+    np.testing.assert_array_equal(got.numpy(), expected.mean(axis=1))
+    assert expected[0].tolist() == [60.0] * 3 and expected[1].max() < 30 and 30 < expected[2].min() < 60
 
 
 def test_box_action_env_shapes_and_scaling():

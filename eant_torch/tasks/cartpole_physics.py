@@ -40,7 +40,7 @@ import numpy as np
 from eant_torch.checks import check_finite, check_int, check_positive
 
 #: At most this many rows are simulated with Python floats, more with numpy rows
-#: (the break-even of numpy's per-call overhead; docs/benchmarks.md).
+#: (the break-even of numpy's per-call overhead; docs/measurements.md).
 SCALAR_ROWS = 16
 
 
