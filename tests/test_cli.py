@@ -46,6 +46,7 @@ def test_evaluate_refuses_bad_input_with_one_line(tmp_path: Path) -> None:
     assert result.returncode == 2 and "needs 10 and 3" in result.stderr
 
 
+@pytest.mark.slow
 def test_report_of_a_run_writes_figures_and_table(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     result = run("train.py", f"hydra.run.dir={run_dir}", "+experiment=cmaes_few", "generations=1", "population=2",

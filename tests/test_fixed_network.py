@@ -26,6 +26,7 @@ def records(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_cmaes_fixed5_trains_the_fixed_network_on_servo3dof(tmp_path: Path) -> None:
     run_dir = tmp_path / "fixed5"
     train(run_dir, "+experiment=cmaes_fixed5", "generations=2", "population=4", "exploitation.max_generations=30")
@@ -41,6 +42,7 @@ def test_cmaes_fixed5_trains_the_fixed_network_on_servo3dof(tmp_path: Path) -> N
     assert rows[-1]["best_test"] is not None
 
 
+@pytest.mark.slow
 def test_cmaes_fixed10_runs_on_a_pole_task_with_a_recurrent_layer(tmp_path: Path) -> None:
     run_dir = tmp_path / "fixed10"
     train(run_dir, "+experiment=cmaes_fixed10", "task=double_pole_nv", "initial_structure.recurrent=true",

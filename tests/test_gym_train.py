@@ -19,6 +19,7 @@ pytest.importorskip("gymnasium")
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_train_solves_cartpole(tmp_path: Path) -> None:
     run_dir = tmp_path / "cartpole"
     command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=gym",

@@ -327,3 +327,11 @@ def test_pickles_as_its_arguments():
     task = PoleTask(variant="single_pole", max_steps=500)
     clone = pickle.loads(pickle.dumps(task))
     assert (clone.variant.name, clone.max_steps, clone.n_inputs) == ("single_pole", 500, 4)
+
+
+@pytest.mark.parametrize("variant", ["single_pole", "double_pole", "double_pole_nv"])
+def test_each_pole_task_config_builds_its_variant(variant):
+    from eant_torch.tasks.registry import make_task
+
+    task = make_task(variant)  # conf/task/<variant>.yaml, composed with its defaults list
+    assert isinstance(task, PoleTask) and task.variant.name == variant

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from eant_torch.exploitation.cmaes import CMAES
@@ -23,6 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 LQR_K = np.array([2.50334105, 6.34889207, 139.43816057, 36.05306963, -83.68345009, -7.02556941])
 
 
+@pytest.mark.slow
 def test_train_stops_at_the_first_solved_champion(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=pole",

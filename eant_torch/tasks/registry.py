@@ -6,6 +6,7 @@ import inspect
 from pathlib import Path
 from typing import Any
 
+from hydra import compose, initialize_config_dir
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
@@ -18,10 +19,11 @@ def task_names() -> list[str]:
 
 
 def _config(name: str) -> tuple[type, dict[str, Any]]:
-    path = CONF / f"{name}.yaml"
-    if not path.exists():
+    """The task's class and arguments, composed as a run composes them (defaults lists included)."""
+    if not (CONF / f"{name}.yaml").exists():
         raise ValueError(f"unknown task {name!r}; choose one of {task_names()}")
-    node = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    with initialize_config_dir(config_dir=str(CONF.parent), version_base="1.3"):
+        node = OmegaConf.to_container(compose(overrides=[f"+task={name}"]).task, resolve=True)
     return get_class(node.pop("_target_")), node
 
 
