@@ -84,6 +84,18 @@ def check_choice(name: str, value: Any, choices: Collection[str]) -> str:
     return value
 
 
+def check_instance(name: str, value: Any, cls: type | tuple[type, ...], expected: str) -> None:
+    """``value`` is an instance of ``cls`` (the message names the type it got, not its value)."""
+    if not isinstance(value, cls):
+        raise ValueError(f"{name} must be {expected}, got {type(value).__name__}")
+
+
+def check_rng(value: Any) -> np.random.Generator:
+    """``value`` (the argument ``rng``), if it is a ``numpy.random.Generator``."""
+    check_instance("rng", value, np.random.Generator, "a numpy.random.Generator")
+    return value
+
+
 def check_bool(name: str, value: Any) -> bool:
     """``value``, if it is a bool."""
     check(name, isinstance(value, (bool, np.bool_)), "a bool", value)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from eant_torch.checks import check_rng
 from eant_torch.genome import JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
 
 Key = tuple[int, int, int]  # (kind, ref, occurrence among the siblings)
@@ -74,8 +75,7 @@ class _Tree:
 
 def crossover(a: Genome, b: Genome, rng: np.random.Generator) -> Genome:
     """A child with the common and disjoint parts of ``a`` and ``b`` (see the module notes)."""
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    check_rng(rng)
     if (a.n_inputs, a.n_outputs) != (b.n_inputs, b.n_outputs):
         raise ValueError(f"b has {b.n_inputs} inputs and {b.n_outputs} outputs, but a has "
                          f"{a.n_inputs} and {a.n_outputs}; crossover needs parents of one task")

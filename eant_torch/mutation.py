@@ -34,7 +34,7 @@ from eant_torch.connections import (  # noqa: F401 (re-exported: part of this mo
     recurrent_jumper_candidates,
     removable_inputs,
 )
-from eant_torch.checks import check, check_choice, check_in_range, check_probability, is_int
+from eant_torch.checks import check, check_choice, check_in_range, check_probability, check_rng, is_int
 from eant_torch.genome import (
     ACTIVATION_CODES,
     ACTIVATIONS,
@@ -254,8 +254,7 @@ class StructuralMutation:
 
     def mutate(self, genome: Genome, rng: np.random.Generator, *, next_id: int) -> MutationResult:
         """Apply one structural change; ``next_id`` must exceed every neuron id in ``genome``."""
-        if not isinstance(rng, np.random.Generator):
-            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        check_rng(rng)
         top = genome.max_neuron_id()
         check("next_id", is_int(next_id) and next_id > top,
               f"an integer above the genome's largest neuron id {top}", next_id)

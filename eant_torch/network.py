@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from eant_torch.checks import check_instance
 from eant_torch.genome import INPUT, JUMPER_RECURRENT, NEURON, Genome
 
 __all__ = ["CompiledNetwork", "compile_genome", "export_network"]
@@ -190,8 +191,7 @@ class CompiledNetwork(nn.Module):
 
     def __init__(self, *, genome: Genome, dtype: torch.dtype = torch.float32):
         super().__init__()
-        if not isinstance(genome, Genome):
-            raise ValueError(f"genome must be an eant_torch.genome.Genome, got {type(genome).__name__}")
+        check_instance("genome", genome, Genome, "an eant_torch.genome.Genome")
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
             raise ValueError(f"dtype must be a floating torch dtype, got {dtype!r}")
         plan = _plan(genome)
@@ -294,32 +294,31 @@ class CompiledNetwork(nn.Module):
 
     # ----------------------------------------------------------------- checks
     def _check_weights(self, weights: torch.Tensor) -> int:
-        if not isinstance(weights, torch.Tensor):
-            raise ValueError(f"weights must be a torch.Tensor of shape [P, {self.n_weights}], got {type(weights).__name__}")
+        check_instance("weights", weights, torch.Tensor, f"a torch.Tensor of shape [P, {self.n_weights}]")
         if weights.dim() != 2 or weights.shape[1] != self.n_weights:
             raise ValueError(
                 f"weights must have shape [P, {self.n_weights}] (one weight per gene), got {list(weights.shape)}"
             )
-        if weights.dtype != self.dtype:
-            raise ValueError(f"weights must have dtype {self.dtype} (the network's dtype), got {weights.dtype}")
+        self._check_dtype("weights", weights)
         return weights.shape[0]
 
     def _check_x(self, x: torch.Tensor, *, population: int = 1, shared_only: bool = False) -> None:
         expected = f"[B, {self.n_inputs}]" if shared_only else f"[B, {self.n_inputs}] or [{population}, B, {self.n_inputs}]"
-        if not isinstance(x, torch.Tensor):
-            raise ValueError(f"x must be a torch.Tensor of shape {expected}, got {type(x).__name__}")
+        check_instance("x", x, torch.Tensor, f"a torch.Tensor of shape {expected}")
         ok = x.dim() == 2 or (x.dim() == 3 and not shared_only and x.shape[0] == population)
         if not ok or x.shape[-1] != self.n_inputs:
             raise ValueError(f"x must have shape {expected}, got {list(x.shape)}")
-        if x.dtype != self.dtype:
-            raise ValueError(f"x must have dtype {self.dtype} (the network's dtype), got {x.dtype}")
+        self._check_dtype("x", x)
 
     def _check_state(self, state: torch.Tensor, shape: tuple[int, ...], names: str) -> None:
         if not isinstance(state, torch.Tensor) or tuple(state.shape) != shape:
             got = list(state.shape) if isinstance(state, torch.Tensor) else type(state).__name__
             raise ValueError(f"state must have shape {names} = {list(shape)}, got {got}")
-        if state.dtype != self.dtype:
-            raise ValueError(f"state must have dtype {self.dtype} (the network's dtype), got {state.dtype}")
+        self._check_dtype("state", state)
+
+    def _check_dtype(self, name: str, tensor: torch.Tensor) -> None:
+        if tensor.dtype != self.dtype:
+            raise ValueError(f"{name} must have dtype {self.dtype} (the network's dtype), got {tensor.dtype}")
 
 
 def compile_genome(genome: Genome, *, dtype: torch.dtype = torch.float32) -> CompiledNetwork:
@@ -360,8 +359,7 @@ def export_network(net: CompiledNetwork, path: str | os.PathLike) -> None:
     A network with recurrent jumpers is exported with the ``(x, state)``
     signature; pass ``torch.zeros(n_state, B)`` at the first step.
     """
-    if not isinstance(net, CompiledNetwork):
-        raise ValueError(f"net must be a CompiledNetwork, got {type(net).__name__}")
+    check_instance("net", net, CompiledNetwork, "a CompiledNetwork")
     batch = torch.export.Dim("batch")
     x = torch.zeros(3, net.n_inputs, dtype=net.dtype, device=net.genome_weights.device)
     if net.has_recurrence:

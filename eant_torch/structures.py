@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eant_torch.checks import check_choice, check_in_range, check_int
+from eant_torch.checks import check_choice, check_in_range, check_int, check_rng
 from eant_torch.genome import (
     ACTIVATION_CODES,
     ACTIVATIONS,
@@ -105,8 +105,7 @@ class Grow:
         """The genome, outputs first (ids 0..n_outputs-1), hidden neurons numbered as they are made."""
         _check_sizes(n_inputs, n_outputs)
         check_choice("output_activation", output_activation, ACTIVATIONS)
-        if not isinstance(rng, np.random.Generator):
-            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        check_rng(rng)
         k = new_input_count(n_inputs, self.input_fraction)
         genes: list[Gene] = []
         next_id = n_outputs
