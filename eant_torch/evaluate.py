@@ -17,18 +17,16 @@ import torch
 
 from eant_torch.genome import Genome, GenomeError
 from eant_torch.network import compile_genome
-from eant_torch.tasks.registry import make_task, task_names, task_options
+from eant_torch.tasks.registry import make_task, task_names
 from eant_torch.tasks.servo import ServoTask
 
 
 def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed_loop: int = 0) -> dict[str, Any]:
     """Fitness (and the task's own report) of ``genome``'s weights on the named task."""
     options: dict[str, Any] = {} if split is None else {"split": split}
-    if "compiled" in task_options(task_name):
-        options["compiled"] = False  # one evaluation does not repay compiling the fitness kernel
     if closed_loop < 0:
         raise ValueError(f"--closed-loop must be >= 0 steps, got {closed_loop}")
-    task = make_task(task_name, **options)
+    task = make_task(task_name, eager=True, **options)
     if closed_loop and not isinstance(task, ServoTask):
         raise ValueError(f"--closed-loop runs look-and-move steps of the visual-servoing tasks; task {task_name!r} "
                          f"is a {type(task).__name__}")

@@ -243,9 +243,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         genome = Genome.load(args.genome)
         pruner = Pruner(tolerance=args.tolerance, absolute=args.absolute, reoptimise=args.reoptimise,
                         generations=args.generations, seed=args.seed)
-        options = {"compiled": False} if "compiled" in task_options(args.task) else {}
-        task = make_task(args.task, **options)
-        test_task = make_task(args.task, split="test", **options) if "split" in task_options(args.task) else None
+        task = make_task(args.task, eager=True)
+        test_task = make_task(args.task, eager=True, split="test") if "split" in task_options(args.task) else None
         record = prune_and_save(genome, task, test_task, output, pruner=pruner)
     except (OSError, GenomeError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)

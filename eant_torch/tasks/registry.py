@@ -32,12 +32,18 @@ def task_options(name: str) -> set[str]:
     return set(inspect.signature(_config(name)[0]).parameters)
 
 
-def make_task(name: str, **overrides: Any) -> Any:
-    """Instantiate ``conf/task/<name>.yaml`` with ``overrides`` (e.g. ``split="test"``)."""
+def make_task(name: str, *, eager: bool = False, **overrides: Any) -> Any:
+    """Instantiate ``conf/task/<name>.yaml`` with ``overrides`` (e.g. ``split="test"``).
+
+    ``eager``: no compiled fitness kernel, for tasks that have one (a few
+    evaluations do not repay compiling it).
+    """
     cls, node = _config(name)
     accepted = inspect.signature(cls).parameters
     for key in overrides:
         if key not in accepted:
             raise ValueError(f"task {name!r} has no option {key!r}")
+    if eager and "compiled" in accepted:
+        node["compiled"] = False
     node.update(overrides)
     return cls(**node)
