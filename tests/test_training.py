@@ -36,6 +36,7 @@ def stable(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in row.items() if k not in VOLATILE} for row in rows]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["eant_original", "cmaes_few", "cmaes_many"])
 def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) -> None:
     run_dir = tmp_path / experiment
@@ -66,6 +67,7 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
     assert events.Tags()["images"], "no topology picture"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["torch", "pycma"])
 def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> None:
     overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=60",
@@ -235,6 +237,7 @@ def test_checkpoint_beyond_the_configured_generations_is_refused(tmp_path: Path,
     assert _snapshot(tmp_path) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["joblib", "ray"])
 def test_multirun_runs_every_seed_with_the_launcher(tmp_path: Path, launcher: str) -> None:
     pytest.importorskip(f"hydra_plugins.hydra_{launcher}_launcher", reason=f"hydra-{launcher}-launcher not installed")
