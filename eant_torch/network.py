@@ -25,12 +25,9 @@ reading the same input, add up); slices of ``F`` viewed as dense matrices give
 
 Python work per pass is therefore proportional to the number of levels, not
 to the genome's size, and there is no loop over ``P`` or ``B``. Slices are
-taken with ``narrow`` (``tensor[:, a:b]`` costs microseconds per call). On the
-2-core CPU this dense form ran EANT-grown networks of 55 and 202 weights
-(P=15, B=1023) 2.5-3.5x faster than per-edge ``index_select`` / ``index_add_``
-gathers in the same layout (about 14x faster than gathers in a ``[P, B, columns]``
-layout); a hybrid that gathers only the sparse levels showed no gain beyond
-timing noise. ``bench/bench_network.py`` has the comparison.
+taken with ``narrow`` (cheaper per call than ``tensor[:, a:b]``). For the
+networks EANT grows this dense form is faster than per-edge gathers
+(measurements: ``docs/measurements.md``).
 
 Non-finite inputs: a NaN or infinite input value makes the outputs that depend
 on it NaN (or inf), and may make every output of that sample NaN, because the
@@ -50,6 +47,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from eant_torch.checks import check_instance
 from eant_torch.genome import INPUT, JUMPER_RECURRENT, NEURON, Genome
 
 __all__ = ["CompiledNetwork", "compile_genome", "export_network"]
@@ -61,16 +59,17 @@ class _Level(NamedTuple):
     """One level of the DAG, as the plain ints the forward pass reads.
 
     Neuron columns ``[start, start + m)``: linear first, then ``n_tanh`` tanh
-    neurons from ``tanh``, then ``n_sigmoid`` sigmoid neurons from ``sigmoid``.
+    neurons from column ``tanh_start``, then ``n_sigmoid`` sigmoid neurons from
+    column ``sigmoid_start``.
     Inputs from lower-level neurons: the weight block ``F[:, offset:offset + m * k]``
     viewed ``[m, k]`` times neuron columns ``[lo, lo + k)`` (``k == 0``: none).
     """
 
     start: int
     m: int
-    tanh: int
+    tanh_start: int
     n_tanh: int
-    sigmoid: int
+    sigmoid_start: int
     n_sigmoid: int
     lo: int
     k: int
@@ -137,13 +136,14 @@ def _plan(genome: Genome) -> _Plan:
         members = members_of[lv]
         start, m = column[members[0]], len(members)
         acts = [int(genome.activation[g]) for g in members]
-        tanh = start + acts.count(_LINEAR)
-        sigmoid = tanh + acts.count(_TANH)
+        tanh_start = start + acts.count(_LINEAR)
+        sigmoid_start = tanh_start + acts.count(_TANH)
         lo = min((source_column(i) for i in groups[lv]), default=start)
         k = start - lo
         for i in groups[lv]:
             slots[i] = offset + (column[int(parent[i])] - start) * k + source_column(i) - lo
-        levels.append(_Level(start, m, tanh, sigmoid - tanh, sigmoid, start + m - sigmoid, lo, k, offset))
+        levels.append(_Level(start, m, tanh_start, sigmoid_start - tanh_start, sigmoid_start,
+                             start + m - sigmoid_start, lo, k, offset))
         offset += m * k
     outputs = genome.output_genes()
     slots[outputs] = offset + np.arange(len(outputs))
@@ -191,8 +191,7 @@ class CompiledNetwork(nn.Module):
 
     def __init__(self, *, genome: Genome, dtype: torch.dtype = torch.float32):
         super().__init__()
-        if not isinstance(genome, Genome):
-            raise ValueError(f"genome must be an eant_torch.genome.Genome, got {type(genome).__name__}")
+        check_instance("genome", genome, Genome, "an eant_torch.genome.Genome")
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
             raise ValueError(f"dtype must be a floating torch dtype, got {dtype!r}")
         plan = _plan(genome)
@@ -277,14 +276,14 @@ class CompiledNetwork(nn.Module):
             lo, rows, offset = self._rec
             w_rec = slots.narrow(1, offset, rows * self.n_state).view(population, rows, self.n_state)
             acts.narrow(1, lo, rows).add_(torch.bmm(w_rec, state))
-        for start, m, tanh, n_tanh, sigmoid, n_sigmoid, lo, k, offset in self._levels:
+        for start, m, tanh_start, n_tanh, sigmoid_start, n_sigmoid, lo, k, offset in self._levels:
             if k:
                 w = slots.narrow(1, offset, m * k).view(population, m, k)
                 acts.narrow(1, start, m).add_(torch.bmm(w, acts.narrow(1, lo, k)))
             if n_tanh:
-                acts.narrow(1, tanh, n_tanh).tanh_()
+                acts.narrow(1, tanh_start, n_tanh).tanh_()
             if n_sigmoid:
-                acts.narrow(1, sigmoid, n_sigmoid).sigmoid_()
+                acts.narrow(1, sigmoid_start, n_sigmoid).sigmoid_()
         out_w = slots.narrow(1, self._out_offset, self.n_outputs).unsqueeze(-1)
         if self._output_start is not None:  # one op instead of a gather (index_select is slow along dim 1)
             y = acts.narrow(1, self._output_start, self.n_outputs) * out_w
@@ -295,32 +294,31 @@ class CompiledNetwork(nn.Module):
 
     # ----------------------------------------------------------------- checks
     def _check_weights(self, weights: torch.Tensor) -> int:
-        if not isinstance(weights, torch.Tensor):
-            raise ValueError(f"weights must be a torch.Tensor of shape [P, {self.n_weights}], got {type(weights).__name__}")
+        check_instance("weights", weights, torch.Tensor, f"a torch.Tensor of shape [P, {self.n_weights}]")
         if weights.dim() != 2 or weights.shape[1] != self.n_weights:
             raise ValueError(
                 f"weights must have shape [P, {self.n_weights}] (one weight per gene), got {list(weights.shape)}"
             )
-        if weights.dtype != self.dtype:
-            raise ValueError(f"weights must have dtype {self.dtype} (the network's dtype), got {weights.dtype}")
+        self._check_dtype("weights", weights)
         return weights.shape[0]
 
     def _check_x(self, x: torch.Tensor, *, population: int = 1, shared_only: bool = False) -> None:
         expected = f"[B, {self.n_inputs}]" if shared_only else f"[B, {self.n_inputs}] or [{population}, B, {self.n_inputs}]"
-        if not isinstance(x, torch.Tensor):
-            raise ValueError(f"x must be a torch.Tensor of shape {expected}, got {type(x).__name__}")
+        check_instance("x", x, torch.Tensor, f"a torch.Tensor of shape {expected}")
         ok = x.dim() == 2 or (x.dim() == 3 and not shared_only and x.shape[0] == population)
         if not ok or x.shape[-1] != self.n_inputs:
             raise ValueError(f"x must have shape {expected}, got {list(x.shape)}")
-        if x.dtype != self.dtype:
-            raise ValueError(f"x must have dtype {self.dtype} (the network's dtype), got {x.dtype}")
+        self._check_dtype("x", x)
 
     def _check_state(self, state: torch.Tensor, shape: tuple[int, ...], names: str) -> None:
         if not isinstance(state, torch.Tensor) or tuple(state.shape) != shape:
             got = list(state.shape) if isinstance(state, torch.Tensor) else type(state).__name__
             raise ValueError(f"state must have shape {names} = {list(shape)}, got {got}")
-        if state.dtype != self.dtype:
-            raise ValueError(f"state must have dtype {self.dtype} (the network's dtype), got {state.dtype}")
+        self._check_dtype("state", state)
+
+    def _check_dtype(self, name: str, tensor: torch.Tensor) -> None:
+        if tensor.dtype != self.dtype:
+            raise ValueError(f"{name} must have dtype {self.dtype} (the network's dtype), got {tensor.dtype}")
 
 
 def compile_genome(genome: Genome, *, dtype: torch.dtype = torch.float32) -> CompiledNetwork:
@@ -361,8 +359,7 @@ def export_network(net: CompiledNetwork, path: str | os.PathLike) -> None:
     A network with recurrent jumpers is exported with the ``(x, state)``
     signature; pass ``torch.zeros(n_state, B)`` at the first step.
     """
-    if not isinstance(net, CompiledNetwork):
-        raise ValueError(f"net must be a CompiledNetwork, got {type(net).__name__}")
+    check_instance("net", net, CompiledNetwork, "a CompiledNetwork")
     batch = torch.export.Dim("batch")
     x = torch.zeros(3, net.n_inputs, dtype=net.dtype, device=net.genome_weights.device)
     if net.has_recurrence:

@@ -36,6 +36,7 @@ def stable(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in row.items() if k not in VOLATILE} for row in rows]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["eant_original", "cmaes_few", "cmaes_many"])
 def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) -> None:
     run_dir = tmp_path / experiment
@@ -66,6 +67,7 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
     assert events.Tags()["images"], "no topology picture"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["torch", "pycma"])
 def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> None:
     overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=60",
@@ -116,9 +118,9 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("population=-3", "population must be >= 1"),
-        ("generations=-1", "generations must be >= 0"),
-        ("structural_mutation_probability=1.5", "structural_mutation_probability must be a probability"),
+        ("population=-3", "population must be an integer >= 1"),
+        ("generations=-1", "generations must be an integer >= 0"),
+        ("structural_mutation_probability=1.5", "structural_mutation_probability must be a number in [0, 1]"),
         ("mutation.input_fraction=2", "input_fraction"),
         ("mutation.p_add_forward=-0.1", "p_add_forward"),
         ("+exploitation.sigma_zero=1", "exploitation.sigma_zero: unknown key"),
@@ -235,6 +237,7 @@ def test_checkpoint_beyond_the_configured_generations_is_refused(tmp_path: Path,
     assert _snapshot(tmp_path) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["joblib", "ray"])
 def test_multirun_runs_every_seed_with_the_launcher(tmp_path: Path, launcher: str) -> None:
     pytest.importorskip(f"hydra_plugins.hydra_{launcher}_launcher", reason=f"hydra-{launcher}-launcher not installed")
