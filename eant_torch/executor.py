@@ -21,7 +21,7 @@ import concurrent.futures as futures
 import multiprocessing
 import os
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 from eant_torch.checks import check_int
 
@@ -34,8 +34,20 @@ class JobError(RuntimeError):
         super().__init__(f"job {index} failed: {type(error).__name__}: {error}")
 
 
+class Executor(Protocol):
+    """Runs independent jobs, handing back ``(index, result)`` pairs as each finishes."""
+
+    workers: int  # jobs that run at the same time
+    in_process: bool  # jobs run in this process (they may call back, e.g. to report progress)
+
+    def run(self, fn: Callable[..., Any], jobs: Sequence[tuple]) -> Iterator[tuple[int, Any]]: ...
+
+    def close(self) -> None: ...
+
+
 class _Executor:
     workers = 1
+    in_process = False
 
     def close(self) -> None:
         """Release the workers (idempotent)."""

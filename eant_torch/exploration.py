@@ -32,12 +32,12 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from eant_torch.executor import JobError
+from eant_torch.executor import Executor, JobError
 from eant_torch.exploitation.base import Exploiter, best_first
 from eant_torch.genome import Genome
-from eant_torch.individual import Individual
+from eant_torch.run_result import RunResult
 from eant_torch.network import compile_genome
-from eant_torch.selection import CLONE_TOLERANCE, check_rule, select
+from eant_torch.selection import CLONE_TOLERANCE, check_rule, select, top
 from eant_torch.structures import Minimal
 from eant_torch.tasks.base import Task
 
@@ -166,21 +166,21 @@ class Offspring:
 class JobResult:
     """The results of one offspring's optimisations that may stay, and the fevals of all of them."""
 
-    kept: list[Individual]
+    kept: list[RunResult]
     fevals: int
 
 
 def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring,
                 progress: Callable[[Mapping[str, float]], None] | None = None) -> JobResult:
-    """Run one offspring's optimisations; keep the best ``exploiter.keep`` results, best first."""
+    """Run one offspring's optimisations; keep the best ``exploiter.keep`` results, best first.
+
+    A run that solved the task is always kept (the earliest solver if several did).
+    """
     results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost,
                                   progress=progress, max_fevals=offspring.max_fevals)
-    kept = best_first(results, exploiter.keep)
-    solvers = [r for r in results if r.stats.get("stop") == "solved"]
-    solver = min(solvers, key=lambda r: r.stats.get("fevals_at_solve", r.fevals), default=None)
-    if solver is not None and all(r is not solver for r in kept):  # a run that solved the task always stays
-        kept = [*kept[:-1], solver]
-    return JobResult(kept=kept, fevals=sum(r.fevals for r in results))
+    solver = min((r for r in results if r.solved), key=lambda r: r.fevals_at_solve, default=None)
+    return JobResult(kept=top(best_first(results, len(results)), exploiter.keep, keep=solver),
+                     fevals=sum(r.fevals for r in results))
 
 
 def evaluate_genome(task: Task, genome: Genome) -> float:
@@ -189,6 +189,28 @@ def evaluate_genome(task: Task, genome: Genome) -> float:
     weights = torch.tensor(genome.weights, dtype=torch.float32)[None]
     with torch.inference_mode():
         return float(task.evaluate(net, weights)[0])
+
+
+class Reporter:
+    """Hooks the loop calls at its events (neat-python style); each does nothing unless overridden."""
+
+    def on_start(self, state: ExplorationState | None) -> None:
+        """The run starts (``state``: the checkpoint it resumes, if any)."""
+
+    def on_generation_start(self, generation: int, n_jobs: int) -> None:
+        """A generation's ``n_jobs`` exploitation jobs are about to run."""
+
+    def on_exploitation_progress(self, generation: int, offspring: Offspring, info: Mapping[str, float]) -> None:
+        """An in-process exploitation reports ``generation``, ``fevals`` and ``best`` every few generations."""
+
+    def on_job_done(self, generation: int, offspring: Offspring, results: Sequence[RunResult]) -> None:
+        """One offspring's exploitation finished; ``results`` are the ones kept."""
+
+    def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
+        """A generation is complete: ``state`` is what a checkpoint holds, ``newborn`` its new members."""
+
+    def on_end(self, state: ExplorationState) -> None:
+        """The run ends (its last generation is complete)."""
 
 
 class Exploration:
@@ -200,7 +222,7 @@ class Exploration:
         task: Task,
         exploiter: Exploiter,
         mutation: Mutator,
-        executor: Any,
+        executor: Executor,
         seed: int,
         population: int = 20,
         structural_mutation_probability: float = 0.5,
@@ -212,7 +234,7 @@ class Exploration:
         selection: str = "paper",
         clone_tolerance: float = CLONE_TOLERANCE,
         max_fevals: int | None = None,
-        reporters: Sequence[Any] = (),
+        reporters: Sequence[Reporter] = (),
     ):
         if population < 1:
             raise ValueError(f"population must be >= 1, got {population}")
@@ -257,12 +279,14 @@ class Exploration:
     # ------------------------------------------------------------------ loop
     def run(self, generations: int, state: ExplorationState | None = None) -> ExplorationState:
         """Run until ``generations`` exploration generations are complete (resuming ``state``)."""
-        self._emit("on_start", state)
+        for reporter in self.reporters:
+            reporter.on_start(state)
         if state is None:
             state = self._initial()
         while state.generation < generations and state.solved_by is None and not self.budget_spent(state):
             state = self.next_generation(state)
-        self._emit("on_end", state)
+        for reporter in self.reporters:
+            reporter.on_end(state)
         return state
 
     def budget_spent(self, state: ExplorationState) -> bool:
@@ -290,7 +314,6 @@ class Exploration:
         """One exploration generation after ``state``: offspring, exploitation, selection."""
         generation = state.generation + 1
         next_id = state.next_neuron_id
-        needs_boost = getattr(self.exploiter, "needs_boost", None)
         jobs = []
         for slot, parent in enumerate(state.population):
             genome, origin = parent.genome, "copy"
@@ -303,7 +326,7 @@ class Exploration:
                 mutated = self.mutation.mutate(genome, rng, next_id=next_id)
                 genome, next_id = mutated.genome, mutated.next_id
                 origin = mutated.description if origin == "copy" else f"{origin} + {mutated.description}"
-            boost = bool(needs_boost(parent.stats)) if needs_boost else False
+            boost = self.exploiter.needs_boost(parent.stats)
             jobs.append(Offspring(slot=slot, parent=parent.id, genome=genome, origin=origin, boost=boost,
                                   seeds=self._seeds(generation, slot, boost),
                                   max_fevals=self._share(state.fevals, len(state.population)),
@@ -312,20 +335,41 @@ class Exploration:
 
     def _exploit_and_select(self, state: ExplorationState, generation: int, jobs: list[Offspring],
                             next_neuron_id: int) -> ExplorationState:
+        """Exploit ``jobs``, make their kept results members, select, and record the generation."""
         start = time.perf_counter()
-        self._emit("on_generation_start", generation, len(jobs))
+        for reporter in self.reporters:
+            reporter.on_generation_start(generation, len(jobs))
+        results = self._run_jobs(generation, jobs)
+        newborn, solver, fevals_at_solve = self._newborn(state, generation, jobs, results)
+        survivors = select(state.population, newborn, size=self.population, rule=self.selection,
+                           clone_tolerance=self.clone_tolerance, first=solver)  # the solver stays
+        new_state = ExplorationState(
+            generation=generation, population=survivors, next_member_id=state.next_member_id + len(newborn),
+            next_neuron_id=next_neuron_id, fevals=state.fevals + sum(r.fevals for r in results),
+            wall_seconds=state.wall_seconds + (time.perf_counter() - start), history=list(state.history),
+            lineage=state.lineage + [m.record() for m in newborn],
+            solved_by=None if solver is None else solver.id, fevals_at_solve=fevals_at_solve,
+        )
+        new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
+        for reporter in self.reporters:
+            reporter.on_generation_end(new_state, newborn)
+        return new_state
+
+    def _run_jobs(self, generation: int, jobs: list[Offspring]) -> list[JobResult]:
+        """Every job's result, in job order; a failing job becomes an :class:`ExplorationError` naming it."""
         results: list[JobResult | None] = [None] * len(jobs)
-        in_process = getattr(self.executor, "in_process", False)
+        in_process = self.executor.in_process
         # longest expected first, so that with several workers a long job does not start last
-        order = sorted(range(len(jobs)), key=lambda i: -jobs[i].expected_fevals) if not in_process \
-            else list(range(len(jobs)))
+        order = (list(range(len(jobs))) if in_process
+                 else sorted(range(len(jobs)), key=lambda i: -jobs[i].expected_fevals))
         arguments = [(self.exploiter, self.task, jobs[i], self._progress(generation, jobs[i]) if in_process else None)
                      for i in order]
         try:
             for submitted, result in self.executor.run(exploit_job, arguments):
                 index = order[submitted]
                 results[index] = result
-                self._emit("on_job_done", generation, jobs[index], result.kept)
+                for reporter in self.reporters:
+                    reporter.on_job_done(generation, jobs[index], result.kept)
         except JobError as error:
             job = jobs[order[error.index]]
             who = f"the {job.origin} network" if job.parent is None else f"the offspring of member {job.parent}"
@@ -333,48 +377,39 @@ class Exploration:
                 f"generation {generation}: exploitation of {who} (slot {job.slot}, {job.origin}) failed: "
                 f"{type(error.error).__name__}: {error.error}"
             ) from error.error
-        newborn, member_id, fevals = [], state.next_member_id, state.fevals
-        solver, fevals_at_solve = None, None
+        return results  # type: ignore[return-value]
+
+    def _newborn(self, state: ExplorationState, generation: int, jobs: list[Offspring],
+                 results: list[JobResult]) -> tuple[list[Member], Member | None, int | None]:
+        """The kept results as members (ids in job order, then rank), the first solver and its fevals count.
+
+        ``fevals_at_solve`` is what a serial run spends up to the solve: all earlier
+        generations, this generation's jobs before the solver's (slot order), and the
+        solver's job up to its solving candidate (the literature's count).
+        """
+        newborn: list[Member] = []
+        solver, fevals_at_solve, fevals = None, None, state.fevals
         for job, result in zip(jobs, results):
-            for individual in result.kept:  # job order, then rank: deterministic ids
-                test = evaluate_genome(self.test_task, individual.genome) if self.test_task else None
+            for run in result.kept:
+                test = evaluate_genome(self.test_task, run.genome) if self.test_task else None
                 member = Member(
-                    id=member_id, genome=individual.genome, fitness=float(individual.fitness),
+                    id=state.next_member_id + len(newborn), genome=run.genome, fitness=float(run.fitness),
                     test_fitness=test, parent=job.parent, born=generation, origin=job.origin,
-                    fevals=individual.fevals, stats=dict(individual.stats),
+                    fevals=run.fevals, stats=dict(run.stats),
                 )
                 newborn.append(member)
-                if solver is None and individual.stats.get("stop") == "solved":
-                    # What a serial run spends: all earlier jobs, then this one up to its solving candidate.
-                    solver, fevals_at_solve = member, fevals + int(individual.stats.get("fevals_at_solve",
-                                                                                        result.fevals))
-                member_id += 1
+                if solver is None and run.solved:
+                    solver, fevals_at_solve = member, fevals + run.fevals_at_solve
             fevals += result.fevals
-        survivors = select(state.population, newborn, size=self.population, rule=self.selection,
-                           clone_tolerance=self.clone_tolerance, first=solver)  # the solver stays
-        wall = state.wall_seconds + (time.perf_counter() - start)
-        new_state = ExplorationState(
-            generation=generation, population=survivors, next_member_id=member_id,
-            next_neuron_id=next_neuron_id, fevals=fevals, wall_seconds=wall, history=list(state.history),
-            lineage=state.lineage + [m.record() for m in newborn],
-            solved_by=None if solver is None else solver.id, fevals_at_solve=fevals_at_solve,
-        )
-        new_state.history.append(history_row(new_state, newborn, time.perf_counter() - start))
-        self._emit("on_generation_end", new_state, newborn)
-        return new_state
+        return newborn, solver, fevals_at_solve
 
     def _progress(self, generation: int, job: Offspring) -> Callable[[Mapping[str, float]], None]:
         """A callback for in-process exploitations: reporters' ``on_exploitation_progress``."""
         def report(info: Mapping[str, float]) -> None:
-            self._emit("on_exploitation_progress", generation, job, info)
+            for reporter in self.reporters:
+                reporter.on_exploitation_progress(generation, job, info)
 
         return report
-
-    def _emit(self, event: str, *args: Any) -> None:
-        for reporter in self.reporters:
-            handler = getattr(reporter, event, None)
-            if handler is not None:
-                handler(*args)
 
 
 def history_row(state: ExplorationState, newborn: Sequence[Member], seconds: float) -> dict[str, Any]:

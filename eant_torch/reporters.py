@@ -1,10 +1,10 @@
 """Reporters: loop events -> history.jsonl, TensorBoard, artefacts, checkpoints, progress.
 
-The exploration loop calls optional hooks on each reporter (neat-python
-style): ``on_start(state)``, ``on_generation_start(generation, n_jobs)``,
-``on_job_done(generation, offspring, individuals)``,
-``on_generation_end(state, newborn)`` and ``on_end(state)``. Logging,
-progress and checkpoints live here, not in the algorithm.
+Each is a :class:`~eant_torch.exploration.Reporter` (neat-python style: the
+loop calls its hooks ``on_start``, ``on_generation_start``,
+``on_exploitation_progress``, ``on_job_done``, ``on_generation_end`` and
+``on_end``; a reporter overrides the ones it needs). Logging, progress and
+checkpoints live here, not in the algorithm.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from eant_torch.checkpoint import atomic_write_text, save_checkpoint
-from eant_torch.exploration import ExplorationState, Member
+from eant_torch.exploration import ExplorationState, Member, Reporter
 
 HISTORY = "history.jsonl"
 MEMBERS = "members.jsonl"
@@ -31,7 +31,7 @@ def write_jsonl(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     atomic_write_text(path, "".join(json.dumps(row) + "\n" for row in rows))
 
 
-class HistoryWriter:
+class HistoryWriter(Reporter):
     """``history.jsonl`` (one line per complete generation) and ``members.jsonl`` (every member made).
 
     Both are rewritten from the state, so a resumed run never repeats a line.
@@ -51,7 +51,7 @@ class HistoryWriter:
         write_jsonl(self.run_dir / MEMBERS, state.lineage if state else [])
 
 
-class CheckpointWriter:
+class CheckpointWriter(Reporter):
     """``checkpoint.json`` after each generation whose evaluation is complete."""
 
     def __init__(self, *, run_dir: Path, fingerprint: dict[str, Any]):
@@ -61,7 +61,7 @@ class CheckpointWriter:
         save_checkpoint(self.run_dir, state, fingerprint=self.fingerprint)
 
 
-class BestWriter:
+class BestWriter(Reporter):
     """``best.json`` (``eant-genome/1`` with its record), the exported module, a topology picture.
 
     "Best" is the champion: the member that solved the task, if one did
@@ -87,7 +87,7 @@ class BestWriter:
             figure.savefig(self.run_dir / "best_topology.png", dpi=100)
 
 
-class TensorBoardReporter:
+class TensorBoardReporter(Reporter):
     """Scalars grouped by prefix (``fitness/``, ``topology/``, ``<optimiser>/``, ``perf/``)."""
 
     def __init__(self, *, run_dir: Path, config_text: str, optimiser: str):
@@ -135,7 +135,7 @@ class TensorBoardReporter:
             self.writer.close()
 
 
-class ProgressBars:
+class ProgressBars(Reporter):
     """Progress bars per exploration generation (jobs done, best fitness, ETA) and per exploitation.
 
     On a terminal they are tqdm bars (the exploitation bar, with fevals and
@@ -183,10 +183,10 @@ class ProgressBars:
             self.job_bar.close()
             self.job_bar = None
 
-    def on_job_done(self, generation: int, offspring: Any, individuals: Sequence[Any]) -> None:
+    def on_job_done(self, generation: int, offspring: Any, results: Sequence[Any]) -> None:
         self._close_job_bar()
-        if individuals:
-            top = max(i.fitness for i in individuals)
+        if results:
+            top = max(r.fitness for r in results)
             self.best = top if self.best is None else max(self.best, top)
         if self.bar is not None:
             self.bar.set_postfix(best=f"{self.best:.4f}", refresh=False)

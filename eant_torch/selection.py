@@ -44,12 +44,14 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Hashable, Sequence
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
 
 from eant_torch.checks import check_choice
 from eant_torch.genome import Genome
+
+T = TypeVar("T")
 
 SELECTION_RULES = ("paper", "legacy")
 CLONE_TOLERANCE = 1e-6
@@ -86,16 +88,21 @@ def check_rule(rule: str) -> None:
     check_choice("selection", rule, SELECTION_RULES)
 
 
+def top(ranked: Sequence[T], size: int, *, keep: T | None = None) -> list[T]:
+    """The first ``size`` of ``ranked``, with ``keep`` (a solver) in place of the last if it is not among them."""
+    chosen = list(ranked[:size])
+    if keep is not None and all(c is not keep for c in chosen):
+        chosen = [*chosen[:-1], keep]
+    return chosen
+
+
 def select(previous: Sequence[Candidate], newborn: Sequence[Candidate], *, size: int, rule: str = "paper",
            clone_tolerance: float = CLONE_TOLERANCE, first: Candidate | None = None) -> list[Candidate]:
     """The next population, best first (see the module notes); ``first`` (a solver) always stays."""
     check_rule(rule)
     ranked = sorted([*previous, *newborn], key=lambda m: (-m.fitness, m.id))
     if rule == "legacy":
-        survivors = ranked[:size]
-        if first is not None and all(m.id != first.id for m in survivors):
-            survivors = [*survivors[:-1], first]
-        return survivors
+        return top(ranked, size, keep=first)
     if first is not None:
         ranked = [first, *(m for m in ranked if m.id != first.id)]
     before = Counter(structure_key(m.genome) for m in previous)

@@ -22,8 +22,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from eant_torch.checkpoint import CHECKPOINT, CheckpointError, check_fingerprint, load_checkpoint
 from eant_torch.config import ConfigError, check_run_config, instantiate
-from eant_torch.exploration import Exploration, ExplorationError, ExplorationState
+from eant_torch.executor import Executor
+from eant_torch.exploitation.base import Exploiter
+from eant_torch.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
 from eant_torch.reporters import BestWriter, CheckpointWriter, HistoryWriter, ProgressBars, TensorBoardReporter
+from eant_torch.tasks.base import Task
 from eant_torch.run_dir import check_run_dir, clear_artefacts
 
 # Keys that do not change a run's result; all others must match to resume.
@@ -34,12 +37,12 @@ NOT_IN_FINGERPRINT = ("generations", "max_fevals", "resume", "overwrite", "progr
 class Built:
     """The components of a run, built from its config."""
 
-    task: Any
-    test_task: Any
-    exploiter: Any
-    mutation: Any
-    executor: Any
-    initial_structure: Any = None
+    task: Task
+    test_task: Task | None
+    exploiter: Exploiter
+    mutation: Mutator
+    executor: Executor
+    initial_structure: InitialStructure
 
 
 def fingerprint(cfg: DictConfig) -> dict[str, Any]:
@@ -62,14 +65,6 @@ def build(cfg: DictConfig) -> Built:
     initial_structure = instantiate(cfg, "initial_structure")
     return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor,
                  initial_structure=initial_structure)
-
-
-def exploitation_budget(exploiter: Any) -> int | None:
-    """The most generations one exploitation may take, for progress ETAs."""
-    cap = getattr(exploiter, "max_generations", None)
-    planned = getattr(exploiter, "boost_generations", None)
-    values = [v for v in (cap, planned) if v]
-    return min(values) if values else None
 
 
 def crossover_operator():
@@ -110,14 +105,14 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     (run_dir / "config.yaml").write_text(config_text)
     run_info = {"experiment": cfg.experiment, "task": task_name, "seed": cfg.seed}
     (run_dir / "run.json").write_text(json.dumps(run_info) + "\n")
-    optimiser = getattr(built.exploiter, "name", "exploitation")
+    optimiser = built.exploiter.name
     reporters = [
         HistoryWriter(run_dir=run_dir),
         TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=optimiser),
         BestWriter(run_dir=run_dir, export=cfg.export),
         CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
         ProgressBars(generations=cfg.generations, enabled=cfg.progress,
-                     exploitation_budget=exploitation_budget(built.exploiter)),
+                     exploitation_budget=built.exploiter.planned_generations()),
     ]
     exploration = Exploration(
         task=built.task, test_task=built.test_task, exploiter=built.exploiter, mutation=built.mutation,
@@ -138,9 +133,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
             prune_and_save(state.champion.genome, built.task, built.test_task, run_dir / "best_pruned.json",
                            pruner=Pruner(tolerance=float(cfg.pruning), seed=cfg.seed))
     finally:
-        close = getattr(built.executor, "close", None)
-        if close:
-            close()
+        built.executor.close()
     print(summary(state, run_dir, time.perf_counter() - started, cfg.max_fevals), file=sys.stderr, flush=True)
     return state
 

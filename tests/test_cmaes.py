@@ -10,6 +10,7 @@ import torch
 
 from eant_torch.exploitation import CMAES, Exploiter, Fitness, draw_seeds, trainable_genes
 from eant_torch.exploitation.base import relative_improvement
+from eant_torch.exploration import JobResult, Offspring, exploit_job
 from eant_torch.genome import Genome, minimal
 from eant_torch.tasks.regression import RegressionTask
 
@@ -115,14 +116,16 @@ def test_lockstep_runs_equal_runs_alone(task, genome):
     assert same(mixed[0], batch[0])
 
 
-def test_optimise_keeps_best_results_first(task, genome):
-    results = CMAES(max_generations=10).optimise(genome, task, np.random.default_rng(0))
-    assert len(results) == 2
-    assert results[0].fitness >= results[1].fitness
-    assert len(CMAES(max_generations=10, keep=1).optimise(genome, task, np.random.default_rng(0))) == 1
-    again = CMAES(max_generations=10).optimise(genome, task, np.random.default_rng(0))
-    assert all(same(a, b) for a, b in zip(results, again))
+def test_a_job_keeps_its_best_results_first(task, genome):
+    def job(keep: int) -> JobResult:
+        offspring = Offspring(slot=0, parent=None, genome=genome, origin="minimal", boost=False, seeds=tuple(seeds(3)))
+        return exploit_job(CMAES(max_generations=10, keep=keep), task, offspring)
 
+    results = job(2)
+    assert len(results.kept) == 2 and results.kept[0].fitness >= results.kept[1].fitness
+    assert results.fevals == 3 * results.kept[0].fevals
+    assert len(job(1).kept) == 1
+    assert all(same(a, b) for a, b in zip(results.kept, job(2).kept))
 
 def test_progress_reports(task, genome):
     calls = []

@@ -92,7 +92,7 @@ def test_boost_uses_more_runs_population_and_generations(task, genome):
     es = EvolutionStrategy(keep=10)
     assert es.population(genome) == (8, 56) and es.population(genome, boost=True) == (16, 112)
     assert es.n_generations() == 15 and es.n_generations(boost=True) == 30
-    assert len(es.optimise(genome, task, np.random.default_rng(0), boost=True)) == 6
+    assert es.n_runs() == 3 and es.n_runs(boost=True) == 6
     results = EvolutionStrategy(generations=2, boost_generations=3).run_batch(genome, task, seeds(2), boost=True)
     assert [(r.stats["generations"], r.stats["offspring"], r.stats["boost"]) for r in results] == [(3, 112, True)] * 2
     assert es.needs_boost({"improvement": 0.01}) and not es.needs_boost({"improvement": 0.2})
@@ -139,13 +139,6 @@ def test_same_seed_same_result_lockstep_equals_alone_global_rng_untouched(task, 
     after = np.random.get_state()
     assert state[0] == after[0] and np.array_equal(state[1], after[1]) and state[2:] == after[2:]
     assert not same(batch[0], batch[1])
-
-
-def test_optimise_keeps_best_first(task, genome):
-    results = EvolutionStrategy(generations=3, keep=2).optimise(genome, task, np.random.default_rng(1))
-    assert len(results) == 2 and results[0].fitness >= results[1].fitness
-    assert len(EvolutionStrategy(generations=3).optimise(genome, task, np.random.default_rng(1))) == 1
-
 
 def test_progress_reports(task, genome):
     calls = []

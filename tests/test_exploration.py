@@ -101,12 +101,18 @@ def test_es_exploitation_and_crossover_run() -> None:
 
 
 class Exploding:
-    keep = 1
+    name, keep = "exploding", 1
 
     def n_runs(self, *, boost: bool = False) -> int:
         return 1
 
-    def run_batch(self, genome, task, seeds, *, boost=False, progress=None):
+    def needs_boost(self, stats) -> bool:
+        return False
+
+    def planned_generations(self) -> None:
+        return None
+
+    def run_batch(self, genome, task, seeds, *, boost=False, progress=None, max_fevals=None):
         raise FloatingPointError("the optimiser diverged")
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from eant_torch.executor import SerialExecutor
 from eant_torch.exploitation.cmaes import CMAES
-from eant_torch.exploration import Exploration
+from eant_torch.exploration import Reporter, Exploration
 from eant_torch.genome import minimal
 from eant_torch.mutation import StructuralMutation, add_forward_jumper
 from eant_torch.selection import near_clones, select, structure_key
@@ -69,7 +69,7 @@ def test_unknown_rule_is_refused() -> None:
         select([], [], size=2, rule="best")
 
 
-class Recorder:
+class Recorder(Reporter):
     """Each complete generation's population."""
 
     def __init__(self) -> None:
