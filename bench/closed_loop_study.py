@@ -8,7 +8,9 @@ network and every baseline of :func:`eant_torch.baselines.controller_table`
 for 10 look-and-move steps on the test split, under ideal and under
 realistic conditions (``conf/task/servo3dof_real.yaml``), and writes
 ``results.json``, ``results.md`` and ``rms_per_step.png``. A network is
-named ``<task>_<objective>_<conditions it was trained under>``. The 6 DOF
+named ``<task>_<objective>_<conditions it was trained under>``; the
+README's one-step run (``docs/results/paper_3dof/cmaes_few_seed0``, a larger
+budget) is evaluated beside them. The 6 DOF
 rows are the baselines only (no 6 DOF network has been evolved for closed
 loop yet).
 """
@@ -43,6 +45,8 @@ NETWORKS = {
     "servo3dof_closed_loop_real": ["task=servo3dof_real", "task.objective=closed_loop", "task.steps=5"],
 }
 COPIED = ("best.json", "run.json", "config.yaml", "history.jsonl")
+# networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
+EXISTING = {"servo3dof_one_step_ideal_readme_run": ROOT / "docs" / "results" / "paper_3dof" / "cmaes_few_seed0"}
 
 
 def train(name: str, overrides: list[str], workers: int) -> Path:
@@ -86,6 +90,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
             network = row["controller"].startswith("network")
             ax.semilogy(range(len(rms)), rms, lw=2.2 if network else 1.0, ls="-" if network else "--",
                         label=row["controller"].removeprefix("network: "))
+        ax.set_ylim(bottom=1e-5)  # below this every converging controller is at float resolution
         ax.set_title(f"{task}, {conditions} conditions (test split)")
         ax.set_xlabel("look-and-move step")
         ax.set_ylabel("RMS image error incl. badness (mm)")
@@ -113,6 +118,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     genomes = {name: Genome.load(train(name, overrides, args.workers)) for name, overrides in NETWORKS.items()}
+    genomes.update({name: Genome.load(run / "best.json") for name, run in EXISTING.items()})
     rows: list[dict[str, Any]] = []
     for task in ("servo3dof", "servo6dof"):
         for conditions in ("ideal", "real"):
