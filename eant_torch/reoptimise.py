@@ -1,0 +1,108 @@
+"""Re-optimising the weights of a saved network with CMA-ES (the paper's Fig. 7 experiment).
+
+``python -m eant_torch.reoptimise best.json --task servo6dof --seeds 3 --max-fevals 60000 --out DIR``
+keeps the structure and runs one CMA-ES run per seed on its non-output
+weights, from its own weights (the paper: networks of 175-200 weights grown
+by EANT, re-optimised for up to 456,000 evaluations in 41 days). It writes
+``DIR/curves.json`` (best fitness against evaluations, per seed),
+``DIR/fitness_vs_fevals.png`` and ``DIR/best.json`` (the best result, with
+its train and test fitness); ``DIR`` must not hold results already.
+``--subsample`` scores candidates on that many training cases (each
+generation's best on all of them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from eant_torch.exploitation import CMAES
+from eant_torch.exploration import evaluate_genome
+from eant_torch.genome import Genome, GenomeError
+
+
+def reoptimise(genome: Genome, task, *, seeds: int, max_fevals: int, sigma0: float, subsample: int | None,
+               progress_every: int = 10) -> tuple[list[dict], float]:
+    """One CMA-ES run per seed; each run's best-so-far against its evaluations, and the seconds it all took."""
+    cma = CMAES(sigma0=sigma0, runs=seeds, keep=seeds, max_generations=10**9, window=10**9, tol_improvement=0.0,
+                tol_std=0.0, subsample=subsample, progress_every=progress_every)
+    curves = []
+    started = time.perf_counter()
+    for seed in np.random.SeedSequence(0).spawn(seeds):
+        trace: list[tuple[int, float]] = []
+        (result,) = cma.run_batch(genome, task, [seed], max_fevals=max_fevals,
+                                  progress=lambda info: trace.append((int(info["fevals"]), float(info["best"]))))
+        curves.append({"fevals": [f for f, _ in trace], "best": [b for _, b in trace], "final": result.fitness,
+                       "genome": result.genome})
+    return curves, time.perf_counter() - started
+
+
+def plot(curves: list[dict], start: float, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, curve in enumerate(curves):
+        ax.plot([0, *curve["fevals"]], [start, *curve["best"]], label=f"seed {i}")
+    ax.set_xlabel("fitness evaluations")
+    ax.set_ylabel("best train fitness")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from eant_torch.tasks.registry import make_task, task_names, task_options
+
+    parser = argparse.ArgumentParser(prog="python -m eant_torch.reoptimise", description=__doc__.splitlines()[0])
+    parser.add_argument("genome", type=Path, help="an eant-genome/1 JSON file, e.g. a run's best.json")
+    parser.add_argument("--task", required=True, choices=task_names())
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--max-fevals", type=int, default=60_000, help="evaluations per seed")
+    parser.add_argument("--sigma0", type=float, default=0.3)
+    parser.add_argument("--subsample", type=int, default=None)
+    parser.add_argument("--out", type=Path, required=True, help="a new directory for the results")
+    args = parser.parse_args(argv)
+    try:
+        if args.out.exists() and any(args.out.iterdir()):
+            raise ValueError(f"{args.out} already holds files; choose a new directory")
+        if args.seeds < 1 or args.max_fevals < 1:
+            raise ValueError("--seeds and --max-fevals must be >= 1")
+        genome = Genome.load(args.genome)
+        task = make_task(args.task)
+        test = make_task(args.task, split="test") if "split" in task_options(args.task) else None
+    except (OSError, GenomeError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)
+    start = evaluate_genome(task, genome)
+    curves, seconds = reoptimise(genome, task, seeds=args.seeds, max_fevals=args.max_fevals, sigma0=args.sigma0,
+                                 subsample=args.subsample)
+    best = max(curves, key=lambda c: c["final"])
+    record = {"genome": str(args.genome), "task": args.task, "weights": len(genome), "start_fitness": start,
+              "seeds": args.seeds, "max_fevals": args.max_fevals, "sigma0": args.sigma0, "subsample": args.subsample,
+              "seconds": seconds, "final": [c["final"] for c in curves],
+              "best_test_fitness": None if test is None else evaluate_genome(test, best["genome"]),
+              "curves": [{k: c[k] for k in ("fevals", "best", "final")} for c in curves]}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "curves.json").write_text(json.dumps(record, indent=1) + "\n")
+    best["genome"].save(args.out / "best.json")
+    plot(curves, start, args.out / "fitness_vs_fevals.png",
+         f"{args.genome.name}: {len(genome)} weights, {args.task}, CMA-ES re-optimisation")
+    print(json.dumps({k: v for k, v in record.items() if k != "curves"}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
