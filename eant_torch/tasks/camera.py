@@ -125,7 +125,11 @@ def image_jacobian(points: Tensor, dof: int, focal_length: float = FOCAL_LENGTH)
         raise ValueError(f"dof must be 3 or 6, got {dof}")
     x, y, z = points[..., 0], points[..., 1], points[..., 2]
     inv = 1.0 / z.clamp_min(MIN_DEPTH)
-    u, v = x * inv, y * inv  # normalised image coordinates
+    return _jacobian(x * inv, y * inv, inv, dof, focal_length)
+
+
+def _jacobian(u: Tensor, v: Tensor, inv: Tensor, dof: int, focal_length: float) -> Tensor:
+    """The interaction matrix ``[..., 2M, dof]`` at normalised image coordinates ``u, v`` and inverse depths ``inv``."""
     zero = torch.zeros_like(u)
     # Translation t moves a point by -t: du/dt = (-1/z, 0, u/z), dv/dt = (0, -1/z, v/z).
     rows_u = [-inv, zero, u * inv]
@@ -152,14 +156,4 @@ def interaction_matrix(features: Tensor, depth: Tensor, dof: int, focal_length: 
     if dof not in (3, 6):
         raise ValueError(f"dof must be 3 or 6, got {dof}")
     image = features.unflatten(-1, (-1, 2)) / focal_length
-    u, v = image[..., 0], image[..., 1]
-    inv = 1.0 / depth.clamp_min(MIN_DEPTH)
-    zero = torch.zeros_like(u)
-    rows_u = [-inv, zero, u * inv]
-    rows_v = [zero, -inv, v * inv]
-    if dof == 6:
-        rows_u += [-(1.0 + u * u), u * v, v]
-        rows_v += [-u * v, 1.0 + v * v, -u]
-    jac_u = torch.stack(rows_u, dim=-1)
-    jac_v = torch.stack(rows_v, dim=-1)
-    return focal_length * torch.stack((jac_u, jac_v), dim=-2).flatten(-3, -2)
+    return _jacobian(image[..., 0], image[..., 1], 1.0 / depth.clamp_min(MIN_DEPTH), dof, focal_length)
