@@ -367,9 +367,10 @@ def test_a_deep_chain_compiles_in_linear_time() -> None:
         return elapsed
 
     seconds(1000)  # warm-up
-    small, large = seconds(5000), seconds(20_000)
-    assert large < 5.0, large  # quadratic planning took 8.5 s for 20,000 (and 53 s for 50,000)
-    assert large < 12 * max(small, 0.05), (small, large)  # 4x the depth: about 4x the time, not 16x
+    large = seconds(20_000)
+    # quadratic planning took 8.5 s here for 20,000 (53 s for 50,000); linear planning about 0.07 s,
+    # so a generous bound fails only for the quadratic kind, even on a busy machine
+    assert large < 5.0, large
     pushed = 1.5 * 0.5  # the input gene's value; then each neuron pushes 1.5 * tanh(what it reads)
     for _ in range(20_000):
         pushed = 1.5 * math.tanh(pushed)
