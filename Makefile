@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# two test processes on the two cores (pytest-xdist); PYTEST_ARGS= runs in one
+PYTEST_ARGS ?= -n 2
 
 .PHONY: run test bench tensorboard clean
 
