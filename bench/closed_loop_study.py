@@ -1,7 +1,7 @@
 """Evolved controllers against the practitioners' baselines in closed loop (docs/results/closed_loop/).
 
 ``python -m bench.closed_loop_study [--workers 2]`` trains one network per
-(objective, conditions) on 3 DOF with ``train.py`` (the real entry point;
+(objective, conditions, budget) on 3 DOF with ``train.py`` (the real entry point;
 ``outputs/closed_loop/<name>/``, resumed if already there), copies each
 run's artefacts to ``docs/results/closed_loop/<name>/``, then runs every
 network and every baseline of :func:`eant_torch.baselines.controller_table`
@@ -36,13 +36,19 @@ from eant_torch.network import compile_genome
 OUT = ROOT / "docs" / "results" / "closed_loop"
 RUNS = ROOT / "outputs" / "closed_loop"
 STEPS = 10
-# the evolution budget of every network: cmaes_few at a reduced size (the same for every objective)
-BUDGET = ["+experiment=cmaes_few", "population=10", "generations=4", "exploitation.max_generations=500"]
+# two evolution budgets, the same for every objective: cmaes_few at a reduced size, and the budget of the
+# README's one-step run (population 10, 8 generations, CMA-ES capped at 1,000, selection as it ran)
+SMALL = ["+experiment=cmaes_few", "population=10", "generations=4", "exploitation.max_generations=500"]
+LONGER = ["+experiment=cmaes_few", "population=10", "generations=8", "exploitation.max_generations=1000",
+          "selection=legacy"]
+CLOSED_LOOP = ["task.objective=closed_loop", "task.steps=5"]
 NETWORKS = {
-    "servo3dof_one_step_ideal": ["task=servo3dof"],
-    "servo3dof_closed_loop_ideal": ["task=servo3dof", "task.objective=closed_loop", "task.steps=5"],
-    "servo3dof_one_step_real": ["task=servo3dof_real"],
-    "servo3dof_closed_loop_real": ["task=servo3dof_real", "task.objective=closed_loop", "task.steps=5"],
+    "servo3dof_one_step_ideal": [*SMALL, "task=servo3dof"],
+    "servo3dof_closed_loop_ideal": [*SMALL, "task=servo3dof", *CLOSED_LOOP],
+    "servo3dof_one_step_real": [*SMALL, "task=servo3dof_real"],
+    "servo3dof_closed_loop_real": [*SMALL, "task=servo3dof_real", *CLOSED_LOOP],
+    "servo3dof_closed_loop_ideal_longer": [*LONGER, "task=servo3dof", *CLOSED_LOOP],
+    "servo3dof_closed_loop_real_longer": [*LONGER, "task=servo3dof_real", *CLOSED_LOOP],
 }
 COPIED = ("best.json", "run.json", "config.yaml", "history.jsonl")
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
@@ -52,7 +58,7 @@ EXISTING = {"servo3dof_one_step_ideal_readme_run": ROOT / "docs" / "results" / "
 def train(name: str, overrides: list[str], workers: int) -> Path:
     run_dir = RUNS / name
     executor = ["executor=process", f"executor.workers={workers}"] if workers > 1 else []
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", *BUDGET, *overrides,
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", *overrides,
                *executor, "progress=false", "export=false"]
     print(" ".join(command[1:]), flush=True)
     subprocess.run(command, cwd=ROOT, check=True)
@@ -128,13 +134,15 @@ def main() -> None:
             print(f"{task}, {conditions}: done", flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     command = "python -m bench.closed_loop_study" + (f" --workers {args.workers}" if args.workers > 1 else "")
-    (OUT / "results.json").write_text(json.dumps({"command": command, "budget": BUDGET, "networks": NETWORKS,
+    (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS,
                                                   "rows": rows}, indent=1) + "\n")
     plot(rows, OUT / "rms_per_step.png")
     text = ["# Closed loop: evolved networks against the practitioners' controllers", "",
             f"Command: `{command}`", "", __doc__.split("\n\n", 1)[1].strip(), "",
-            f"Evolution budget of every network: `{' '.join(BUDGET)}` (closed-loop objective: eq. (1) averaged "
-            "over 5 look-and-move steps). Success: final RMS marker error below 0.02 mm after at most "
+            "Each network's overrides are in `results.json` (`networks`): the small budget is "
+            f"`{' '.join(SMALL)}`, `_longer` networks had `{' '.join(LONGER)}` (the README one-step run's); the "
+            "closed-loop objective is eq. (1) averaged over 5 look-and-move steps. Success: final RMS marker error "
+            "below 0.02 mm after at most "
             f"{STEPS} steps and no badness on the way.", "", table(rows), "",
             "![RMS error per step](rms_per_step.png)", ""]
     (OUT / "results.md").write_text("\n".join(text))
