@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from eant_torch.checkpoint import CheckpointError, check_fingerprint, load_checkpoint, save_checkpoint
