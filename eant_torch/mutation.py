@@ -113,6 +113,30 @@ def add_forward_jumper(genome: Genome, *, parent_gene: int, source_id: int) -> G
     return _insert_child(genome, parent_gene, [(JUMPER_FORWARD, int(source_id), 0, 0)])
 
 
+def feed_outputs(genome: Genome, *, source_id: int) -> Genome:
+    """Add a forward jumper from neuron ``source_id`` into every output neuron that does not read it yet.
+
+    ``source_id`` must not depend on any output neuron (a new sub-network never does).
+    """
+    for output in range(genome.n_outputs):
+        gene = int(genome.output_genes()[output])
+        if int(genome.ref[gene]) == source_id or source_id in _direct_sources(genome, gene):
+            continue
+        genome = add_forward_jumper(genome, parent_gene=gene, source_id=source_id)
+    return genome
+
+
+def _direct_sources(genome: Genome, parent_gene: int) -> set[int]:
+    """Neuron ids that ``parent_gene`` reads directly (child neurons and forward jumpers)."""
+    end = genome.subnetwork(parent_gene).stop
+    sources, position = set(), parent_gene + 1
+    while position < end:
+        if genome.kind[position] in (NEURON, JUMPER_FORWARD):
+            sources.add(int(genome.ref[position]))
+        position = genome.subnetwork(position).stop if genome.kind[position] == NEURON else position + 1
+    return sources
+
+
 def add_recurrent_jumper(genome: Genome, *, parent_gene: int, source_id: int) -> Genome:
     """Add a recurrent jumper from neuron ``source_id`` (itself allowed) into ``parent_gene`` (weight 0)."""
     _check_neuron_gene(genome, parent_gene)
@@ -205,6 +229,10 @@ class StructuralMutation:
     (for a new input connection) uniformly; a removed jumper or input gene is
     drawn uniformly from those that may go. ``p_add_input`` and
     ``p_remove_input`` default to 0 (the paper's experiments do not use them).
+    ``feed_all_outputs=True`` also connects a new hidden neuron to every
+    output neuron it does not feed yet (forward jumpers of weight 0), as a
+    neuron of a fully connected hidden layer is; the paper's EANT feeds only
+    the chosen parent (the default, ``False``).
     """
 
     def __init__(
@@ -219,6 +247,7 @@ class StructuralMutation:
         p_remove_input: float = 0.0,
         input_fraction: float = 1.0,
         hidden_activation: str = "tanh",
+        feed_all_outputs: bool = False,
     ):
         weights = dict(
             p_add_subnetwork=p_add_subnetwork, p_add_forward=p_add_forward, p_remove_forward=p_remove_forward,
@@ -231,6 +260,8 @@ class StructuralMutation:
             raise ValueError(f"{', '.join(weights)} are all zero; at least one must be positive")
         check_in_range("input_fraction", input_fraction, 0.0, 1.0, low_open=True)
         check_choice("hidden_activation", hidden_activation, ACTIVATIONS)
+        check("feed_all_outputs", isinstance(feed_all_outputs, bool), "a bool", feed_all_outputs)
+        self.feed_all_outputs = feed_all_outputs
         self.p_add_subnetwork = float(p_add_subnetwork)
         self.p_add_forward = float(p_add_forward)
         self.p_remove_forward = float(p_remove_forward)
@@ -245,7 +276,8 @@ class StructuralMutation:
     def __repr__(self) -> str:
         fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in (
             "p_add_subnetwork", "p_add_forward", "p_remove_forward", "p_add_recurrent",
-            "p_remove_recurrent", "p_add_input", "p_remove_input", "input_fraction", "hidden_activation"))
+            "p_remove_recurrent", "p_add_input", "p_remove_input", "input_fraction", "hidden_activation",
+            "feed_all_outputs"))
         return f"StructuralMutation({fields})"
 
     def n_new_inputs(self, n_inputs: int) -> int:
@@ -283,6 +315,9 @@ class StructuralMutation:
             child = add_subnetwork(genome, parent_gene=parent, inputs=inputs, new_id=next_id,
                                    activation=self.hidden_activation)
             note = f"add subnetwork N{next_id} into N{genome.ref[parent]} ({k} inputs)"
+            if self.feed_all_outputs:
+                child = feed_outputs(child, source_id=next_id)
+                note += ", feeding every output"
             return MutationResult(child, next_id + 1, operator, note)
         if operator in ("add_forward", "add_recurrent"):
             candidates = forward if operator == "add_forward" else recurrent

@@ -8,7 +8,12 @@ by EANT, re-optimised for up to 456,000 evaluations in 41 days). It writes
 ``DIR/fitness_vs_fevals.png`` and ``DIR/best.json`` (the best result, with
 its train and test fitness); ``DIR`` must not hold results already.
 ``--subsample`` scores candidates on that many training cases (each
-generation's best on all of them).
+generation's best on all of them). ``--grow-to W`` first grows the network
+with the paper's structural mutation (sub-networks on half the inputs,
+forward jumpers added and removed; new weights 0, so its fitness is
+unchanged) until it has at least ``W`` weights, and saves that start as
+``DIR/start.json``: the paper's 175-200-weight networks from a smaller
+champion.
 """
 
 from __future__ import annotations
@@ -26,6 +31,19 @@ import torch
 from eant_torch.exploitation import CMAES
 from eant_torch.exploration import evaluate_genome
 from eant_torch.genome import Genome, GenomeError
+from eant_torch.mutation import StructuralMutation
+
+PAPER_MUTATION = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
+                                    input_fraction=0.5)
+
+
+def grow(genome: Genome, *, weights: int, rng: np.random.Generator,
+         mutation: StructuralMutation = PAPER_MUTATION) -> Genome:
+    """``genome`` after structural mutations until it has at least ``weights`` weights (genes)."""
+    next_id = genome.max_neuron_id() + 1
+    while len(genome) < weights:
+        genome, next_id, _, _ = mutation.mutate(genome, rng, next_id=next_id)
+    return genome
 
 
 def reoptimise(genome: Genome, task, *, seeds: int, max_fevals: int, sigma0: float, subsample: int | None,
@@ -72,6 +90,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-fevals", type=int, default=60_000, help="evaluations per seed")
     parser.add_argument("--sigma0", type=float, default=0.3)
     parser.add_argument("--subsample", type=int, default=None)
+    parser.add_argument("--grow-to", type=int, default=None, metavar="W",
+                        help="first grow the network to at least W weights (seeded by --grow-seed)")
+    parser.add_argument("--grow-seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True, help="a new directory for the results")
     args = parser.parse_args(argv)
     try:
@@ -80,6 +101,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.seeds < 1 or args.max_fevals < 1:
             raise ValueError("--seeds and --max-fevals must be >= 1")
         genome = Genome.load(args.genome)
+        if args.grow_to is not None:
+            genome = grow(genome, weights=args.grow_to, rng=np.random.default_rng(args.grow_seed))
         task = make_task(args.task)
         test = make_task(args.task, split="test") if "split" in task_options(args.task) else None
     except (OSError, GenomeError, ValueError) as error:
@@ -95,7 +118,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               "seconds": seconds, "final": [c["final"] for c in curves],
               "best_test_fitness": None if test is None else evaluate_genome(test, best["genome"]),
               "curves": [{k: c[k] for k in ("fevals", "best", "final")} for c in curves]}
+    record["grown"] = None if args.grow_to is None else {"to": args.grow_to, "seed": args.grow_seed}
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.grow_to is not None:
+        genome.save(args.out / "start.json")
     (args.out / "curves.json").write_text(json.dumps(record, indent=1) + "\n")
     best["genome"].save(args.out / "best.json")
     plot(curves, start, args.out / "fitness_vs_fevals.png",

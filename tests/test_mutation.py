@@ -30,6 +30,7 @@ from eant_torch.mutation import (
     add_input,
     add_subnetwork,
     dependency_matrix,
+    feed_outputs,
     forward_jumper_candidates,
     input_candidates,
     recurrent_jumper_candidates,
@@ -415,3 +416,30 @@ def test_input_operator_weights_are_validated(name: str) -> None:
             StructuralMutation(**ALL, **{name: value})
     assert getattr(StructuralMutation(p_add_subnetwork=0.0, p_add_forward=0.0, p_remove_forward=0.0,
                                       **{name: 1.0}), name) == 1.0
+
+
+@settings(max_examples=60)
+@given(genomes(), st.integers(0, 2**32 - 1))
+def test_feed_all_outputs_connects_the_new_neuron_to_every_output_and_changes_nothing(genome: Genome,
+                                                                                       seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    mutation = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0,
+                                  input_fraction=0.5, feed_all_outputs=True)
+    result = mutation.mutate(genome, rng, next_id=genome.max_neuron_id() + 1)
+    child, new_id = result.genome, result.next_id - 1
+    np.testing.assert_allclose(outputs(child, seed), outputs(genome, seed), rtol=0, atol=1e-12)
+    ids, depends = dependency_matrix(child)
+    row = {int(n): k for k, n in enumerate(ids)}
+    for gene in child.output_genes():
+        assert depends[row[int(child.ref[gene])], row[new_id]]  # every output reads the new neuron
+    assert result.description.endswith("feeding every output")
+    assert feed_outputs(child, source_id=new_id) == child  # already fed: nothing added twice
+
+
+def test_feed_outputs_on_a_minimal_network_adds_one_jumper_per_other_output() -> None:
+    parent = minimal(4, 3)
+    child = add_subnetwork(parent, parent_gene=0, inputs=[0, 1], new_id=3)
+    fed = feed_outputs(child, source_id=3)
+    assert len(fed) == len(child) + 2 and (fed.kind == JUMPER_FORWARD).sum() == 2
+    with pytest.raises(ValueError, match="feed_all_outputs"):
+        StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0, feed_all_outputs=1)

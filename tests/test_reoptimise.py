@@ -5,8 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
+from eant_torch.exploration import evaluate_genome
 from eant_torch.genome import Genome, minimal
-from eant_torch.reoptimise import main
+from eant_torch.reoptimise import grow, main
+from eant_torch.tasks.registry import make_task
 
 
 def test_reoptimise_writes_curves_plot_and_a_better_network(tmp_path: Path, capsys) -> None:
@@ -23,3 +27,17 @@ def test_reoptimise_writes_curves_plot_and_a_better_network(tmp_path: Path, caps
     assert Genome.load(out / "best.json").n_inputs == 10
     assert main([str(genome), "--task", "servo3dof", "--out", str(out)]) == 2  # never into a results directory
     assert "already holds files" in capsys.readouterr().err
+
+
+def test_grow_to_reaches_the_size_and_keeps_the_fitness(tmp_path: Path) -> None:
+    genome = tmp_path / "net.json"
+    minimal(10, 3).with_weights(np.linspace(-0.2, 0.2, 33)).save(genome)
+    out = tmp_path / "grown"
+    assert main([str(genome), "--task", "servo3dof", "--seeds", "1", "--max-fevals", "100", "--grow-to", "60",
+                 "--out", str(out)]) == 0
+    record = json.loads((out / "curves.json").read_text())
+    start = Genome.load(out / "start.json")
+    assert len(start) >= 60 and record["weights"] == len(start) and record["grown"] == {"to": 60, "seed": 0}
+    task = make_task("servo3dof")
+    assert evaluate_genome(task, start) == evaluate_genome(task, Genome.load(genome))  # new weights are 0
+    assert grow(Genome.load(genome), weights=60, rng=np.random.default_rng(0)) == start  # seeded

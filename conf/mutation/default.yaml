@@ -11,3 +11,4 @@ p_add_input: 0.0       # add an input connection to an existing neuron (paper Fi
 p_remove_input: 0.0    # remove one (never a neuron's last child)
 input_fraction: 0.5
 hidden_activation: tanh
+feed_all_outputs: false  # true: a new hidden neuron also feeds every output (a fully connected layer's neuron)
