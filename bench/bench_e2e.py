@@ -9,8 +9,12 @@ the same process. Time is split into evaluation (``task.evaluate`` and the
 weight matrix it is given), optimiser (ask, tell, stop checks) and the rest
 (glue). "kernel fevals/s" is ``task.evaluate`` alone on the same networks
 with the batch size the runs use (3 x popsize rows), timed in the same run:
-the ceiling for the end-to-end figure. The 6 DOF row exploits the minimal
-16 -> 6 network for ``GENERATIONS_6DOF`` generations.
+the ceiling for the end-to-end figure. The 6 DOF rows exploit the minimal
+16 -> 6 network for ``GENERATIONS_6DOF`` generations on the full training
+set, and (torch backend) for ``GENERATIONS_SUBSAMPLE`` generations with
+candidates scored on ``SUBSAMPLE`` training moves (the servo6dof
+experiment); there each generation also scores every run's best on the full
+set (one feval each), and the kernel's figure is that mix.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 MAX_GENERATIONS = 1000
 GENERATIONS_6DOF = 40
+GENERATIONS_SUBSAMPLE = 300
+SUBSAMPLE = 2048
 RUNS = 3
 BACKENDS = ("pycma", "torch")
 
@@ -109,19 +115,28 @@ def main() -> None:
     for backend in BACKENDS:
         m = exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_6DOF, tol_std=0.0), kernel6)
         rows.append(row("6 DOF, minimal network", backend, m))
+    pop6 = popsize(genome6)
+    cases = np.sort(np.random.default_rng(0).choice(task6.n_tasks, size=SUBSAMPLE, replace=False))
+    subset = kernel_seconds_per_feval(task6.subset(cases), genome6, pop6)
+    full = kernel_seconds_per_feval(task6, genome6, RUNS)
+    mixed = [(pop6 * subset + full) / (pop6 + 1)]
+    m = exploit([genome6], task6, CMAES(backend="torch", max_generations=GENERATIONS_SUBSAMPLE, tol_std=0.0,
+                                        window=10**6, subsample=SUBSAMPLE), mixed)
+    rows.append(row(f"6 DOF, minimal network, subsample {SUBSAMPLE}", "torch", m))
     by = {(r["case"], r["backend"]): r for r in rows}
     speedup = {case: by[(case, "torch")]["fevals_per_s"] / by[(case, "pycma")]["fevals_per_s"]
-               for case, _ in by}
+               for case, _ in by if (case, "pycma") in by}
     table = markdown_table(
         ["case", "backend", "fevals", "wall s", "fevals/s", "kernel fevals/s", "of kernel", "evaluation",
          "optimiser", "glue", "ms/feval", "kernel ms/feval", "torch / pycma"],
         [[r["case"], r["backend"], r["fevals"], r["wall_s"], round(r["fevals_per_s"]), round(r["kernel_fevals_per_s"]),
           f"{100 * r['share_of_kernel']:.0f} %", f"{100 * r['eval_share']:.0f} %",
           f"{100 * r['optimiser_share']:.0f} %", f"{100 * r['glue_share']:.0f} %", r["ms_per_feval"],
-          r["kernel_ms_per_feval"], f"{speedup[r['case']]:.2f}x" if r["backend"] == "torch" else ""]
+          r["kernel_ms_per_feval"], f"{speedup[r['case']]:.2f}x" if r["case"] in speedup and r["backend"] == "torch" else ""]
          for r in rows])
     notes = (f"Serial, 1 torch thread, {RUNS} lockstep runs per network, CMA-ES capped at {MAX_GENERATIONS} "
-             f"generations (3 DOF) and {GENERATIONS_6DOF} (6 DOF); the kernel was compiled before the clock "
+             f"generations (3 DOF) and {GENERATIONS_6DOF} (6 DOF; {GENERATIONS_SUBSAMPLE} with a subsample of "
+             f"{SUBSAMPLE} of {task6.n_tasks} moves, each generation's best per run also on all of them); the kernel was compiled before the clock "
              f"(first evaluation). Load average at the end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}.")
     write_result("e2e", title="End to end: one cmaes_few exploitation per network, torch vs pycma backend",
                  command="python -m bench e2e", rows=rows, markdown=table, notes=notes)

@@ -81,6 +81,19 @@ def test_stop_improvement_window(task, genome):
     assert result.stats["stop"] == "max_generations"
 
 
+def test_window_counts_start_or_only_the_runs_own_candidates(task, genome):
+    # started at an optimum no candidate beats: counting the start, the run stops when the window first fills;
+    # following its own candidates, it goes on while they still improve (here: until the generation cap)
+    (optimum,) = CMAES(runs=1, sigma0=0.5, max_generations=400).run_batch(genome, task, seeds(1))
+    start = optimum.genome
+    kwargs = dict(runs=1, sigma0=2.0, window=5, tol_improvement=1e-9, max_generations=40)
+    (counting,) = CMAES(**kwargs).run_batch(start, task, seeds(1, 3))
+    (own,) = CMAES(window_counts_start=False, **kwargs).run_batch(start, task, seeds(1, 3))
+    assert counting.stats["stop"] == "tol_improvement" and counting.stats["generations"] == 5
+    assert own.stats["generations"] > 5
+    assert counting.fitness == own.fitness == optimum.fitness  # neither beat the start: the start is the result
+
+
 def test_optimises_output_weights_only_when_asked(task, genome):
     outputs = genome.output_genes()
     (fixed,) = CMAES(runs=1, max_generations=5).run_batch(genome, task, seeds(1))
@@ -167,6 +180,7 @@ def test_genome_task_mismatch(task):
 @pytest.mark.parametrize("key, value", [
     ("sigma0", 0.0), ("sigma0", float("nan")), ("popsize", 1), ("window", 0), ("tol_improvement", -1.0),
     ("tol_std", -1e-3), ("max_generations", 0), ("runs", 0), ("keep", 0), ("keep", 1.5), ("outputs", "yes"),
+    ("window_counts_start", 1),
     ("progress_every", 0),
 ])
 def test_config_errors_name_the_key(key, value):
