@@ -59,8 +59,8 @@ OPERATORS = ("add_subnetwork", "add_forward", "remove_forward", "add_recurrent",
 class MutationResult(NamedTuple):
     """What :meth:`StructuralMutation.mutate` did.
 
-    ``next_id`` is the next free neuron id (``next_id + 1`` after adding a
-    sub-network, unchanged otherwise); ``operator`` is one of
+    ``next_id`` is the next free neuron id (``next_id + new_neurons`` after adding
+    sub-networks, unchanged otherwise); ``operator`` is one of
     :data:`OPERATORS`; ``description`` is a one-line note for lineage logs,
     e.g. ``"add subnetwork N7 into N2 (5 inputs)"``.
     """
@@ -232,7 +232,9 @@ class StructuralMutation:
     ``feed_all_outputs=True`` also connects a new hidden neuron to every
     output neuron it does not feed yet (forward jumpers of weight 0), as a
     neuron of a fully connected hidden layer is; the paper's EANT feeds only
-    the chosen parent (the default, ``False``).
+    the chosen parent (the default, ``False``). ``new_neurons`` sub-networks
+    are added per ``add_subnetwork`` mutation (the paper: 1), each into a
+    parent drawn independently.
     """
 
     def __init__(
@@ -248,6 +250,7 @@ class StructuralMutation:
         input_fraction: float = 1.0,
         hidden_activation: str = "tanh",
         feed_all_outputs: bool = False,
+        new_neurons: int = 1,
     ):
         weights = dict(
             p_add_subnetwork=p_add_subnetwork, p_add_forward=p_add_forward, p_remove_forward=p_remove_forward,
@@ -262,6 +265,8 @@ class StructuralMutation:
         check_choice("hidden_activation", hidden_activation, ACTIVATIONS)
         check("feed_all_outputs", isinstance(feed_all_outputs, bool), "a bool", feed_all_outputs)
         self.feed_all_outputs = feed_all_outputs
+        check("new_neurons", is_int(new_neurons) and new_neurons >= 1, "an integer >= 1", new_neurons)
+        self.new_neurons = int(new_neurons)
         self.p_add_subnetwork = float(p_add_subnetwork)
         self.p_add_forward = float(p_add_forward)
         self.p_remove_forward = float(p_remove_forward)
@@ -277,12 +282,29 @@ class StructuralMutation:
         fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in (
             "p_add_subnetwork", "p_add_forward", "p_remove_forward", "p_add_recurrent",
             "p_remove_recurrent", "p_add_input", "p_remove_input", "input_fraction", "hidden_activation",
-            "feed_all_outputs"))
+            "feed_all_outputs", "new_neurons"))
         return f"StructuralMutation({fields})"
 
     def n_new_inputs(self, n_inputs: int) -> int:
         """How many inputs a new hidden neuron gets."""
         return new_input_count(n_inputs, self.input_fraction)
+
+    def _add_subnetwork(self, genome: Genome, rng: np.random.Generator, new_id: int) -> tuple[Genome, str]:
+        """One new hidden neuron ``new_id`` on random inputs, into a random neuron (and every output)."""
+        neurons = np.flatnonzero(genome.kind == NEURON)
+        parent = int(neurons[rng.integers(len(neurons))])
+        k = self.n_new_inputs(genome.n_inputs)
+        if k == genome.n_inputs:
+            inputs = list(range(k))
+        else:
+            inputs = np.sort(rng.choice(genome.n_inputs, size=k, replace=False)).tolist()
+        child = add_subnetwork(genome, parent_gene=parent, inputs=inputs, new_id=new_id,
+                               activation=self.hidden_activation)
+        note = f"add subnetwork N{new_id} into N{genome.ref[parent]} ({k} inputs)"
+        if self.feed_all_outputs:
+            child = feed_outputs(child, source_id=new_id)
+            note += ", feeding every output"
+        return child, note
 
     def mutate(self, genome: Genome, rng: np.random.Generator, *, next_id: int) -> MutationResult:
         """Apply one structural change; ``next_id`` must exceed every neuron id in ``genome``."""
@@ -305,20 +327,12 @@ class StructuralMutation:
         choice = 0 if total == 0 else int(rng.choice(len(OPERATORS), p=applicable / total))
         operator = OPERATORS[choice]
         if operator == "add_subnetwork":
-            neurons = np.flatnonzero(genome.kind == NEURON)
-            parent = int(neurons[rng.integers(len(neurons))])
-            k = self.n_new_inputs(genome.n_inputs)
-            if k == genome.n_inputs:
-                inputs = list(range(k))
-            else:
-                inputs = np.sort(rng.choice(genome.n_inputs, size=k, replace=False)).tolist()
-            child = add_subnetwork(genome, parent_gene=parent, inputs=inputs, new_id=next_id,
-                                   activation=self.hidden_activation)
-            note = f"add subnetwork N{next_id} into N{genome.ref[parent]} ({k} inputs)"
-            if self.feed_all_outputs:
-                child = feed_outputs(child, source_id=next_id)
-                note += ", feeding every output"
-            return MutationResult(child, next_id + 1, operator, note)
+            notes, child = [], genome
+            for _ in range(self.new_neurons):
+                child, note = self._add_subnetwork(child, rng, next_id)
+                notes.append(note)
+                next_id += 1
+            return MutationResult(child, next_id, operator, "; ".join(notes))
         if operator in ("add_forward", "add_recurrent"):
             candidates = forward if operator == "add_forward" else recurrent
             assert candidates is not None  # drawn only when computed and non-empty

@@ -443,3 +443,15 @@ def test_feed_outputs_on_a_minimal_network_adds_one_jumper_per_other_output() ->
     assert len(fed) == len(child) + 2 and (fed.kind == JUMPER_FORWARD).sum() == 2
     with pytest.raises(ValueError, match="feed_all_outputs"):
         StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0, feed_all_outputs=1)
+
+
+def test_new_neurons_adds_several_subnetworks_in_one_step() -> None:
+    parent = minimal(4, 2)
+    mutation = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0,
+                                  input_fraction=0.5, new_neurons=3)
+    result = mutation.mutate(parent, np.random.default_rng(0), next_id=2)
+    assert result.genome.n_hidden == 3 and result.next_id == 5
+    assert result.description.count("add subnetwork") == 3
+    np.testing.assert_allclose(outputs(result.genome), outputs(parent), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="new_neurons"):
+        StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0, new_neurons=0)

@@ -12,3 +12,4 @@ p_remove_input: 0.0    # remove one (never a neuron's last child)
 input_fraction: 0.5
 hidden_activation: tanh
 feed_all_outputs: false  # true: a new hidden neuron also feeds every output (a fully connected layer's neuron)
+new_neurons: 1          # sub-networks added by one add-subnetwork mutation (the paper: 1)
