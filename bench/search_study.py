@@ -1,0 +1,178 @@
+"""Structural search against hand-picked networks at equal budgets (docs/results/search/).
+
+``python -m bench.search_study run [--seeds 0-2] [--workers 2]`` trains every
+method of :data:`METHODS` on servo3dof for ``MAX_FEVALS`` fitness evaluations
+per seed with ``train.py`` (the real entry point; ``outputs/search/<method>_seed<s>/``,
+a finished run is skipped, an interrupted one resumed from its checkpoint) and copies each run's
+artefacts to ``docs/results/search/<method>_seed<s>/``.
+``python -m bench.search_study report`` reads those copies and writes
+``results.md``, ``results.json`` and ``fitness_vs_fevals.png`` there: for every
+method and budget in :data:`BUDGETS`, the test fitness (eq. 1 on the test split)
+of the best training-fitness network of the last generation that ended within
+the budget, per seed, and their mean.
+
+The fixed networks are the approach the paper argues against (Igel 2003): CMA-ES
+on a fully connected network with one hidden layer of 5 or 10 tanh neurons and
+direct input-output connections, no structural mutation, a single CMA-ES run at
+cmaes_few's settings (sigma0 0.5, pycma's default population) restarted from its
+best whenever its stop criteria fire, until the budget is spent; no generation cap
+(cmaes_few's 10,000 stopped a fixed network's first run while it was still improving).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from bench.common import ROOT, markdown_table
+
+OUT = ROOT / "docs" / "results" / "search"
+RUNS = ROOT / "outputs" / "search"
+MAX_FEVALS = 3_000_000
+BUDGETS = (500_000, 1_000_000, 3_000_000)
+SLACK = 1.01  # a generation that ends within 1 % past a budget counts for it (the run's last one ends past it)
+FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitation.keep=1",
+         "exploitation.max_generations=100000000"]
+METHODS = {
+    "eant_plus": ["+experiment=eant_plus"],
+    "cmaes_few": ["+experiment=cmaes_few"],
+    "fixed5": ["+experiment=cmaes_fixed5", *FIXED],
+    "fixed10": ["+experiment=cmaes_fixed10", *FIXED],
+}
+COPIED = ("config.yaml", "run.json", "history.jsonl", "members.jsonl", "best.json")
+
+
+def seed_list(text: str) -> list[int]:
+    """``"0-2"`` or ``"0,3"`` -> seeds."""
+    if "-" in text:
+        low, high = (int(v) for v in text.split("-"))
+        return list(range(low, high + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def train(method: str, seed: int, workers: int) -> None:
+    name = f"{method}_seed{seed}"
+    run_dir = RUNS / name
+    done = run_dir / "study_done"  # written once train.py has returned successfully
+    if not done.exists():
+        resume = [f"resume={run_dir}"] if (run_dir / "checkpoint.json").exists() else []
+        executor = ["executor=process", f"executor.workers={workers}"] if workers > 1 else []
+        command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", *METHODS[method],
+                   "task=servo3dof", f"seed={seed}", f"max_fevals={MAX_FEVALS}", *executor, "progress=false",
+                   "export=false", *resume]
+        print(" ".join(command[1:]), flush=True)
+        subprocess.run(command, cwd=ROOT, check=True)
+        done.touch()
+    target = OUT / name
+    target.mkdir(parents=True, exist_ok=True)
+    for file in COPIED:
+        shutil.copy2(run_dir / file, target / file)
+
+
+def at_budget(history: list[dict[str, Any]], budget: int) -> dict[str, Any] | None:
+    """The last generation that ended within ``budget`` evaluations (with :data:`SLACK`)."""
+    within = [row for row in history if row["fevals"] <= budget * SLACK]
+    return within[-1] if within else None
+
+
+def collect() -> dict[str, Any]:
+    results: dict[str, Any] = {}
+    for method in METHODS:
+        runs = sorted(OUT.glob(f"{method}_seed*/history.jsonl"))
+        per_seed = []
+        for path in runs:
+            history = [json.loads(line) for line in path.read_text().splitlines()]
+            row = {"seed": int(path.parent.name.rsplit("seed", 1)[1]), "wall_s": history[-1]["wall_seconds"],
+                   "fevals": history[-1]["fevals"], "weights": history[-1]["best_weights"],
+                   "hidden": history[-1]["best_hidden"],
+                   "curve": [[h["fevals"], h["best_train"], h["best_test"]] for h in history]}
+            for budget in BUDGETS:
+                hit = at_budget(history, budget)
+                row[str(budget)] = None if hit is None else {"train": hit["best_train"], "test": hit["best_test"]}
+            per_seed.append(row)
+        if per_seed:
+            results[method] = per_seed
+    return results
+
+
+def mean_test(rows: list[dict[str, Any]], budget: int) -> float | None:
+    values = [r[str(budget)]["test"] for r in rows if r[str(budget)] is not None]
+    return sum(values) / len(values) if len(values) == len(rows) else None
+
+
+def plot(results: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for index, (method, rows) in enumerate(results.items()):
+        for k, row in enumerate(rows):
+            fevals = [c[0] for c in row["curve"]]
+            test = [-c[2] for c in row["curve"]]
+            ax.step(fevals, test, where="post", color=f"C{index}", alpha=0.8, label=method if k == 0 else None)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("fitness evaluations")
+    ax.set_ylabel("test error, -fitness (eq. 1), of the best network so far")
+    ax.set_title("servo3dof: growing (EANT) against hand-picked fixed networks, one line per seed")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def report() -> None:
+    results = collect()
+    header = ["method", "seeds", *[f"test @ {b / 1e6:g} M (mean)" for b in BUDGETS],
+              *[f"per seed @ {b / 1e6:g} M" for b in BUDGETS], "final size (weights / hidden)", "wall s (mean)"]
+    rows = []
+    for method, per_seed in results.items():
+        cells = [method, len(per_seed)]
+        for budget in BUDGETS:
+            mean = mean_test(per_seed, budget)
+            cells.append("-" if mean is None else f"{mean:.4f}")
+        for budget in BUDGETS:
+            cells.append(" ".join("-" if r[str(budget)] is None else f"{r[str(budget)]['test']:.4f}"
+                                  for r in per_seed))
+        cells.append(", ".join(f"{r['weights']}/{r['hidden']}" for r in per_seed))
+        cells.append(round(sum(r["wall_s"] for r in per_seed) / len(per_seed)))
+        rows.append(cells)
+    (OUT / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    plot(results, OUT / "fitness_vs_fevals.png")
+    text = markdown_table(header, rows)
+    (OUT / "results.md").write_text(
+        "# Structural search against fixed networks at equal budgets\n\n"
+        "Command: `python -m bench.search_study run --seeds 0-2 --workers 2 && python -m bench.search_study report`"
+        "\n\n" + text + "\n\n![test error against evaluations](fitness_vs_fevals.png)\n")
+    print(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.search_study", description=__doc__.splitlines()[0])
+    parser.add_argument("command", choices=("run", "report"))
+    parser.add_argument("--seeds", default="0-2")
+    parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of the methods")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args(argv)
+    if args.command == "report":
+        report()
+        return 0
+    methods = args.methods.split(",")
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        parser.error(f"unknown methods {unknown}; choose from {sorted(METHODS)}")
+    for seed in seed_list(args.seeds):
+        for method in methods:
+            train(method, seed, args.workers)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

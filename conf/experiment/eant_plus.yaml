@@ -1,0 +1,27 @@
+# @package _global_
+# EANT+ (not in the paper): what to run for the best servo controller at a given budget,
+# growing from the minimal structure as the paper's variants do (docs/results/search/):
+#   python train.py +experiment=eant_plus max_fevals=3000000
+# What differs from cmaes_few, each measured on servo3dof (docs/results/search/probes.md):
+# - a new hidden neuron reads every input and feeds every output (a fully connected
+#   layer's neuron), two per structural step, and every offspring gets a new structure;
+# - one CMA-ES run per offspring, its one result kept (the paper's 3 runs, 2 kept, end in
+#   near-clones: docs/results/search/budget.md);
+# - a run stops when its own candidates improved by less than 1e-5 over 100 generations
+#   (the start point not counted: a grown network starts at its parent's optimum);
+# - population 6, so that the budget buys generations of growth.
+defaults:
+  - override /exploitation: cmaes_few
+experiment: eant_plus
+population: 6
+generations: 100              # a cap: bound the run with max_fevals
+structural_mutation_probability: 1.0
+mutation:
+  input_fraction: 1.0
+  feed_all_outputs: true
+  new_neurons: 2
+exploitation:
+  runs: 1
+  keep: 1
+  window: 100
+  window_counts_start: false
