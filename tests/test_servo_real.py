@@ -146,6 +146,17 @@ def test_closed_loop_objective_equals_explicit_steps_with_the_network_in_between
         points, features, bad = task.step(u, points, look)
         expected += -task.task_errors(features, bad).mean(dim=-1).sqrt()
     torch.testing.assert_close(task.evaluate(net, weights), expected / steps, rtol=1e-10, atol=1e-12)
+    weighted = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop", steps=steps,
+                         one_step_weight=0.25, **conditions)
+    one = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop", steps=1, **conditions)
+    torch.testing.assert_close(weighted.evaluate(net, weights),
+                               0.75 * expected / steps + 0.25 * one.evaluate(net, weights), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, "half", True])
+def test_one_step_weight_is_checked(value) -> None:
+    with pytest.raises(ValueError, match="one_step_weight"):
+        ServoTask(dof=3, compiled=False, objective="closed_loop", one_step_weight=value)
 
 
 def test_closed_loop_with_one_step_is_the_one_step_fitness_and_rewards_converging() -> None:

@@ -66,7 +66,7 @@ class ServoTask(BuiltFromArguments):
     def __init__(
         self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype = torch.float64,
         params: SceneParams = DEFAULT_PARAMS, compiled: bool = True, objective: str = "one_step", steps: int = 10,
-        feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
+        one_step_weight: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
         turn_noise: float = 0.0,
     ):
         if dof not in (3, 6):
@@ -79,11 +79,14 @@ class ServoTask(BuiltFromArguments):
             raise ValueError(f"task.objective must be one of {OBJECTIVES}, got {objective!r}")
         if not (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1):
             raise ValueError(f"task.steps must be an integer >= 1, got {steps!r}")
+        if not (isinstance(one_step_weight, (int, float)) and not isinstance(one_step_weight, bool)
+                and 0.0 <= one_step_weight <= 1.0):
+            raise ValueError(f"task.one_step_weight must be a number in [0, 1], got {one_step_weight!r}")
         self.conditions = Conditions(feature_noise=feature_noise, focal_error=focal_error, gain_error=gain_error,
                                      move_noise=move_noise, turn_noise=turn_noise)
         data = scene(dof, split, int(seed), params)
         self.dof, self.split, self.seed, self.dtype, self.params = dof, split, int(seed), dtype, params
-        self.objective, self.steps = objective, steps
+        self.objective, self.steps, self.one_step_weight = objective, steps, float(one_step_weight)
         self.n_inputs, self.n_outputs = (10, 3) if dof == 3 else (16, 6)
         self.n_tasks = len(data.start_points)
         self.lateral = data.lateral
@@ -110,6 +113,7 @@ class ServoTask(BuiltFromArguments):
 
     def __repr__(self) -> str:
         extra = "" if self.objective == "one_step" else f", objective='closed_loop', steps={self.steps}"
+        extra += f", one_step_weight={self.one_step_weight}" if self.objective != "one_step" and self.one_step_weight else ""
         extra += "" if self.conditions.ideal else f", {self.conditions}"
         extra += "" if self._source is None else f", subset of {self._source[0].n_tasks}"
         return f"ServoTask(dof={self.dof}, split={self.split!r}, seed={self.seed}, n_tasks={self.n_tasks}{extra})"
@@ -274,14 +278,16 @@ class ServoTask(BuiltFromArguments):
         return self.fitness_of_motion(outputs).to(torch.float64)
 
     def closed_loop_fitness(self, net: nn.Module, weights: Tensor) -> Tensor:
-        """``(1/K) sum_k F_k`` ``[P]`` (float64): eq. (1) after each of ``K = steps`` look-and-move steps, averaged.
+        """``(1 - w) (1/K) sum_k F_k + w F_1`` ``[P]`` (float64): eq. (1) after each of ``K = steps`` steps, averaged.
 
         Every candidate starts at every start pose; at look ``k`` it sees
         :meth:`sense` of its current image, and its command is executed with
         that move's actuation error. Averaging the per-step fitness (not the
         final one alone) rewards converging fast, and a controller that stalls
         at an error pays it at every remaining step; with ``K = 1`` it is the
-        one-step fitness. Batched: ``K`` network passes (``net.step``, so
+        one-step fitness. ``w = one_step_weight`` (default 0) weighs the first
+        step, the paper's one-step fitness, beside the average: a controller
+        then pays for a poor first move even where later steps correct it. Batched: ``K`` network passes (``net.step``, so
         recurrent state is carried from step to step) and ``K`` fused kernel
         calls for the whole population, each of which also makes the next
         image's network inputs (``MoveErrors.step``: the poses, features and
@@ -290,6 +296,7 @@ class ServoTask(BuiltFromArguments):
         dtype = weights.dtype
         inputs, pose, state = self.inputs_as(dtype), None, None
         total = torch.zeros(weights.shape[0], dtype=torch.float64)
+        first = total
         stepper = getattr(net, "step", None)
         with torch.no_grad():
             for look in range(self.steps):
@@ -304,7 +311,9 @@ class ServoTask(BuiltFromArguments):
                 else:
                     fitness = self._errors.last_step(commands, pose)
                 total += fitness.to(torch.float64)
-        return total / self.steps
+                if look == 0:
+                    first = fitness.to(torch.float64)
+        return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * first
 
     def _noise_rows(self, look: int) -> Tensor | None:
         """The feature noise of look ``look`` as the kernel reads it, ``[8, s]`` in ``dtype`` (cached)."""
