@@ -44,6 +44,7 @@ class RunConfig:
     task: Any = None
     exploitation: Any = None
     executor: Any = None
+    neat: Any = None
     resume: Any = None
     overwrite: bool = False
     progress: bool = True
@@ -89,10 +90,31 @@ def check_run_config(cfg: DictConfig) -> None:
         check_in_range("pruning", cfg.pruning, 0.0, 1.0, high_open=True, none_ok=True)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    for key in ("task", "exploitation", "executor", "mutation", "initial_structure"):
+    neat = cfg.get("neat") is not None
+    for key in ("task", "neat") if neat else ("task", *EANT_GROUPS):
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:
-            raise ConfigError(f"{key} must be a config group with a _target_ (choose one in conf/{key}/)")
+            where = "conf/experiment/neat.yaml" if key == "neat" else f"conf/{key}/"
+            raise ConfigError(f"{key} must be a config group with a _target_ (choose one in {where})")
+    if neat:
+        _check_neat_run(cfg)
+
+
+# The parts of an EANT run; a NEAT run (a `neat` node, conf/experiment/neat.yaml) has none of them.
+EANT_GROUPS = ("exploitation", "executor", "mutation", "initial_structure")
+EANT_KEYS = ("structural_mutation_probability", "crossover_probability", "output_activation", "selection",
+             "clone_tolerance")
+
+
+def _check_neat_run(cfg: DictConfig) -> None:
+    """A NEAT run refuses EANT's groups and any EANT-only key set away from its default."""
+    for key in EANT_GROUPS:
+        if cfg.get(key) is not None:
+            raise ConfigError(f"{key}: EANT's, not used by the NEAT control (neat: is set); drop the override")
+    defaults = RunConfig()
+    for key in EANT_KEYS:
+        if cfg[key] != getattr(defaults, key):
+            raise ConfigError(f"{key}={cfg[key]}: EANT's, not used by the NEAT control (neat: is set); drop it")
 
 
 def instantiate(cfg: DictConfig, key: str, **extra: Any) -> Any:

@@ -29,7 +29,7 @@ from eant_torch.config import ConfigError
 # The results of a run: written once its first generation is complete, never written over by another run.
 RESULTS = ("history.jsonl", "members.jsonl", "best.json", "best_network.pt2", "best_topology.png")
 # Everything a run writes into its directory (cleared by overwrite=true, nothing else is touched).
-ARTEFACTS = (CHECKPOINT, *RESULTS, "config.yaml", "run.json", "tensorboard")
+ARTEFACTS = (CHECKPOINT, *RESULTS, "config.yaml", "run.json", "neat.ini", "tensorboard")
 
 
 class RunDirError(ConfigError):

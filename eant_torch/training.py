@@ -76,9 +76,16 @@ def crossover_operator():
 def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> ExplorationState:
     """Run (or resume) the exploration described by ``cfg`` in ``run_dir``.
 
+    A config with a ``neat`` node runs the NEAT control instead
+    (:func:`eant_torch.neat_control.train_neat`, which returns its own state).
+
     ``task_name`` (the Hydra choice of the task group, e.g. ``servo3dof``) is
     recorded in ``run.json`` for reports.
     """
+    if cfg.get("neat") is not None:  # the NEAT control (conf/experiment/neat.yaml)
+        from eant_torch.neat_control import train_neat
+
+        return train_neat(cfg, run_dir, task_name=task_name)
     run_dir = Path(run_dir)
     overwrite = bool(cfg.get("overwrite", False))
     resuming = check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=overwrite)
@@ -138,8 +145,9 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     return state
 
 
-def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: int | None = None) -> str:
-    """The short table printed at the end of a run."""
+def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: int | None = None, *,
+            title: str = "EANT run summary") -> str:
+    """The short table printed at the end of a run (``state``: anything with its ``champion`` and counters)."""
     best = state.champion
     test = "n/a" if best.test_fitness is None else f"{best.test_fitness:.4f}"
     rows = [
@@ -156,7 +164,7 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: 
         ("network", best.genome.render()[:100]),
     ]
     width = max(len(k) for k, _ in rows)
-    return "\n".join(["", "EANT run summary", "-" * (width + 40)] + [f"{k:<{width}}  {v}" for k, v in rows])
+    return "\n".join(["", title, "-" * (width + 40)] + [f"{k:<{width}}  {v}" for k, v in rows])
 
 
 def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> int:
@@ -167,11 +175,17 @@ def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) 
         print(f"error: {error}", file=sys.stderr)
         return 2
     except ExplorationError as error:
-        try:
-            saved = load_checkpoint(run_dir)
-        except CheckpointError:
-            saved = None
-        kept = f"the checkpoint of generation {saved[0].generation} is intact" if saved else "no checkpoint yet"
+        if cfg.get("neat") is not None:
+            from eant_torch.neat_control import saved_generation
+
+            generation = saved_generation(run_dir)
+        else:
+            try:
+                saved = load_checkpoint(run_dir)
+            except CheckpointError:
+                saved = None
+            generation = saved[0].generation if saved else None
+        kept = "no checkpoint yet" if generation is None else f"the checkpoint of generation {generation} is intact"
         print(f"error: {error} ({kept} in {run_dir})", file=sys.stderr)
         return 1
     return 0
