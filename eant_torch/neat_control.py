@@ -282,6 +282,8 @@ class NeatControl:
                 raise ExplorationError(f"generation {state.generation + 1}: every species went extinct "
                                        "(neat-python's CompleteExtinctionException; reset_on_extinction = True "
                                        "starts a new population instead)") from None
+            except RuntimeError as error:  # e.g. more species than the population can give min_species_size each
+                raise ExplorationError(f"generation {state.generation + 1}: neat-python: {_first_line(error)}") from None
         population.reproduction.ancestors.clear()  # nothing reads it, and it grows by a generation each generation
         generation, values = state.generation + 1, scored["values"]
         best = int(np.argmax(values))  # the first best, as neat-python's best_genome
@@ -573,6 +575,10 @@ def train_neat(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = 
         config = settings.load(config_text)
     except ValueError as error:
         raise ConfigError(f"neat: {error}") from None
+    smallest = max(config.reproduction_config.min_species_size, config.reproduction_config.elitism)
+    if cfg.population < smallest:
+        raise ConfigError(f"population={cfg.population} is less than one NEAT species (min_species_size and "
+                          f"elitism make it {smallest} in {settings.config_file})")
     if cfg.max_fevals is not None and cfg.max_fevals < cfg.population:
         raise ConfigError(f"max_fevals={cfg.max_fevals} is less than one NEAT generation (population="
                           f"{cfg.population} evaluations)")

@@ -218,6 +218,27 @@ def test_resume_refuses_another_seed_and_a_larger_budget_continues(tmp_path: Pat
     assert [r["generation"] for r in rows(tmp_path / "history.jsonl")] == list(range(10))
 
 
+@pytest.mark.parametrize(("checkpoint", "words"), [
+    ({"format": "eant-checkpoint/1", "fingerprint": {}, "state": {}}, "an EANT run's eant-checkpoint/1 checkpoint"),
+    ("damaged blob", "corrupt checkpoint: state.neat: cannot restore neat-python's state"),
+])
+def test_a_checkpoint_the_neat_control_cannot_use_is_one_line(tmp_path: Path, checkpoint, words, capsys) -> None:
+    from eant_torch.training import main
+
+    if checkpoint == "damaged blob":
+        run(tmp_path, "max_fevals=40")
+        payload = json.loads((tmp_path / "checkpoint.json").read_text())
+        payload["state"]["neat"] = payload["state"]["neat"][:100]
+        checkpoint = payload
+    (tmp_path / "checkpoint.json").write_text(json.dumps(checkpoint))
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    capsys.readouterr()
+    assert main(composed(*FAST), tmp_path) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and words in err, err
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()} == before
+
+
 BAD = {
     "max_fevals=10": "max_fevals=10 is less than one NEAT generation (population=20 evaluations)",
     "neat.config_file=nowhere.ini": "neat: config_file 'nowhere.ini': no such file",
@@ -225,6 +246,7 @@ BAD = {
     "exploitation=es": "exploitation: EANT's, not used by the NEAT control",
     "selection=legacy": "selection=legacy: EANT's, not used by the NEAT control",
     "population=0": "population must be an integer >= 1, got 0",
+    "population=1": "population=1 is less than one NEAT species (min_species_size and elitism make it 2",
 }
 BAD_INI = {
     "bias_init_stdev = 1.0": "bias_init_stdev = 1.0; EANT neurons have no bias",
@@ -281,3 +303,21 @@ def test_train_py_runs_the_neat_experiment_and_evaluate_reads_its_champion(tmp_p
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["fitness"] == pytest.approx(last["best_test"], rel=1e-12)
+
+
+def test_a_neat_python_error_names_the_generation_and_the_checkpoint_kept(tmp_path: Path, monkeypatch,
+                                                                         capsys) -> None:
+    from eant_torch.training import main
+
+    evolve = neat.Population.run
+
+    def failing(self, fitness, n=None):
+        if self.generation == 3:
+            raise RuntimeError("Configuration conflict: population size 20 is less than ...\n(details)")
+        return evolve(self, fitness, n)
+
+    monkeypatch.setattr(neat.Population, "run", failing)
+    assert main(composed(*FAST, "neat.checkpoint_every=2"), tmp_path) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err == (f"error: generation 3: neat-python: Configuration conflict: population size 20 is less than ... "
+                   f"(the checkpoint of generation 2 is intact in {tmp_path})"), err
