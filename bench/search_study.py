@@ -17,6 +17,7 @@ direct input-output connections, no structural mutation, a single CMA-ES run at
 cmaes_few's settings (sigma0 0.5, pycma's default population) restarted from its
 best whenever its stop criteria fire, until the budget is spent; no generation cap
 (cmaes_few's 10,000 stopped a fixed network's first run while it was still improving).
+NEAT is neat-python's, with its standard settings, through the same fitness (docs/neat.md).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ METHODS = {
     "cmaes_few": ["+experiment=cmaes_few"],
     "fixed5": ["+experiment=cmaes_fixed5", *FIXED],
     "fixed10": ["+experiment=cmaes_fixed10", *FIXED],
+    "neat": ["+experiment=neat"],  # neat-python's NEAT through the same fitness (docs/neat.md); serial only
 }
 COPIED = ("config.yaml", "run.json", "history.jsonl", "members.jsonl", "best.json")
 
@@ -61,7 +63,7 @@ def train(method: str, seed: int, workers: int) -> None:
     done = run_dir / "study_done"  # written once train.py has returned successfully
     if not done.exists():
         resume = [f"resume={run_dir}"] if (run_dir / "checkpoint.json").exists() else []
-        executor = ["executor=process", f"executor.workers={workers}"] if workers > 1 else []
+        executor = ["executor=process", f"executor.workers={workers}"] if workers > 1 and method != "neat" else []
         command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", *METHODS[method],
                    "task=servo3dof", f"seed={seed}", f"max_fevals={MAX_FEVALS}", *executor, "progress=false",
                    "export=false", *resume]
