@@ -42,6 +42,8 @@ SMALL = ["+experiment=cmaes_few", "population=10", "generations=4", "exploitatio
 LONGER = ["+experiment=cmaes_few", "population=10", "generations=8", "exploitation.max_generations=1000",
           "selection=legacy"]
 CLOSED_LOOP = ["task.objective=closed_loop", "task.steps=5"]
+# the closed-loop objective with the first step weighted in (task.one_step_weight), grown by eant_plus
+WEIGHTED = ["+experiment=eant_plus", "max_fevals=1000000", *CLOSED_LOOP, "task.one_step_weight=0.5"]
 NETWORKS = {
     "servo3dof_one_step_ideal": [*SMALL, "task=servo3dof"],
     "servo3dof_closed_loop_ideal": [*SMALL, "task=servo3dof", *CLOSED_LOOP],
@@ -49,6 +51,7 @@ NETWORKS = {
     "servo3dof_closed_loop_real": [*SMALL, "task=servo3dof_real", *CLOSED_LOOP],
     "servo3dof_closed_loop_ideal_longer": [*LONGER, "task=servo3dof", *CLOSED_LOOP],
     "servo3dof_closed_loop_real_longer": [*LONGER, "task=servo3dof_real", *CLOSED_LOOP],
+    "servo3dof_closed_loop_weighted_ideal": [*WEIGHTED, "task=servo3dof"],
 }
 COPIED = ("best.json", "run.json", "config.yaml", "history.jsonl")
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
