@@ -94,6 +94,27 @@ def test_window_counts_start_or_only_the_runs_own_candidates(task, genome):
     assert counting.fitness == own.fitness == optimum.fitness  # neither beat the start: the start is the result
 
 
+def test_inherited_sigma_scales_the_first_candidates_per_weight(task, genome):
+    grown = genome.with_weights(np.where(np.arange(len(genome)) % 2 == 0, 0.3, 0.0))
+    genes = trainable_genes(grown, outputs=False)
+    x0 = grown.weights[genes]
+    cma = CMAES(runs=1, sigma0=0.5, inherited_sigma=0.01)
+    np.testing.assert_array_equal(cma.coordinate_scale(x0), np.where(x0 == 0.0, 1.0, 0.02))
+    seen = []
+    class Recording(RegressionTask):
+        def evaluate(self, net, weights):
+            seen.append(weights.double().numpy()[:, genes])
+            return super().evaluate(net, weights)
+    recording = Recording.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, scale=2.0, seed=1)
+    CMAES(runs=1, sigma0=0.5, inherited_sigma=0.01, max_generations=1).run_batch(grown, recording, seeds(1))
+    spread = np.abs(seen[1] - x0)  # seen[0] is the start point
+    assert spread[:, x0 != 0].max() < 0.1 < spread[:, x0 == 0].max()
+    assert CMAES(inherited_sigma=None).coordinate_scale(x0) is None
+    (result,) = cma.run_batch(grown, task, seeds(1))
+    (again,) = cma.run_batch(grown, task, seeds(1))
+    assert same(result, again) and result.fitness >= result.stats["start_fitness"]
+
+
 def test_optimises_output_weights_only_when_asked(task, genome):
     outputs = genome.output_genes()
     (fixed,) = CMAES(runs=1, max_generations=5).run_batch(genome, task, seeds(1))
@@ -180,7 +201,7 @@ def test_genome_task_mismatch(task):
 @pytest.mark.parametrize("key, value", [
     ("sigma0", 0.0), ("sigma0", float("nan")), ("popsize", 1), ("window", 0), ("tol_improvement", -1.0),
     ("tol_std", -1e-3), ("max_generations", 0), ("runs", 0), ("keep", 0), ("keep", 1.5), ("outputs", "yes"),
-    ("window_counts_start", 1),
+    ("window_counts_start", 1), ("inherited_sigma", 0.0),
     ("progress_every", 0),
 ])
 def test_config_errors_name_the_key(key, value):
