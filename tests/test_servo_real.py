@@ -197,3 +197,14 @@ def test_hard_split_has_the_stated_rotations_and_every_start_is_visible(real) ->
         ratio = start[..., 2].mean(1) / teach[..., 2].mean(1)
         assert float(ratio.min()) < 0.6 and float(ratio.max()) > 1.8
     assert ServoTask(dof=6, split="test", compiled=False).start_rotation is None
+
+
+def test_float32_simulation_is_exact_enough_on_6dof_and_named_in_the_config() -> None:
+    genome = minimal(16, 6)
+    net = compile_genome(genome)
+    weights = 0.05 * torch.randn(4, len(genome), generator=torch.Generator().manual_seed(0))
+    fitness = {name: ServoTask(dof=6, split="test", dtype=name, compiled=False).evaluate(net, weights)
+               for name in ("float32", "float64")}
+    torch.testing.assert_close(fitness["float32"], fitness["float64"], rtol=1e-6, atol=0)
+    with pytest.raises(ValueError, match="task.dtype"):
+        ServoTask(dof=3, dtype="float16")

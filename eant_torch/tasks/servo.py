@@ -27,6 +27,7 @@ TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
 # Output and input scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
 OBJECTIVES = ("one_step", "closed_loop")
+SIM_DTYPES = {"float32": torch.float32, "float64": torch.float64}  # the config's names of the simulation dtype
 
 
 def _is_integer(tensor: Tensor) -> bool:
@@ -46,7 +47,9 @@ class ServoTask(BuiltFromArguments):
     (10), 6 DOF ``y* - y`` and ``y`` (16), all in mm times
     :data:`INPUT_SCALE`. A network output ``u [..., s, dof]`` is a relative
     camera movement in units of ``output_scale`` (mm, rad per unit).
-    Simulation tensors (``marker_points`` etc.) use ``dtype``. The fitness
+    Simulation tensors (``marker_points`` etc.) use ``dtype`` (``task.dtype``
+    in the config, ``float64`` by default; ``float32`` is 2-4x faster on 6 DOF
+    with fitness within 3e-7 relative, docs/servo.md). The fitness
     runs through the fused kernel of ``servo_kernel.py``, compiled with
     ``torch.compile`` at the first evaluation in each process (some seconds;
     ``compiled=False`` runs it eagerly, slower but with no start-up cost).
@@ -64,7 +67,7 @@ class ServoTask(BuiltFromArguments):
     """
 
     def __init__(
-        self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype = torch.float64,
+        self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype | str = torch.float64,
         params: SceneParams = DEFAULT_PARAMS, compiled: bool = True, objective: str = "one_step", steps: int = 10,
         one_step_weight: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
         turn_noise: float = 0.0,
@@ -73,8 +76,9 @@ class ServoTask(BuiltFromArguments):
             raise ValueError(f"dof must be 3 or 6, got {dof!r}")
         if split not in ALL_SPLITS or (dof, split) not in N_TASKS:
             raise ValueError(f"split must be one of {[s for d, s in N_TASKS if d == dof]} for {dof} DOF, got {split!r}")
+        dtype = SIM_DTYPES.get(dtype, dtype) if isinstance(dtype, str) else dtype
         if dtype not in (torch.float32, torch.float64):
-            raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+            raise ValueError(f"task.dtype must be float32 or float64, got {dtype!r}")
         if objective not in OBJECTIVES:
             raise ValueError(f"task.objective must be one of {OBJECTIVES}, got {objective!r}")
         if not (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1):
