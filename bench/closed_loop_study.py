@@ -52,6 +52,7 @@ NETWORKS = {
     "servo3dof_closed_loop_ideal_longer": [*LONGER, "task=servo3dof", *CLOSED_LOOP],
     "servo3dof_closed_loop_real_longer": [*LONGER, "task=servo3dof_real", *CLOSED_LOOP],
     "servo3dof_closed_loop_weighted_ideal": [*WEIGHTED, "task=servo3dof"],
+    "servo3dof_closed_loop_weighted_real": [*WEIGHTED, "task=servo3dof_real"],
 }
 COPIED = ("best.json", "run.json", "config.yaml", "history.jsonl")
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
