@@ -6,13 +6,9 @@
 #   lens; controllers use the nominal 4 mm, networks never see f);
 # - gain_error 0.03: each robot axis executes its commanded move within +-3 % (kinematic calibration);
 # - move_noise 0.1 mm per translation component and move (a typical industrial arm's repeatability).
-_target_: eant_torch.tasks.servo.ServoTask
-dof: 3
-split: train
-seed: 0
-compiled: true
-objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps
-steps: 10
+defaults:
+  - servo3dof
+  - _self_
 feature_noise: 1.0  # px
 focal_error: 0.05
 gain_error: 0.03

@@ -2,13 +2,9 @@
 # Values as servo3dof_real.yaml (1 px feature noise on a 640 x 480 sensor, +-5 % focal length,
 # +-3 % gain per axis, 0.1 mm translation noise per move), plus turn_noise 0.0005 rad (0.03 deg)
 # per rotation component and move: an industrial arm's orientation repeatability.
-_target_: eant_torch.tasks.servo.ServoTask
-dof: 6
-split: train
-seed: 0
-compiled: true
-objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps
-steps: 10
+defaults:
+  - servo6dof
+  - _self_
 feature_noise: 1.0  # px
 focal_error: 0.05
 gain_error: 0.03
