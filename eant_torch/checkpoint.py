@@ -10,11 +10,14 @@ moment leaves either the previous or the new checkpoint, never half of one.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import os
 from pathlib import Path
 from typing import Any
+
+from hydra.utils import get_class
 
 from eant_torch.checks import is_int, is_real, short_repr
 from eant_torch.exploration import ExplorationState
@@ -166,8 +169,28 @@ def _check_payload(payload: dict[str, Any]) -> None:
     _get(state, "fevals_at_solve", "state", "count", optional=True)
 
 
+def _without_new_defaults(saved: Any, current: Any) -> Any:
+    """``current`` without the keys of a ``_target_`` section that ``saved`` lacks and that hold the default."""
+    if not (isinstance(saved, dict) and isinstance(current, dict) and "_target_" in current
+            and saved.get("_target_") == current["_target_"]):
+        return current
+    try:
+        parameters = inspect.signature(get_class(current["_target_"])).parameters
+    except Exception:  # an unknown target: compare as it is
+        return current
+    return {k: v for k, v in current.items()
+            if k in saved or k not in parameters or parameters[k].default is inspect.Parameter.empty
+            or parameters[k].default != v}
+
+
 def check_fingerprint(run_dir: str | os.PathLike, saved: dict[str, Any], current: dict[str, Any]) -> None:
-    """Refuse to resume a run with a configuration that would change its result."""
+    """Refuse to resume a run with a configuration that would change its result.
+
+    A component's key that the saved configuration lacks is no change when it
+    holds its class's default (an option added to the code after the run
+    started, which leaves the run's behaviour as it was).
+    """
+    current = {k: _without_new_defaults(saved.get(k), v) for k, v in current.items()}
     differing = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
     if differing:
         details = "; ".join(f"{k}: was {saved.get(k)!r}, now {current.get(k)!r}" for k in differing)

@@ -92,6 +92,18 @@ def test_checkpoint_problems_are_named(tmp_path) -> None:
         check_fingerprint(tmp_path, {"seed": 1}, {"seed": 2})
 
 
+def test_an_option_added_after_the_run_started_is_no_change_at_its_default(tmp_path) -> None:
+    target = "eant_torch.exploitation.cmaes.CMAES"
+    saved = {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.5}}
+    check_fingerprint(tmp_path, saved, {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.5,
+                                                                     "window_counts_start": True}})
+    with pytest.raises(CheckpointError, match="window_counts_start"):  # the new option set otherwise: a change
+        check_fingerprint(tmp_path, saved, {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.5,
+                                                                         "window_counts_start": False}})
+    with pytest.raises(CheckpointError, match="sigma0"):  # an old key that changed is still refused
+        check_fingerprint(tmp_path, saved, {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.3}})
+
+
 def test_es_exploitation_and_crossover_run() -> None:
     state = exploration(exploiter=EvolutionStrategy(max_generations=3), crossover=crossover,
                         crossover_probability=1.0).run(2)

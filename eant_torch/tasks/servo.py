@@ -67,7 +67,7 @@ class ServoTask(BuiltFromArguments):
     """
 
     def __init__(
-        self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype | str = torch.float64,
+        self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype | str = "float64",
         params: SceneParams = DEFAULT_PARAMS, compiled: bool = True, objective: str = "one_step", steps: int = 10,
         one_step_weight: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
         turn_noise: float = 0.0,
