@@ -21,14 +21,18 @@ mutation:
   p_remove_input: 0.0
   input_fraction: 0.5
   hidden_activation: tanh
+  feed_all_outputs: false
+  new_neurons: 1
 task:
   _target_: eant_torch.tasks.servo.ServoTask
   dof: 3
   split: train
   seed: 0
   compiled: true
+  dtype: float64
   objective: closed_loop
   steps: 5
+  one_step_weight: 0.0
   feature_noise: 1.0
   focal_error: 0.05
   gain_error: 0.03
@@ -38,6 +42,8 @@ exploitation:
   sigma0: 0.5
   popsize: null
   window: 5000
+  window_counts_start: true
+  inherited_sigma: null
   tol_improvement: 1.0e-05
   tol_std: 0.0005
   max_generations: 500
@@ -50,6 +56,7 @@ executor:
   _target_: eant_torch.executor.ProcessExecutor
   workers: 2
   max_restarts: 3
+neat: null
 resume: null
 overwrite: false
 progress: false

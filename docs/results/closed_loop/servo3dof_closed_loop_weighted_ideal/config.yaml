@@ -29,6 +29,7 @@ task:
   split: train
   seed: 0
   compiled: true
+  dtype: float64
   objective: closed_loop
   steps: 5
   one_step_weight: 0.5
@@ -42,6 +43,7 @@ exploitation:
   popsize: null
   window: 100
   window_counts_start: false
+  inherited_sigma: null
   tol_improvement: 1.0e-05
   tol_std: 0.0005
   max_generations: 10000
