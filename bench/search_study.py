@@ -9,7 +9,11 @@ artefacts to ``docs/results/search/<method>_seed<s>/``.
 ``results.md``, ``results.json`` and ``fitness_vs_fevals.png`` there: for every
 method and budget in :data:`BUDGETS`, the test fitness (eq. 1 on the test split)
 of the best training-fitness network of the last generation that ended within
-the budget, per seed, and their mean.
+the budget, per seed, and their mean; where a run of that method and seed with
+that budget exists (``run --max-fevals B``: ``<method>_seed<s>_max<B>``), its
+final result instead (a fixed network's single generation outlasts 0.5 M
+evaluations: with ``max_fevals`` its CMA-ES run stops at the budget and
+delivers its best so far).
 
 The fixed networks are the approach the paper argues against (Igel 2003): CMA-ES
 on a fully connected network with one hidden layer of 5 or 10 tanh neurons and
@@ -57,15 +61,15 @@ def seed_list(text: str) -> list[int]:
     return [int(v) for v in text.split(",")]
 
 
-def train(method: str, seed: int, workers: int) -> None:
-    name = f"{method}_seed{seed}"
+def train(method: str, seed: int, workers: int, max_fevals: int = MAX_FEVALS) -> None:
+    name = f"{method}_seed{seed}" + ("" if max_fevals == MAX_FEVALS else f"_max{max_fevals}")
     run_dir = RUNS / name
     done = run_dir / "study_done"  # written once train.py has returned successfully
     if not done.exists():
         resume = [f"resume={run_dir}"] if (run_dir / "checkpoint.json").exists() else []
         executor = ["executor=process", f"executor.workers={workers}"] if workers > 1 and method != "neat" else []
         command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", *METHODS[method],
-                   "task=servo3dof", f"seed={seed}", f"max_fevals={MAX_FEVALS}", *executor, "progress=false",
+                   "task=servo3dof", f"seed={seed}", f"max_fevals={max_fevals}", *executor, "progress=false",
                    "export=false", *resume]
         print(" ".join(command[1:]), flush=True)
         subprocess.run(command, cwd=ROOT, check=True)
@@ -85,7 +89,7 @@ def at_budget(history: list[dict[str, Any]], budget: int) -> dict[str, Any] | No
 def collect() -> dict[str, Any]:
     results: dict[str, Any] = {}
     for method in METHODS:
-        runs = sorted(OUT.glob(f"{method}_seed*/history.jsonl"))
+        runs = sorted(p for p in OUT.glob(f"{method}_seed*/history.jsonl") if "_max" not in p.parent.name)
         per_seed = []
         for path in runs:
             history = [json.loads(line) for line in path.read_text().splitlines()]
@@ -94,7 +98,9 @@ def collect() -> dict[str, Any]:
                    "hidden": history[-1]["best_hidden"],
                    "curve": [[h["fevals"], h["best_train"], h["best_test"]] for h in history]}
             for budget in BUDGETS:
-                hit = at_budget(history, budget)
+                own = path.parent.with_name(f"{path.parent.name}_max{budget}") / "history.jsonl"
+                hit = (json.loads(own.read_text().splitlines()[-1]) if own.exists()  # a run with that budget
+                       else at_budget(history, budget))
                 row[str(budget)] = None if hit is None else {"train": hit["best_train"], "test": hit["best_test"]}
             per_seed.append(row)
         if per_seed:
@@ -162,6 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", default="0-2")
     parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of the methods")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--max-fevals", type=int, default=MAX_FEVALS,
+                        help="a smaller budget: runs into <method>_seed<s>_max<budget>, which the report uses "
+                             "for that budget (for methods whose first generation outlasts it)")
     args = parser.parse_args(argv)
     if args.command == "report":
         report()
@@ -172,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown methods {unknown}; choose from {sorted(METHODS)}")
     for seed in seed_list(args.seeds):
         for method in methods:
-            train(method, seed, args.workers)
+            train(method, seed, args.workers, args.max_fevals)
     return 0
 
 
