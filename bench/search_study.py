@@ -125,11 +125,15 @@ def plot(results: dict[str, Any], path: Path) -> None:
             fevals = [c[0] for c in row["curve"]]
             test = [-c[2] for c in row["curve"]]
             ax.step(fevals, test, where="post", color=f"C{index}", alpha=0.8, label=method if k == 0 else None)
+            for budget in BUDGETS:  # the table's values (for a fixed network, its run with that budget)
+                if row[str(budget)] is not None:
+                    ax.plot([budget], [-row[str(budget)]["test"]], "o", color=f"C{index}", markersize=4)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("fitness evaluations")
     ax.set_ylabel("test error, -fitness (eq. 1), of the best network so far")
-    ax.set_title("servo3dof: growing (EANT) against hand-picked fixed networks, one line per seed")
+    ax.set_title("servo3dof: growing (EANT) against hand-picked fixed networks, one line per seed\n"
+                 "(dots: the best network delivered within 0.5, 1 and 3 M evaluations)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -158,7 +162,9 @@ def report() -> None:
     (OUT / "results.md").write_text(
         "# Structural search against fixed networks at equal budgets\n\n"
         "Command: `python -m bench.search_study run --seeds 0-2 --workers 2 && python -m bench.search_study report`"
-        "\n\n" + text + "\n\n![test error against evaluations](fitness_vs_fevals.png)\n")
+        "\n\n" + __doc__.split("\n\n", 1)[1].strip() + "\n\nWall times are of 2-core runs with other jobs beside "
+        "them (load average 3-5): compare evaluations, not seconds.\n\n" + text
+        + "\n\n![test error against evaluations](fitness_vs_fevals.png)\n")
     print(text)
 
 
