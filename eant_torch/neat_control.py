@@ -58,7 +58,7 @@ from typing import Any
 import neat
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from eant_torch.checkpoint import CHECKPOINT, CheckpointError, atomic_write_text, check_fingerprint
 from eant_torch.checks import check_int, is_int, is_real
@@ -68,7 +68,7 @@ from eant_torch.genome import GenomeError
 from eant_torch.neat_genome import NEAT_ACTIVATIONS, LinearOutputGenome, to_genome
 from eant_torch.network import CompiledNetwork
 from eant_torch.network_batch import evaluate_genomes
-from eant_torch.run_dir import check_run_dir, clear_artefacts
+from eant_torch.run_dir import check_generation_resumable, check_run_dir, start_run_dir
 from eant_torch.tasks.base import Task
 
 DEFAULT_CONFIG_FILE = Path(__file__).resolve().parents[1] / "conf" / "neat" / "default.ini"
@@ -586,21 +586,12 @@ def train_neat(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = 
     state = None
     if resuming:
         state = load_checkpoint(run_dir, config, items)
-        if state.generation > cfg.generations:
-            raise CheckpointError(
-                f"{run_dir / CHECKPOINT}: state.generation is {state.generation}, beyond generations="
-                f"{cfg.generations}; pass generations={state.generation} or more to resume it")
+        check_generation_resumable(run_dir, state.generation, cfg.generations)
         check_lines(run_dir, state)
     # Every check is done: from here on the run writes.
     if cfg.torch_threads is not None:
         torch.set_num_threads(cfg.torch_threads)
-    if overwrite:
-        clear_artefacts(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    yaml_text = OmegaConf.to_yaml(cfg, resolve=True)
-    (run_dir / "config.yaml").write_text(yaml_text)
-    (run_dir / "run.json").write_text(json.dumps({"experiment": cfg.experiment, "task": task_name,
-                                                  "seed": cfg.seed}) + "\n")
+    yaml_text = start_run_dir(run_dir, cfg, task_name=task_name, overwrite=overwrite)
     (run_dir / NEAT_INI).write_text(config_text)
     artefacts = NeatArtefacts(run_dir=run_dir, fingerprint=items, config_text=f"{yaml_text}\n# {NEAT_INI}\n"
                               f"{config_text}", checkpoint_every=settings.checkpoint_every, export=cfg.export,

@@ -14,6 +14,7 @@ Hydra creates the directory, so a bad path is one line, not a traceback.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
@@ -21,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
-from eant_torch.checkpoint import CHECKPOINT
+from eant_torch.checkpoint import CHECKPOINT, CheckpointError
 from eant_torch.config import ConfigError
 
 # The results of a run: written once its first generation is complete, never written over by another run.
@@ -81,6 +82,26 @@ def _check_resume(resume: Path, run_dir: Path, *, overwrite: bool) -> None:
                           "directory (drop hydra.run.dir)")
     if not (resume / CHECKPOINT).is_file():
         raise RunDirError(f"resume={resume}: no {CHECKPOINT} there, nothing to resume")
+
+
+def check_generation_resumable(run_dir: str | os.PathLike, generation: int, generations: int) -> None:
+    """Refuse a checkpoint at ``generation`` that a run of ``generations`` generations cannot continue."""
+    if generation > generations:
+        raise CheckpointError(
+            f"{Path(run_dir) / CHECKPOINT}: state.generation is {generation}, beyond generations="
+            f"{generations}; pass generations={generation} or more to resume it")
+
+
+def start_run_dir(run_dir: Path, cfg: DictConfig, *, task_name: str | None, overwrite: bool) -> str:
+    """After every check: clear the directory if asked, write ``config.yaml`` and ``run.json``; the config's YAML."""
+    if overwrite:
+        clear_artefacts(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_text = OmegaConf.to_yaml(cfg, resolve=True)
+    (run_dir / "config.yaml").write_text(config_text)
+    run_info = {"experiment": cfg.experiment, "task": task_name, "seed": cfg.seed}
+    (run_dir / "run.json").write_text(json.dumps(run_info) + "\n")
+    return config_text
 
 
 def clear_artefacts(run_dir: str | os.PathLike) -> None:

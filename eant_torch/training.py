@@ -10,7 +10,6 @@ the run at once with one :class:`~eant_torch.config.ConfigError` or
 from __future__ import annotations
 
 import inspect
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -27,7 +26,7 @@ from eant_torch.exploitation.base import Exploiter
 from eant_torch.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
 from eant_torch.reporters import BestWriter, CheckpointWriter, HistoryWriter, ProgressBars, TensorBoardReporter
 from eant_torch.tasks.base import Task
-from eant_torch.run_dir import check_run_dir, clear_artefacts
+from eant_torch.run_dir import check_generation_resumable, check_run_dir, start_run_dir
 
 # Keys that do not change a run's result; all others must match to resume.
 NOT_IN_FINGERPRINT = ("generations", "max_fevals", "resume", "overwrite", "progress", "executor", "export", "pruning")
@@ -97,21 +96,12 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
             raise CheckpointError(f"{run_dir / CHECKPOINT}: the checkpoint disappeared while the run started")
         state, saved_fingerprint = saved
         check_fingerprint(run_dir, saved_fingerprint, fingerprint(cfg))
-        if state.generation > cfg.generations:
-            raise CheckpointError(
-                f"{run_dir / CHECKPOINT}: state.generation is {state.generation}, beyond generations="
-                f"{cfg.generations}; pass generations={state.generation} or more to resume it")
+        check_generation_resumable(run_dir, state.generation, cfg.generations)
     built = build(cfg)  # last of the checks: it may start an executor's workers
     # Every check is done: from here on the run writes.
     if cfg.torch_threads is not None:
         torch.set_num_threads(cfg.torch_threads)
-    if overwrite:
-        clear_artefacts(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    config_text = OmegaConf.to_yaml(cfg, resolve=True)
-    (run_dir / "config.yaml").write_text(config_text)
-    run_info = {"experiment": cfg.experiment, "task": task_name, "seed": cfg.seed}
-    (run_dir / "run.json").write_text(json.dumps(run_info) + "\n")
+    config_text = start_run_dir(run_dir, cfg, task_name=task_name, overwrite=overwrite)
     optimiser = built.exploiter.name
     reporters = [
         HistoryWriter(run_dir=run_dir),
