@@ -13,7 +13,12 @@ with the paper's structural mutation (sub-networks on half the inputs,
 forward jumpers added and removed; new weights 0, so its fitness is
 unchanged) until it has at least ``W`` weights, and saves that start as
 ``DIR/start.json``: the paper's 175-200-weight networks from a smaller
-champion.
+champion. ``--task-option KEY=VALUE`` (repeatable) sets a task option, e.g.
+``objective=closed_loop steps=5`` to tune a one-step champion for closed loop.
+``--train-cases N`` trains on a fixed random sample of ``N`` training cases
+(every candidate on the same ones: no full-set scoring each generation, the
+cost that dominates ``--subsample`` on 6 DOF); ``curves.json`` then also
+gives the best network's fitness on the whole training set.
 """
 
 from __future__ import annotations
@@ -27,11 +32,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
 from eant_torch.exploitation import CMAES
 from eant_torch.exploration import evaluate_genome
 from eant_torch.genome import Genome, GenomeError
 from eant_torch.mutation import StructuralMutation
+from eant_torch.tasks.base import Subsampled
 
 PAPER_MUTATION = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
                                     input_fraction=0.5)
@@ -44,6 +51,14 @@ def grow(genome: Genome, *, weights: int, rng: np.random.Generator,
     while len(genome) < weights:
         genome, next_id, _, _ = mutation.mutate(genome, rng, next_id=next_id)
     return genome
+
+
+def task_option(text: str) -> tuple[str, object]:
+    """``"steps=5"`` -> ``("steps", 5)``: the value read as YAML, as a Hydra override reads it."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"a task option is KEY=VALUE, got {text!r}")
+    return key, yaml.safe_load(value)
 
 
 def reoptimise(genome: Genome, task, *, seeds: int, max_fevals: int, sigma0: float, subsample: int | None,
@@ -90,11 +105,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-fevals", type=int, default=60_000, help="evaluations per seed")
     parser.add_argument("--sigma0", type=float, default=0.3)
     parser.add_argument("--subsample", type=int, default=None)
+    parser.add_argument("--train-cases", type=int, default=None, metavar="N",
+                        help="train on a fixed random sample of N training cases (seed 0)")
     parser.add_argument("--grow-to", type=int, default=None, metavar="W",
                         help="first grow the network to at least W weights (seeded by --grow-seed)")
     parser.add_argument("--grow-seed", type=int, default=0)
+    parser.add_argument("--task-option", type=task_option, action="append", default=[], metavar="KEY=VALUE",
+                        help="a task option (repeatable), e.g. objective=closed_loop")
     parser.add_argument("--out", type=Path, required=True, help="a new directory for the results")
     args = parser.parse_args(argv)
+    options = dict(args.task_option)
     try:
         if args.out.exists() and any(args.out.iterdir()):
             raise ValueError(f"{args.out} already holds files; choose a new directory")
@@ -103,8 +123,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         genome = Genome.load(args.genome)
         if args.grow_to is not None:
             genome = grow(genome, weights=args.grow_to, rng=np.random.default_rng(args.grow_seed))
-        task = make_task(args.task)
-        test = make_task(args.task, split="test") if "split" in task_options(args.task) else None
+        full_train = task = make_task(args.task, **options)
+        if args.train_cases is not None:
+            if not isinstance(task, Subsampled) or not 1 <= args.train_cases <= task.n_tasks:
+                raise ValueError(f"--train-cases needs a task of cases and 1 <= N <= their number, got {args.train_cases}")
+            cases = np.sort(np.random.default_rng(0).choice(task.n_tasks, size=args.train_cases, replace=False))
+            task = task.subset(cases)
+        test = make_task(args.task, split="test", **options) if "split" in task_options(args.task) else None
     except (OSError, GenomeError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -113,8 +138,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     curves, seconds = reoptimise(genome, task, seeds=args.seeds, max_fevals=args.max_fevals, sigma0=args.sigma0,
                                  subsample=args.subsample)
     best = max(curves, key=lambda c: c["final"])
-    record = {"genome": str(args.genome), "task": args.task, "weights": len(genome), "start_fitness": start,
+    record = {"genome": str(args.genome), "task": args.task, "task_options": options, "weights": len(genome), "start_fitness": start,
               "seeds": args.seeds, "max_fevals": args.max_fevals, "sigma0": args.sigma0, "subsample": args.subsample,
+              "train_cases": args.train_cases,
+              "best_train_fitness_all_cases": (None if args.train_cases is None
+                                               else evaluate_genome(full_train, best["genome"])),
               "seconds": seconds, "final": [c["final"] for c in curves],
               "best_test_fitness": None if test is None else evaluate_genome(test, best["genome"]),
               "curves": [{k: c[k] for k in ("fevals", "best", "final")} for c in curves]}

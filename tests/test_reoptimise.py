@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from eant_torch.exploration import evaluate_genome
 from eant_torch.genome import Genome, minimal
@@ -39,5 +40,28 @@ def test_grow_to_reaches_the_size_and_keeps_the_fitness(tmp_path: Path) -> None:
     start = Genome.load(out / "start.json")
     assert len(start) >= 60 and record["weights"] == len(start) and record["grown"] == {"to": 60, "seed": 0}
     task = make_task("servo3dof")
-    assert evaluate_genome(task, start) == evaluate_genome(task, Genome.load(genome))  # new weights are 0
+    # new weights are 0: the same fitness, up to the rounding of a differently shaped forward pass
+    assert evaluate_genome(task, start) == pytest.approx(evaluate_genome(task, Genome.load(genome)), rel=1e-9)
     assert grow(Genome.load(genome), weights=60, rng=np.random.default_rng(0)) == start  # seeded
+
+
+def test_task_options_and_train_cases_set_the_objective_and_the_sample(tmp_path: Path, capsys) -> None:
+    genome = tmp_path / "net.json"
+    minimal(10, 3).with_weights(np.linspace(-0.2, 0.2, 33)).save(genome)
+    out = tmp_path / "closed"
+    assert main([str(genome), "--task", "servo3dof", "--seeds", "1", "--max-fevals", "100", "--train-cases", "200",
+                 "--task-option", "objective=closed_loop", "--task-option", "steps=3", "--out", str(out)]) == 0
+    record = json.loads((out / "curves.json").read_text())
+    assert record["task_options"] == {"objective": "closed_loop", "steps": 3} and record["train_cases"] == 200
+    closed = make_task("servo3dof", objective="closed_loop", steps=3)
+    cases = np.sort(np.random.default_rng(0).choice(closed.n_tasks, size=200, replace=False))
+    assert record["start_fitness"] == evaluate_genome(closed.subset(cases), Genome.load(genome))
+    best = Genome.load(out / "best.json")
+    assert record["best_train_fitness_all_cases"] == evaluate_genome(closed, best)
+    assert record["best_test_fitness"] == evaluate_genome(make_task("servo3dof", split="test", objective="closed_loop",
+                                                                    steps=3), best)
+    for bad, message in ((["--task-option", "stepz=3"], "has no option 'stepz'"),
+                         (["--train-cases", "0"], "--train-cases needs")):
+        assert main([str(genome), "--task", "servo3dof", *bad, "--out", str(tmp_path / "bad")]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
