@@ -234,7 +234,10 @@ class StructuralMutation:
     neuron of a fully connected hidden layer is; the paper's EANT feeds only
     the chosen parent (the default, ``False``). ``new_neurons`` sub-networks
     are added per ``add_subnetwork`` mutation (the paper: 1), each into a
-    parent drawn independently.
+    parent drawn independently. ``self_recurrent=True`` gives a new hidden
+    neuron a recurrent jumper from itself (weight 0): a neuron with memory in
+    one step, where the paper's operators need two (a sub-network, then a
+    recurrent jumper), for tasks that need state (double pole, no velocities).
     """
 
     def __init__(
@@ -251,6 +254,7 @@ class StructuralMutation:
         hidden_activation: str = "tanh",
         feed_all_outputs: bool = False,
         new_neurons: int = 1,
+        self_recurrent: bool = False,
     ):
         weights = dict(
             p_add_subnetwork=p_add_subnetwork, p_add_forward=p_add_forward, p_remove_forward=p_remove_forward,
@@ -267,6 +271,8 @@ class StructuralMutation:
         self.feed_all_outputs = feed_all_outputs
         check("new_neurons", is_int(new_neurons) and new_neurons >= 1, "an integer >= 1", new_neurons)
         self.new_neurons = int(new_neurons)
+        check("self_recurrent", isinstance(self_recurrent, bool), "a bool", self_recurrent)
+        self.self_recurrent = self_recurrent
         self.p_add_subnetwork = float(p_add_subnetwork)
         self.p_add_forward = float(p_add_forward)
         self.p_remove_forward = float(p_remove_forward)
@@ -282,7 +288,7 @@ class StructuralMutation:
         fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in (
             "p_add_subnetwork", "p_add_forward", "p_remove_forward", "p_add_recurrent",
             "p_remove_recurrent", "p_add_input", "p_remove_input", "input_fraction", "hidden_activation",
-            "feed_all_outputs", "new_neurons"))
+            "feed_all_outputs", "new_neurons", "self_recurrent"))
         return f"StructuralMutation({fields})"
 
     def n_new_inputs(self, n_inputs: int) -> int:
@@ -301,6 +307,10 @@ class StructuralMutation:
         child = add_subnetwork(genome, parent_gene=parent, inputs=inputs, new_id=new_id,
                                activation=self.hidden_activation)
         note = f"add subnetwork N{new_id} into N{genome.ref[parent]} ({k} inputs)"
+        if self.self_recurrent:
+            gene = int(np.flatnonzero((child.kind == NEURON) & (child.ref == new_id))[0])
+            child = add_recurrent_jumper(child, parent_gene=gene, source_id=new_id)
+            note += ", reading itself"
         if self.feed_all_outputs:
             child = feed_outputs(child, source_id=new_id)
             note += ", feeding every output"

@@ -455,3 +455,20 @@ def test_new_neurons_adds_several_subnetworks_in_one_step() -> None:
     np.testing.assert_allclose(outputs(result.genome), outputs(parent), rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="new_neurons"):
         StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0, new_neurons=0)
+
+
+@settings(max_examples=40)
+@given(genomes(), st.integers(0, 2**32 - 1))
+def test_self_recurrent_gives_the_new_neuron_memory_and_changes_nothing(genome: Genome, seed: int) -> None:
+    mutation = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0,
+                                  input_fraction=0.5, self_recurrent=True)
+    result = mutation.mutate(genome, np.random.default_rng(seed), next_id=genome.max_neuron_id() + 1)
+    child, new_id = result.genome, result.next_id - 1
+    (gene,) = np.flatnonzero((child.kind == NEURON) & (child.ref == new_id))
+    reads = range(gene + 1, child.subnetwork(int(gene)).stop)
+    assert [int(child.ref[g]) for g in reads if child.kind[g] == JUMPER_RECURRENT] == [new_id]
+    assert (child.kind == JUMPER_RECURRENT).sum() == (genome.kind == JUMPER_RECURRENT).sum() + 1
+    np.testing.assert_allclose(outputs(child, seed), outputs(genome, seed), rtol=0, atol=1e-12)  # weight 0
+    assert result.description.endswith("reading itself")
+    with pytest.raises(ValueError, match="self_recurrent"):
+        StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0, self_recurrent="yes")
