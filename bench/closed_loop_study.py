@@ -2,7 +2,9 @@
 
 ``python -m bench.closed_loop_study [--workers 2]`` trains one network per
 (objective, conditions, budget) on 3 DOF with ``train.py`` (the real entry point;
-``outputs/closed_loop/<name>/``, resumed if already there), copies each
+``outputs/closed_loop/<name>/``, resumed if already there), tunes the 6 DOF
+one-step champion for closed loop with ``python -m eant_torch.reoptimise``
+(skipped where its ``best.json`` exists), copies each
 run's artefacts to ``docs/results/closed_loop/<name>/``, then runs every
 network and every baseline of :func:`eant_torch.baselines.controller_table`
 for 10 look-and-move steps on the test split, under ideal and under
@@ -10,9 +12,8 @@ realistic conditions (``conf/task/servo3dof_real.yaml``), and writes
 ``results.json``, ``results.md`` and ``rms_per_step.png``. A network is
 named ``<task>_<objective>_<conditions it was trained under>``; the
 README's one-step run (``docs/results/paper_3dof/cmaes_few_seed0``, a larger
-budget) is evaluated beside them. The 6 DOF
-rows are the baselines only (no 6 DOF network has been evolved for closed
-loop yet).
+budget) is evaluated beside them, and so is the documented 6 DOF run's
+champion (``docs/results/servo6dof``, one-step).
 """
 
 from __future__ import annotations
@@ -55,8 +56,19 @@ NETWORKS = {
     "servo3dof_closed_loop_weighted_real": [*WEIGHTED, "task=servo3dof_real"],
 }
 COPIED = ("best.json", "run.json", "config.yaml", "history.jsonl")
+SERVO6DOF_RUN = ROOT / "docs" / "results" / "servo6dof"
+# 6 DOF: the documented one-step champion's weights re-optimised (CMA-ES, its structure kept) for the weighted
+# closed-loop objective under realistic conditions, on a fixed sample of 4,096 training moves, in float32
+TUNED = {
+    "servo6dof_closed_loop_weighted_real": [
+        str(SERVO6DOF_RUN / "best.json"), "--task", "servo6dof_real", "--seeds", "1", "--max-fevals", "150000",
+        "--sigma0", "0.05", "--train-cases", "4096", "--task-option", "objective=closed_loop",
+        "--task-option", "steps=5", "--task-option", "one_step_weight=0.5", "--task-option", "dtype=float32"],
+}
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
-EXISTING = {"servo3dof_one_step_ideal_readme_run": ROOT / "docs" / "results" / "paper_3dof" / "cmaes_few_seed0"}
+# and the documented 6 DOF run
+EXISTING = {"servo3dof_one_step_ideal_readme_run": ROOT / "docs" / "results" / "paper_3dof" / "cmaes_few_seed0",
+            "servo6dof_one_step_ideal_documented_run": SERVO6DOF_RUN}
 
 
 def train(name: str, overrides: list[str], workers: int) -> Path:
@@ -73,14 +85,33 @@ def train(name: str, overrides: list[str], workers: int) -> Path:
     return target / "best.json"
 
 
+def tune(name: str, arguments: list[str]) -> Path:
+    """Run ``eant_torch.reoptimise`` into ``outputs/closed_loop/<name>`` unless done; its results into the docs."""
+    run_dir = RUNS / name
+    if not (run_dir / "best.json").exists():
+        command = [sys.executable, "-m", "eant_torch.reoptimise", *arguments, "--out", str(run_dir)]
+        print(" ".join(command[1:]), flush=True)
+        subprocess.run(command, cwd=ROOT, check=True)
+    target = OUT / name
+    target.mkdir(parents=True, exist_ok=True)
+    for file in ("best.json", "curves.json", "fitness_vs_fevals.png"):
+        shutil.copy2(run_dir / file, target / file)
+    return target / "best.json"
+
+
+def task_of(name: str) -> str:
+    """The task a network is for: the first part of its name."""
+    return name.split("_", 1)[0]
+
+
 def network_rows(name: str, genome: Genome, conditions: str) -> dict[str, Any]:
-    task = conditions_task("servo3dof", split="test", conditions=conditions)
+    task = conditions_task(task_of(name), split="test", conditions=conditions)
     net = compile_genome(genome)
     weights = torch.tensor(genome.weights, dtype=torch.float32)[None]
     with torch.inference_mode():
         one_step = float(task.evaluate(net, weights)[0])
     result = asdict(closed_loop(task, NetworkController(net=net), steps=STEPS))
-    return {"task": "servo3dof", "split": "test", "conditions": conditions, "controller": f"network: {name}",
+    return {"task": task_of(name), "split": "test", "conditions": conditions, "controller": f"network: {name}",
             "alpha": None, "one_step": one_step, **result}
 
 
@@ -128,17 +159,18 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     genomes = {name: Genome.load(train(name, overrides, args.workers)) for name, overrides in NETWORKS.items()}
+    genomes.update({name: Genome.load(tune(name, arguments)) for name, arguments in TUNED.items()})
     genomes.update({name: Genome.load(run / "best.json") for name, run in EXISTING.items()})
     rows: list[dict[str, Any]] = []
     for task in ("servo3dof", "servo6dof"):
         for conditions in ("ideal", "real"):
-            if task == "servo3dof":
-                rows += [network_rows(name, genome, conditions) for name, genome in genomes.items()]
+            rows += [network_rows(name, genome, conditions) for name, genome in genomes.items()
+                     if task_of(name) == task]
             rows += controller_table(task, split="test", conditions=conditions, steps=STEPS)
             print(f"{task}, {conditions}: done", flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     command = "python -m bench.closed_loop_study" + (f" --workers {args.workers}" if args.workers > 1 else "")
-    (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS,
+    (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS, "tuned": TUNED,
                                                   "rows": rows}, indent=1) + "\n")
     plot(rows, OUT / "rms_per_step.png")
     text = ["# Closed loop: evolved networks against the practitioners' controllers", "",

@@ -1,7 +1,7 @@
 """Evaluations to solve pole balancing over many seeds (docs/results/pole.md).
 
-``python bench/pole_study.py --task double_pole_nv --seeds 0-9 [override ...]``
-runs ``train.py +experiment=pole task=<task> seed=<s>`` once per seed, one
+``python bench/pole_study.py --task double_pole_nv --seeds 0-9 [--experiment pole] [override ...]``
+runs ``train.py +experiment=<experiment> task=<task> seed=<s>`` once per seed, one
 after another, each under a wall limit (``--timeout``; a run cut off, or one
 that ends unsolved, counts as a failure), and writes per-seed rows and a
 summary to ``docs/results/pole/<task>.json``. For each solved run: the
@@ -43,8 +43,9 @@ def seeds(text: str) -> list[int]:
     return [int(v) for v in text.split(",")]
 
 
-def one_run(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: float) -> dict[str, Any]:
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=pole",
+def one_run(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: float,
+            experiment: str = "pole") -> dict[str, Any]:
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", f"+experiment={experiment}",
                f"task={task}", f"seed={seed}", "progress=false", "export=false", *overrides]
     start = time.perf_counter()
     try:
@@ -93,6 +94,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", required=True, choices=("single_pole", "double_pole", "double_pole_nv"))
     parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--experiment", default="pole", help="conf/experiment/<name>.yaml (pole, eant_plus_pole)")
     parser.add_argument("--timeout", type=float, default=300.0, help="wall limit per run, seconds")
     parser.add_argument("--runs-dir", default=str(ROOT / "outputs" / "pole_study"))
     parser.add_argument("--out", default=None, help="JSON result (default docs/results/pole/<task>.json)")
@@ -104,7 +106,7 @@ def main() -> None:
     if args.merge:
         parts = [json.loads(Path(p).read_text()) for p in args.merge]
         rows = sorted((r for part in parts for r in part["rows"]), key=lambda r: r["seed"])
-        merged = {"task": args.task, "overrides": parts[0]["overrides"], "timeout_s": parts[0]["timeout_s"],
+        merged = {"task": args.task, "experiment": parts[0].get("experiment", "pole"), "overrides": parts[0]["overrides"], "timeout_s": parts[0]["timeout_s"],
                   "command": [part["command"] for part in parts], "summary": summary(rows), "rows": rows}
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(merged, indent=1) + "\n")
@@ -118,12 +120,14 @@ def main() -> None:
                      "or pass --resume to continue them")
     rows = []
     for seed in seeds(args.seeds):
-        row = one_run(args.task, seed, Path(args.runs_dir) / args.task / f"seed{seed}", args.overrides, args.timeout)
+        row = one_run(args.task, seed, Path(args.runs_dir) / args.task / f"seed{seed}", args.overrides, args.timeout,
+                      args.experiment)
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k != "network"}), flush=True)
-    result = {"task": args.task, "overrides": args.overrides, "timeout_s": args.timeout,
+    result = {"task": args.task, "experiment": args.experiment, "overrides": args.overrides,
+              "timeout_s": args.timeout,
               "command": " ".join(["python bench/pole_study.py", f"--task {args.task}", f"--seeds {args.seeds}",
-                                   f"--timeout {args.timeout:g}", *args.overrides]),
+                                   f"--experiment {args.experiment}", f"--timeout {args.timeout:g}", *args.overrides]),
               "summary": summary(rows), "rows": rows}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")

@@ -248,3 +248,14 @@ def test_multirun_runs_every_seed_with_the_launcher(tmp_path: Path, launcher: st
     for seed in (0, 1):
         assert [row["generation"] for row in history(tmp_path / f"seed{seed}")] == [0]
         assert json.loads((tmp_path / f"seed{seed}" / "run.json").read_text())["seed"] == seed
+
+
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml")))
+def test_every_experiment_composes_and_builds_its_operators(experiment: str) -> None:
+    from hydra.utils import instantiate
+
+    cfg = composed(f"+experiment={experiment}")
+    assert cfg.experiment == experiment  # run.json names it
+    mutation, exploitation = instantiate(cfg.mutation), instantiate(cfg.exploitation)
+    if experiment == "eant_plus_pole":
+        assert mutation.self_recurrent and exploitation.runs == 1 and not exploitation.window_counts_start

@@ -1,0 +1,33 @@
+# @package _global_
+# EANT+ for pole balancing (not in the paper): the pole experiment's solve-and-count loop
+# with what pays on double pole without velocities (docs/results/pole.md):
+#   python train.py +experiment=eant_plus_pole task=double_pole_nv
+# What differs from experiment/pole.yaml:
+# - a new hidden neuron reads its own previous output (mutation.self_recurrent): memory in
+#   one structural step; recurrent jumpers elsewhere are drawn 5x less often, so that the
+#   output's own recurrence (which balances but does not generalise) takes over less;
+# - one CMA-ES run per offspring, its one result kept, and a run judged on its own
+#   candidates (exploitation.window_counts_start: false), as in eant_plus;
+# - population 5: the budget buys generations of growth rather than width.
+defaults:
+  - override /exploitation: cmaes_few
+experiment: eant_plus_pole
+population: 5
+generations: 30               # a cap; runs that solve stop long before
+structural_mutation_probability: 1.0
+mutation:
+  p_add_forward: 0.5
+  p_remove_forward: 0.2
+  p_add_recurrent: 0.2
+  p_remove_recurrent: 0.2
+  input_fraction: 1.0
+  self_recurrent: true
+exploitation:
+  sigma0: 1.0
+  window: 20
+  tol_improvement: 1.0e-04
+  tol_std: 1.0e-03
+  max_generations: 100
+  runs: 1
+  keep: 1
+  window_counts_start: false
