@@ -13,7 +13,9 @@ realistic conditions (``conf/task/servo3dof_real.yaml``), and writes
 named ``<task>_<objective>_<conditions it was trained under>``; the
 README's one-step run (``docs/results/paper_3dof/cmaes_few_seed0``, a larger
 budget) is evaluated beside them, and so is the documented 6 DOF run's
-champion (``docs/results/servo6dof``, one-step).
+champion (``docs/results/servo6dof``, one-step). ``--committed`` evaluates
+the networks already under ``docs/results/closed_loop/`` instead of training
+them again (hours on 2 cores).
 """
 
 from __future__ import annotations
@@ -57,13 +59,20 @@ NETWORKS = {
 }
 COPIED = ("best.json", "run.json", "config.yaml", "history.jsonl")
 SERVO6DOF_RUN = ROOT / "docs" / "results" / "servo6dof"
-# 6 DOF: the documented one-step champion's weights re-optimised (CMA-ES, its structure kept) for the weighted
-# closed-loop objective under realistic conditions, on a fixed sample of 4,096 training moves, in float32
-TUNED = {
-    "servo6dof_closed_loop_weighted_real": [
-        str(SERVO6DOF_RUN / "best.json"), "--task", "servo6dof_real", "--seeds", "1", "--max-fevals", "150000",
-        "--sigma0", "0.05", "--train-cases", "4096", "--task-option", "objective=closed_loop",
-        "--task-option", "steps=5", "--task-option", "one_step_weight=0.5", "--task-option", "dtype=float32"],
+# networks tuned for the closed loop by re-optimising the weights of another network (its structure kept) with
+# CMA-ES, in this order (a later one may start from an earlier one's result): the 6 DOF one-step champion for the
+# weighted objective under realistic conditions on a fixed sample of 4,096 training moves in float32, then for
+# eq. (1) averaged over 10 steps; the 3 DOF weighted realistic network likewise for 10 steps
+CLOSED_LOOP_6DOF = ["--task", "servo6dof_real", "--seeds", "1", "--max-fevals", "150000", "--train-cases", "4096",
+                    "--task-option", "objective=closed_loop", "--task-option", "dtype=float32"]
+TUNED: dict[str, tuple[Path, list[str]]] = {
+    "servo6dof_closed_loop_weighted_real": (SERVO6DOF_RUN / "best.json", [
+        *CLOSED_LOOP_6DOF, "--sigma0", "0.05", "--task-option", "steps=5", "--task-option", "one_step_weight=0.5"]),
+    "servo6dof_closed_loop_real_k10": (OUT / "servo6dof_closed_loop_weighted_real" / "best.json", [
+        *CLOSED_LOOP_6DOF, "--sigma0", "0.02", "--task-option", "steps=10"]),
+    "servo3dof_closed_loop_real_k10": (OUT / "servo3dof_closed_loop_weighted_real" / "best.json", [
+        "--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "300000", "--sigma0", "0.02",
+        "--task-option", "objective=closed_loop", "--task-option", "steps=10"]),
 }
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
 # and the documented 6 DOF run
@@ -85,11 +94,11 @@ def train(name: str, overrides: list[str], workers: int) -> Path:
     return target / "best.json"
 
 
-def tune(name: str, arguments: list[str]) -> Path:
-    """Run ``eant_torch.reoptimise`` into ``outputs/closed_loop/<name>`` unless done; its results into the docs."""
+def tune(name: str, source: Path, arguments: list[str]) -> Path:
+    """``eant_torch.reoptimise`` of ``source`` into ``outputs/closed_loop/<name>`` unless done; results into the docs."""
     run_dir = RUNS / name
     if not (run_dir / "best.json").exists():
-        command = [sys.executable, "-m", "eant_torch.reoptimise", *arguments, "--out", str(run_dir)]
+        command = [sys.executable, "-m", "eant_torch.reoptimise", str(source), *arguments, "--out", str(run_dir)]
         print(" ".join(command[1:]), flush=True)
         subprocess.run(command, cwd=ROOT, check=True)
     target = OUT / name
@@ -156,10 +165,20 @@ def table(rows: list[dict[str, Any]]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--committed", action="store_true",
+                        help="evaluate the networks committed under docs/results/closed_loop/ instead of training "
+                             "(those not there yet are trained)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    genomes = {name: Genome.load(train(name, overrides, args.workers)) for name, overrides in NETWORKS.items()}
-    genomes.update({name: Genome.load(tune(name, arguments)) for name, arguments in TUNED.items()})
+
+    def committed(name: str) -> Path | None:
+        path = OUT / name / "best.json"
+        return path if args.committed and path.exists() else None
+
+    genomes = {name: Genome.load(committed(name) or train(name, overrides, args.workers))
+               for name, overrides in NETWORKS.items()}
+    for name, (source, arguments) in TUNED.items():  # in order: a source may be an earlier one's result
+        genomes[name] = Genome.load(committed(name) or tune(name, source, arguments))
     genomes.update({name: Genome.load(run / "best.json") for name, run in EXISTING.items()})
     rows: list[dict[str, Any]] = []
     for task in ("servo3dof", "servo6dof"):
@@ -170,15 +189,19 @@ def main() -> None:
             print(f"{task}, {conditions}: done", flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     command = "python -m bench.closed_loop_study" + (f" --workers {args.workers}" if args.workers > 1 else "")
-    (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS, "tuned": TUNED,
+    command += " --committed" * args.committed
+    (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS, "tuned": {name: [str(source.relative_to(ROOT)), *arguments] for name, (source, arguments) in TUNED.items()},
                                                   "rows": rows}, indent=1) + "\n")
     plot(rows, OUT / "rms_per_step.png")
     text = ["# Closed loop: evolved networks against the practitioners' controllers", "",
             f"Command: `{command}`", "", __doc__.split("\n\n", 1)[1].strip(), "",
             "Each network's overrides are in `results.json` (`networks`): the small budget is "
             f"`{' '.join(SMALL)}`, `_longer` networks had `{' '.join(LONGER)}` (the README one-step run's); the "
-            "closed-loop objective is eq. (1) averaged over 5 look-and-move steps. Success: final RMS marker error "
-            "below 0.02 mm after at most "
+            "closed-loop objective is eq. (1) averaged over 5 look-and-move steps (`_weighted`: with the first step "
+            "weighted in at one half, `task.one_step_weight=0.5`). The tuned networks (`tuned` in `results.json`: "
+            "`python -m eant_torch.reoptimise` arguments, each network's `curves.json` beside its `best.json`) "
+            "keep their source's structure and re-optimise its weights for the closed loop; `_k10`: eq. (1) "
+            "averaged over 10 steps. Success: final RMS marker error below 0.02 mm after at most "
             f"{STEPS} steps and no badness on the way.", "", table(rows), "",
             "![RMS error per step](rms_per_step.png)", ""]
     (OUT / "results.md").write_text("\n".join(text))
