@@ -95,7 +95,7 @@ def train(name: str, overrides: list[str], workers: int) -> Path:
 
 
 def tune(name: str, source: Path, arguments: list[str]) -> Path:
-    """``eant_torch.reoptimise`` of ``source`` into ``outputs/closed_loop/<name>`` unless done; results into the docs."""
+    """``eant_torch.reoptimise`` of ``source`` into ``outputs/closed_loop/<name>`` unless done; results to the docs."""
     run_dir = RUNS / name
     if not (run_dir / "best.json").exists():
         command = [sys.executable, "-m", "eant_torch.reoptimise", str(source), *arguments, "--out", str(run_dir)]
@@ -190,7 +190,8 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     command = "python -m bench.closed_loop_study" + (f" --workers {args.workers}" if args.workers > 1 else "")
     command += " --committed" * args.committed
-    (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS, "tuned": {name: [str(source.relative_to(ROOT)), *arguments] for name, (source, arguments) in TUNED.items()},
+    tuned = {name: [str(source.relative_to(ROOT)), *arguments] for name, (source, arguments) in TUNED.items()}
+    (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS, "tuned": tuned,
                                                   "rows": rows}, indent=1) + "\n")
     plot(rows, OUT / "rms_per_step.png")
     text = ["# Closed loop: evolved networks against the practitioners' controllers", "",

@@ -106,7 +106,8 @@ def main() -> None:
     if args.merge:
         parts = [json.loads(Path(p).read_text()) for p in args.merge]
         rows = sorted((r for part in parts for r in part["rows"]), key=lambda r: r["seed"])
-        merged = {"task": args.task, "experiment": parts[0].get("experiment", "pole"), "overrides": parts[0]["overrides"], "timeout_s": parts[0]["timeout_s"],
+        merged = {"task": args.task, "experiment": parts[0].get("experiment", "pole"),
+                  "overrides": parts[0]["overrides"], "timeout_s": parts[0]["timeout_s"],
                   "command": [part["command"] for part in parts], "summary": summary(rows), "rows": rows}
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(merged, indent=1) + "\n")

@@ -126,7 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         full_train = task = make_task(args.task, **options)
         if args.train_cases is not None:
             if not isinstance(task, Subsampled) or not 1 <= args.train_cases <= task.n_tasks:
-                raise ValueError(f"--train-cases needs a task of cases and 1 <= N <= their number, got {args.train_cases}")
+                raise ValueError(f"--train-cases needs a task of cases and 1 <= N <= their number, "
+                                 f"got {args.train_cases}")
             cases = np.sort(np.random.default_rng(0).choice(task.n_tasks, size=args.train_cases, replace=False))
             task = task.subset(cases)
         test = make_task(args.task, split="test", **options) if "split" in task_options(args.task) else None
@@ -138,7 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     curves, seconds = reoptimise(genome, task, seeds=args.seeds, max_fevals=args.max_fevals, sigma0=args.sigma0,
                                  subsample=args.subsample)
     best = max(curves, key=lambda c: c["final"])
-    record = {"genome": str(args.genome), "task": args.task, "task_options": options, "weights": len(genome), "start_fitness": start,
+    record = {"genome": str(args.genome), "task": args.task, "task_options": options, "weights": len(genome),
+              "start_fitness": start,
               "seeds": args.seeds, "max_fevals": args.max_fevals, "sigma0": args.sigma0, "subsample": args.subsample,
               "train_cases": args.train_cases,
               "best_train_fitness_all_cases": (None if args.train_cases is None
