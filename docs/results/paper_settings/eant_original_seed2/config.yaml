@@ -1,0 +1,64 @@
+seed: 2
+generations: 11
+max_fevals: null
+population: 20
+structural_mutation_probability: 0.5
+crossover_probability: 0.0
+output_activation: linear
+selection: paper
+clone_tolerance: 1.0e-06
+initial_structure:
+  _target_: eant_torch.structures.Minimal
+pruning: null
+mutation:
+  _target_: eant_torch.mutation.StructuralMutation
+  p_add_subnetwork: 1.0
+  p_add_forward: 1.0
+  p_remove_forward: 0.5
+  p_add_recurrent: 0.0
+  p_remove_recurrent: 0.0
+  p_add_input: 0.0
+  p_remove_input: 0.0
+  input_fraction: 1.0
+  hidden_activation: tanh
+  feed_all_outputs: false
+  new_neurons: 1
+  self_recurrent: false
+task:
+  _target_: eant_torch.tasks.servo.ServoTask
+  dof: 3
+  split: train
+  seed: 0
+  compiled: true
+  dtype: float64
+  objective: one_step
+  steps: 10
+  one_step_weight: 0.0
+  feature_noise: 0.0
+  focal_error: 0.0
+  gain_error: 0.0
+  move_noise: 0.0
+exploitation:
+  _target_: eant_torch.exploitation.es.EvolutionStrategy
+  population_factor: 7
+  boost_population_factor: 14
+  generations: 15
+  boost_generations: 30
+  runs: 3
+  boost_runs: 6
+  selection_ratio: 7
+  mutation_probability: 0.05
+  initial_step_size: 0.2
+  min_step_size: 1.0e-05
+  improvement_threshold: 0.05
+  keep: 1
+  max_generations: null
+executor:
+  _target_: eant_torch.executor.SerialExecutor
+neat: null
+resume: null
+overwrite: false
+progress: true
+torch_threads: 1
+export: true
+experiment: eant_original
