@@ -11,3 +11,37 @@ settings.register_profile(
 )
 settings.register_profile("thorough", max_examples=1000, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def _elementwise_is_shape_invariant() -> bool:
+    """Whether torch's pow, atan2 and sigmoid give the same bits in a long and in a short tensor.
+
+    Elementwise ops run vectorised on the body of a tensor and scalar on its tail; on some CPUs
+    (seen on an AMD EPYC with torch 2.13.0) the two paths differ in the last bit, so a value's
+    bits depend on the shape of the batch it is computed in. The tests marked ``float_bits`` pin
+    exact bits (batch-shape invariance, or values recorded on an Intel Xeon where both paths
+    agree) and cannot hold there.
+    """
+    import torch
+
+    for dtype in (torch.float32, torch.float64):
+        x = torch.linspace(0.01, 4.0, 300, dtype=dtype)
+        for op in (lambda v: v**1.5, lambda v: torch.atan2(v, v + 1), torch.sigmoid):
+            if not torch.equal(op(x), torch.cat([op(x[i : i + 3]) for i in range(0, 300, 3)])):
+                return False
+    return True
+
+
+def pytest_configure(config) -> None:
+    config.addinivalue_line("markers", "float_bits: pins exact float bits (batch-shape invariance or recorded values)")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    import pytest
+
+    if _elementwise_is_shape_invariant():
+        return
+    reason = "on this CPU, vectorised and scalar elementwise ops differ in the last bit (see conftest)"
+    for item in items:
+        if item.get_closest_marker("float_bits"):
+            item.add_marker(pytest.mark.xfail(reason=reason, strict=False))

@@ -65,6 +65,7 @@ def test_first_candidates_equal_pycmas_for_the_same_generator():
     np.testing.assert_allclose(ours.ask()[0].numpy(), np.asarray(es.ask()), rtol=0, atol=1e-15)
 
 
+@pytest.mark.float_bits
 @pytest.mark.parametrize("n", [8, 30, 54])
 def test_runs_are_independent_of_their_company(n):
     """A run's trajectory depends only on its own generator, bit for bit, not on the other runs or their starts."""

@@ -38,6 +38,7 @@ def test_is_an_exploiter():
     assert CMAES().n_runs() == CMAES().n_runs(boost=True) == 3
 
 
+@pytest.mark.float_bits
 def test_improves_minimal_network_well_beyond_start(task, genome):
     (result,) = CMAES(runs=1, max_generations=400).run_batch(genome, task, seeds(1))
     start = result.stats["start_fitness"]
@@ -81,6 +82,7 @@ def test_stop_improvement_window(task, genome):
     assert result.stats["stop"] == "max_generations"
 
 
+@pytest.mark.float_bits
 def test_window_counts_start_or_only_the_runs_own_candidates(task, genome):
     # started at an optimum no candidate beats: counting the start, the run stops when the window first fills;
     # following its own candidates, it goes on while they still improve (here: until the generation cap)

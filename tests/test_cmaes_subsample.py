@@ -30,6 +30,7 @@ def test_a_subsample_of_the_whole_set_is_the_full_fitness(backend):
     assert whole[0].stats["subsample"] is None
 
 
+@pytest.mark.float_bits
 def test_subsampled_runs_are_deterministic_per_run_and_keep_full_set_fitness():
     cma = CMAES(max_generations=12, subsample=128)
     batch = cma.run_batch(GENOME, TASK, seeds(3))

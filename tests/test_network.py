@@ -271,6 +271,7 @@ def test_nan_input_poisons_only_its_own_sample(figure4: Genome) -> None:
     assert torch.equal(poisoned[[0, 2]][:, keep], clean[[0, 2]][:, keep])
 
 
+@pytest.mark.float_bits
 def test_nan_reaches_exactly_the_reference_nan_outputs() -> None:
     rng = np.random.default_rng(10)
     for _ in range(20):

@@ -14,6 +14,7 @@ from eant_torch.network_batch import NetworkBatch, evaluate_genomes, structure_k
 from eant_torch.tasks.servo import ServoTask
 
 
+@pytest.mark.float_bits
 @pytest.mark.parametrize("objective", ["one_step", "closed_loop"])
 def test_a_network_batch_scores_each_genome_as_alone(objective: str) -> None:
     task = ServoTask(dof=3, compiled=False, objective=objective, steps=2)

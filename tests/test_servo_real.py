@@ -26,6 +26,7 @@ BEFORE = {
 }
 
 
+@pytest.mark.float_bits
 @pytest.mark.parametrize("dof", [3, 6])
 def test_with_every_option_off_the_fitness_is_bit_for_bit_unchanged(dof: int) -> None:
     task = ServoTask(dof=dof, split="test", compiled=False, objective="one_step", steps=7,
