@@ -2,9 +2,10 @@
 
 ``python -m bench.closed_loop_study [--workers 2]`` trains one network per
 (objective, conditions, budget) on 3 DOF with ``train.py`` (the real entry point;
-``outputs/closed_loop/<name>/``, resumed if already there), tunes the 6 DOF
-one-step champion for closed loop with ``python -m eant_torch.reoptimise``
-(skipped where its ``best.json`` exists), copies each
+``outputs/closed_loop/<name>/``, resumed if already there), tunes the
+networks of :data:`TUNED` (the 6 DOF one-step champion, a 3 DOF network) for
+the closed loop with ``python -m eant_torch.reoptimise`` (skipped where its
+``best.json`` exists), copies each
 run's artefacts to ``docs/results/closed_loop/<name>/``, then runs every
 network and every baseline of :func:`eant_torch.baselines.controller_table`
 for 10 look-and-move steps on the test split, under ideal and under
