@@ -120,12 +120,14 @@ def test_bad_arguments_are_named():
         BatchedCMA(x0=np.zeros(3), sigma0=0.0, rngs=[np.random.default_rng(0)])
     with pytest.raises(ValueError, match="popsize"):
         CMAParameters.default(3, 1)
+    with pytest.raises(ValueError, match="factor"):
+        BatchedCMA(x0=np.zeros(3), sigma0=1.0, rngs=[np.random.default_rng(0)], factor="qr")
     with pytest.raises(ValueError, match="backend"):
         CMAES(backend="numpy")
 
 
-@pytest.mark.parametrize("backend", ["torch", "pycma"])
-def test_both_backends_solve_a_regression(backend):
+@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "pycma"])
+def test_every_backend_solves_a_regression(backend):
     task = RegressionTask.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, scale=2.0, seed=1)
     genome = minimal(3, 2, activation="tanh")
     (result,) = CMAES(runs=1, max_generations=400, backend=backend).run_batch(
@@ -140,7 +142,83 @@ def test_backends_agree_in_distribution_on_a_regression():
     genome = minimal(3, 2, activation="tanh")
     seeds = np.random.SeedSequence(5).spawn(12)
     medians = {}
-    for backend in ("torch", "pycma"):
+    for backend in ("torch", "torch_cholesky", "pycma"):
         results = CMAES(runs=12, max_generations=150, tol_std=0.0, backend=backend).run_batch(genome, task, seeds)
         medians[backend] = np.median([r.fitness for r in results])
     assert medians["torch"] == pytest.approx(medians["pycma"], rel=0.25)
+    assert medians["torch_cholesky"] == pytest.approx(medians["pycma"], rel=0.25)
+
+
+# ------------------------------------------------------------------ the Cholesky factor
+def rotated_ellipsoid(x: np.ndarray) -> np.ndarray:
+    """The ellipsoid in a fixed random orthogonal basis: the axes of C are not the coordinates."""
+    n = x.shape[-1]
+    q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((n, n)))
+    return ellipsoid(x @ q)
+
+
+def evaluations_to_target(f, n: int, factor: str, seeds: int = 15, target: float = 1e-8) -> float:
+    """Median evaluations of ``seeds`` runs (one batch) until each reaches ``f < target``."""
+    cma = BatchedCMA(x0=np.full(n, 2.0), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(seeds)],
+                     factor=factor)
+    reached = []
+    for generation in range(1, 3000):
+        x = cma.ask()
+        values = f(x.numpy())
+        cma.tell(x, torch.from_numpy(values))
+        done = values.min(axis=1) < target
+        reached += [generation] * int(done.sum())
+        if done.all():
+            break
+        if done.any():
+            cma.keep(~done)
+    assert len(reached) == seeds
+    return float(np.median(reached)) * cma.params.popsize
+
+
+@pytest.mark.parametrize("f", [ellipsoid, rotated_ellipsoid])
+def test_cholesky_factor_needs_as_many_evaluations_as_the_eigendecomposition(f):
+    eigen, cholesky = (evaluations_to_target(f, 8, factor) for factor in ("eigen", "cholesky"))
+    assert cholesky == pytest.approx(eigen, rel=0.15)
+
+
+def test_cholesky_factor_samples_from_C_and_whitens_exactly():
+    """After some generations C = A A^T, and a step's whitened length is the same under both factors."""
+    cma = BatchedCMA(x0=np.ones(6), sigma0=0.5, rngs=[np.random.default_rng(s) for s in range(2)], factor="cholesky")
+    first = BatchedCMA(x0=np.ones(6), sigma0=0.5, rngs=[np.random.default_rng(s) for s in range(2)]).ask()
+    assert torch.allclose(cma.ask(), first, rtol=0, atol=1e-15)  # generation 0: A = B D (diagonal)
+    for _ in range(30):
+        x = cma.ask()
+        cma.tell(x, torch.from_numpy(ellipsoid(x.numpy())))
+    cma.ask()
+    A = cma.A
+    assert torch.allclose(A @ A.transpose(1, 2), cma.C, rtol=0, atol=1e-12 * float(cma.C.abs().max()))
+    assert torch.equal(A, A.tril())
+    v = torch.randn(2, 6, 1, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    values, vectors = torch.linalg.eigh(cma.C)
+    symmetric = vectors @ torch.diag_embed(values.rsqrt()) @ vectors.transpose(1, 2)  # C^(-1/2)
+    triangular = torch.linalg.solve_triangular(A, v, upper=False)
+    assert torch.allclose(triangular.norm(dim=1), (symmetric @ v).norm(dim=1), rtol=1e-10)
+
+
+def test_cholesky_factor_repairs_a_covariance_that_is_not_positive_definite():
+    cma = BatchedCMA(x0=np.zeros(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(2)], factor="cholesky")
+    x = cma.ask()
+    cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
+    cma.C[1] = torch.diag(torch.tensor([1.0, 1.0, -0.5], dtype=torch.float64))
+    assert cma.ask().isfinite().all()
+    assert torch.linalg.eigvalsh(cma.C[1]).min() > 0 and torch.allclose(cma.C[1], cma.A[1] @ cma.A[1].T)
+
+
+def test_cholesky_factor_keeps_and_stops_like_the_eigendecomposition():
+    cma = BatchedCMA(x0=np.ones(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(3)], factor="cholesky")
+    x = cma.ask()
+    cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
+    cma.ask()
+    factors = cma.A.clone()
+    cma.keep([True, False, True])
+    assert torch.equal(cma.A, factors[[0, 2]]) and cma.ask().shape == (2, cma.params.popsize, 3)
+    cma.D[1] = torch.tensor([1e-8, 1.0, 1.0])
+    cma.sigma[0] = 1e-300
+    stops = cma.numerical_stops()
+    assert stops[1] == "tolconditioncov" and "noeffectaxis" in stops[0] and "noeffectcoord" in stops[0]
