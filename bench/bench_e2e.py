@@ -1,4 +1,4 @@
-"""End to end: one cmaes_few exploitation of a fixed population, torch vs pycma backend.
+"""End to end: one cmaes_few exploitation of a fixed population, on each CMA-ES backend.
 
 ``python -m bench e2e``. The population is the 8 networks (36-67 weights)
 that earlier real runs grew on 3 DOF (``docs/results/*_3dof/*/best.json``);
@@ -11,7 +11,7 @@ weight matrix it is given), optimiser (ask, tell, stop checks) and the rest
 with the batch size the runs use (3 x popsize rows), timed in the same run:
 the ceiling for the end-to-end figure. The 6 DOF rows exploit the minimal
 16 -> 6 network for ``GENERATIONS_6DOF`` generations on the full training
-set, and (torch backend) for ``GENERATIONS_SUBSAMPLE`` generations with
+set, and (torch backends) for ``GENERATIONS_SUBSAMPLE`` generations with
 candidates scored on ``SUBSAMPLE`` training moves (the servo6dof
 experiment); there each generation also scores every run's best on the full
 set (one feval each), and the kernel's figure is that mix.
@@ -42,7 +42,8 @@ GENERATIONS_6DOF = 40
 GENERATIONS_SUBSAMPLE = 300
 SUBSAMPLE = 2048
 RUNS = 3
-BACKENDS = ("pycma", "torch")
+BACKENDS = ("pycma", "torch", "torch_cholesky")
+TORCH_BACKENDS = BACKENDS[1:]
 
 
 def population() -> list[Genome]:
@@ -120,25 +121,27 @@ def main() -> None:
     subset = kernel_seconds_per_feval(task6.subset(cases), genome6, pop6)
     full = kernel_seconds_per_feval(task6, genome6, RUNS)
     mixed = [(pop6 * subset + full) / (pop6 + 1)]
-    m = exploit([genome6], task6, CMAES(backend="torch", max_generations=GENERATIONS_SUBSAMPLE, tol_std=0.0,
-                                        window=10**6, subsample=SUBSAMPLE), mixed)
-    rows.append(row(f"6 DOF, minimal network, subsample {SUBSAMPLE}", "torch", m))
-    by = {(r["case"], r["backend"]): r for r in rows}
-    speedup = {case: by[(case, "torch")]["fevals_per_s"] / by[(case, "pycma")]["fevals_per_s"]
-               for case, _ in by if (case, "pycma") in by}
+    for backend in TORCH_BACKENDS:
+        m = exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_SUBSAMPLE, tol_std=0.0,
+                                            window=10**6, subsample=SUBSAMPLE), mixed)
+        rows.append(row(f"6 DOF, minimal network, subsample {SUBSAMPLE}", backend, m))
+    pycma = {r["case"]: r["fevals_per_s"] for r in rows if r["backend"] == "pycma"}
+    for r in rows:
+        r["speedup_vs_pycma"] = r["fevals_per_s"] / pycma[r["case"]] if r["case"] in pycma else None
     table = markdown_table(
         ["case", "backend", "fevals", "wall s", "fevals/s", "kernel fevals/s", "of kernel", "evaluation",
-         "optimiser", "glue", "ms/feval", "kernel ms/feval", "torch / pycma"],
+         "optimiser", "glue", "ms/feval", "kernel ms/feval", "vs pycma"],
         [[r["case"], r["backend"], r["fevals"], r["wall_s"], round(r["fevals_per_s"]), round(r["kernel_fevals_per_s"]),
           f"{100 * r['share_of_kernel']:.0f} %", f"{100 * r['eval_share']:.0f} %",
           f"{100 * r['optimiser_share']:.0f} %", f"{100 * r['glue_share']:.0f} %", r["ms_per_feval"],
-          r["kernel_ms_per_feval"], f"{speedup[r['case']]:.2f}x" if r["case"] in speedup and r["backend"] == "torch" else ""]
+          r["kernel_ms_per_feval"],
+          f"{r['speedup_vs_pycma']:.2f}x" if r["speedup_vs_pycma"] and r["backend"] != "pycma" else ""]
          for r in rows])
     notes = (f"Serial, 1 torch thread, {RUNS} lockstep runs per network, CMA-ES capped at {MAX_GENERATIONS} "
              f"generations (3 DOF) and {GENERATIONS_6DOF} (6 DOF; {GENERATIONS_SUBSAMPLE} with a subsample of "
              f"{SUBSAMPLE} of {task6.n_tasks} moves, each generation's best per run also on all of them); the kernel was compiled before the clock "
              f"(first evaluation). Load average at the end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}.")
-    write_result("e2e", title="End to end: one cmaes_few exploitation per network, torch vs pycma backend",
+    write_result("e2e", title="End to end: one cmaes_few exploitation per network, on each CMA-ES backend",
                  command="python -m bench e2e", rows=rows, markdown=table, notes=notes)
 
 

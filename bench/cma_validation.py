@@ -1,4 +1,4 @@
-"""Validation of the torch CMA-ES against pycma on standard test functions.
+"""Validation of the torch CMA-ES (both factors of C) against pycma on standard test functions.
 
 ``python -m bench.cma_validation [--seeds 15] [--dims 10 30 54]`` writes
 ``docs/results/cma_validation.md`` and ``.json``: for sphere, ellipsoid
@@ -11,6 +11,8 @@ its largest coordinate standard deviation falls below 1e-9 (converged
 elsewhere, for Rastrigin's local optima), at a numerical-safety stop, or
 at ``2000 n`` generations. The servo part compares one exploitation of the
 minimal 3 DOF network (``cmaes_few`` settings, capped) over 10 seeds.
+"torch" is the backend of that name (C eigendecomposed on pycma's schedule),
+"torch_cholesky" the one that Cholesky-factors C every generation.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from eant_torch.exploitation.cma_backends import pycma_strategy
 TARGET = 1e-8
 MIN_STD = 1e-9
 OUT = ROOT / "docs" / "results" / "cma_validation"
+OURS = {"torch": "eigen", "torch_cholesky": "cholesky"}  # backend -> BatchedCMA factor
 
 
 def sphere(x: np.ndarray) -> np.ndarray:
@@ -77,12 +80,13 @@ def run_pycma(f: Callable, n: int, seed: int, popsize: int | None = None) -> dic
     return {"success": False, "evaluations": int(es.countevals), "generations": generation, "best": best}
 
 
-def run_torch(f: Callable, n: int, seeds: list[int], popsize: int | None = None) -> list[dict[str, Any]]:
+def run_torch(f: Callable, n: int, seeds: list[int], popsize: int | None = None,
+              factor: str = "eigen") -> list[dict[str, Any]]:
     starts = [start(n, s) for s in seeds]
     results: list[dict[str, Any] | None] = [None] * len(seeds)
     active = list(range(len(seeds)))
     cma = BatchedCMA(x0=np.stack([x0 for x0, _ in starts]), sigma0=1.0, rngs=[rng for _, rng in starts],
-                     popsize=popsize)
+                     popsize=popsize, factor=factor)
     best = np.full(len(seeds), math.inf)
     for generation in range(1, 2000 * n + 1):
         x = cma.ask()
@@ -120,20 +124,20 @@ def functions_study(dims: list[int], n_seeds: int) -> list[dict[str, Any]]:
     for name, n, popsize in cases:
         f = FUNCTIONS[name]
         seeds = list(range(n_seeds))
-        tic = time.perf_counter()
-        reference = [run_pycma(f, n, s, popsize) for s in seeds]
-        pycma_s = time.perf_counter() - tic
-        tic = time.perf_counter()
-        ours = run_torch(f, n, seeds, popsize)
-        torch_s = time.perf_counter() - tic
-        row = {"function": name, "n": n, "popsize": popsize or "default",
-               "pycma": summarise(reference), "torch": summarise(ours),
-               "pycma_seconds": pycma_s, "torch_seconds": torch_s,
-               "pycma_runs": reference, "torch_runs": ours}
-        a, b = row["pycma"]["median_evaluations"], row["torch"]["median_evaluations"]
-        row["ratio"] = b / a if a and b else None
-        print(f"{name:>10} n={n:<3} popsize {row['popsize']}: pycma {a} ({row['pycma']['success_rate']:.0%}, {pycma_s:.1f}s)  "
-              f"torch {b} ({row['torch']['success_rate']:.0%}, {torch_s:.1f}s)", flush=True)
+        row: dict[str, Any] = {"function": name, "n": n, "popsize": popsize or "default"}
+        for backend in ("pycma", *OURS):
+            tic = time.perf_counter()
+            runs = ([run_pycma(f, n, s, popsize) for s in seeds] if backend == "pycma"
+                    else run_torch(f, n, seeds, popsize, OURS[backend]))
+            row[f"{backend}_seconds"] = time.perf_counter() - tic
+            row[backend], row[f"{backend}_runs"] = summarise(runs), runs
+        a = row["pycma"]["median_evaluations"]
+        for backend in OURS:
+            b = row[backend]["median_evaluations"]
+            row[f"{backend}_ratio"] = b / a if a and b else None
+        print(f"{name:>10} n={n:<3} popsize {row['popsize']}: " + "  ".join(
+            f"{backend} {row[backend]['median_evaluations']} ({row[backend]['success_rate']:.0%}, "
+            f"{row[f'{backend}_seconds']:.1f}s)" for backend in ("pycma", *OURS)), flush=True)
         rows.append(row)
     return rows
 
@@ -163,7 +167,7 @@ def servo_study(n_seeds: int, max_generations: int) -> list[dict[str, Any]]:
     rows = []
     for label, genome in networks.items():
         row: dict[str, Any] = {"network": label, "max_generations": max_generations}
-        for backend in ("pycma", "torch"):
+        for backend in ("pycma", *OURS):
             cma = CMAES(backend=backend, window=5000, tol_improvement=1e-5, tol_std=5e-4,
                         max_generations=max_generations, runs=3)
             best, seconds = [], 0.0
@@ -174,7 +178,8 @@ def servo_study(n_seeds: int, max_generations: int) -> list[dict[str, Any]]:
                 best.append(max(r.fitness for r in results))
             row[backend] = {"best": best, "seconds": seconds}
             print(f"servo3dof {label} {backend}: {np.round(best, 6).tolist()} ({seconds:.1f}s)", flush=True)
-        row["permutation_p"] = permutation_p(np.array(row["pycma"]["best"]), np.array(row["torch"]["best"]))
+        for backend in OURS:
+            row[f"{backend}_p"] = permutation_p(np.array(row["pycma"]["best"]), np.array(row[backend]["best"]))
         rows.append(row)
     return rows
 
@@ -185,25 +190,26 @@ def write(rows: list[dict[str, Any]], servo: list[dict[str, Any]] | None, comman
         {"command": command, "machine": machine_info(), "functions": rows, "servo": servo}, indent=1) + "\n")
     table = []
     for row in rows:
-        p, t = row["pycma"], row["torch"]
-        table.append([row["function"], row["n"], row["popsize"], p["median_evaluations"], t["median_evaluations"],
-                      "n/a" if row["ratio"] is None else f"{row['ratio']:.3f}",
-                      f"{p['success_rate']:.0%}", f"{t['success_rate']:.0%}"])
+        ratios = ["n/a" if row[f"{b}_ratio"] is None else f"{row[f'{b}_ratio']:.3f}" for b in OURS]
+        table.append([row["function"], row["n"], row["popsize"],
+                      *(row[b]["median_evaluations"] for b in ("pycma", *OURS)), *ratios,
+                      *(f"{row[b]['success_rate']:.0%}" for b in ("pycma", *OURS))])
     text = ["# The torch CMA-ES against pycma", "", f"Command: `{command}`", "",
             __doc__.split("\n\n", 1)[1].strip(), "",
-            markdown_table(["function", "n", "popsize", "pycma median evals", "torch median evals", "torch / pycma",
-                            "pycma success", "torch success"], table)]
+            markdown_table(["function", "n", "popsize", "pycma median evals", "torch median evals",
+                            "torch_cholesky median evals", "torch / pycma", "torch_cholesky / pycma",
+                            "pycma success", "torch success", "torch_cholesky success"], table)]
     if servo:
         lines = []
         for row in servo:
-            for backend in ("pycma", "torch"):
+            for backend in ("pycma", *OURS):
                 v = np.array(row[backend]["best"])
                 lines.append([row["network"], backend, f"{v.mean():.6f}", f"{v.std(ddof=1):.2e}", f"{v.min():.6f}",
-                              f"{v.max():.6f}", f"{row['permutation_p']:.2f}" if backend == "torch" else "",
+                              f"{v.max():.6f}", f"{row[f'{backend}_p']:.2f}" if backend in OURS else "",
                               round(row[backend]["seconds"], 1)])
         text += ["", f"## servo3dof: best fitness after one exploitation ({len(servo[0]['torch']['best'])} seeds, "
                  f"3 runs, cmaes_few criteria, at most {servo[0]['max_generations']} generations)", "",
-                 "p: two-sided permutation test of equal mean best fitness (20,000 permutations).", "",
+                 "p: two-sided permutation test of equal mean best fitness against pycma (20,000 permutations).", "",
                  markdown_table(["network", "backend", "mean", "std", "min", "max", "p", "seconds"], lines)]
     (OUT.with_suffix(".md")).write_text("\n".join(text) + "\n")
 

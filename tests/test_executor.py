@@ -54,14 +54,15 @@ def test_process_pool_gives_the_serial_result(serial_result) -> None:
         assert stable(run_exploration(executor)) == serial_result
 
 
-def test_the_pycma_backend_gives_the_same_result_on_every_executor(local_ray) -> None:
-    reference = stable(run_exploration(SerialExecutor(), backend="pycma"))
-    assert reference != stable(run_exploration(SerialExecutor()))  # another backend, another float trail
-    assert {m["stats"]["backend"] for m in reference[2]} == {"pycma"}
+@pytest.mark.parametrize("backend", ["pycma", "torch_cholesky"])
+def test_every_backend_gives_the_same_result_on_every_executor(local_ray, serial_result, backend) -> None:
+    reference = stable(run_exploration(SerialExecutor(), backend=backend))
+    assert reference != serial_result  # another backend, another float trail
+    assert {m["stats"]["backend"] for m in reference[2]} == {backend}
     with ProcessExecutor(workers=2) as executor:
-        assert stable(run_exploration(executor, backend="pycma")) == reference
+        assert stable(run_exploration(executor, backend=backend)) == reference
     with RayExecutor() as executor:
-        assert stable(run_exploration(executor, backend="pycma")) == reference
+        assert stable(run_exploration(executor, backend=backend)) == reference
 
 
 def test_ray_gives_the_serial_result(serial_result, local_ray) -> None:
