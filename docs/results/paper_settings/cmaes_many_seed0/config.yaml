@@ -58,7 +58,7 @@ executor:
 neat: null
 resume: null
 overwrite: false
-progress: true
+progress: false
 torch_threads: 1
 export: true
 experiment: cmaes_many
