@@ -1,0 +1,38 @@
+seed: 2
+generations: 1000000
+max_fevals: 3000000
+population: 150
+structural_mutation_probability: 0.5
+crossover_probability: 0.0
+output_activation: linear
+selection: paper
+clone_tolerance: 1.0e-06
+initial_structure: null
+pruning: null
+mutation: null
+task:
+  _target_: eant_torch.tasks.servo.ServoTask
+  dof: 3
+  split: train
+  seed: 0
+  compiled: true
+  dtype: float64
+  objective: one_step
+  steps: 10
+  one_step_weight: 0.0
+  feature_noise: 0.0
+  focal_error: 0.0
+  gain_error: 0.0
+  move_noise: 0.0
+exploitation: null
+executor: null
+neat:
+  _target_: eant_torch.neat_control.NeatSettings
+  config_file: null
+  checkpoint_every: 10
+resume: null
+overwrite: false
+progress: false
+torch_threads: 1
+export: false
+experiment: neat
