@@ -4,8 +4,9 @@
 that earlier real runs grew on 3 DOF (``docs/results/*_3dof/*/best.json``);
 each is exploited as in a ``cmaes_few`` generation (3 lockstep CMA-ES runs,
 the paper's "few fevals" stop criteria, capped at ``MAX_GENERATIONS``
-generations so the benchmark takes minutes), serially, once per backend in
-the same process. Time is split into evaluation (``task.evaluate`` and the
+generations so the benchmark takes minutes), serially, ``ROUNDS`` times per
+backend in the same process, round robin, each backend's fastest round
+reported (one round can be 30 % slower than the next on a shared machine). Time is split into evaluation (``task.evaluate`` and the
 weight matrix it is given), optimiser (ask, tell, stop checks) and the rest
 (glue). "kernel fevals/s" is ``task.evaluate`` alone on the same networks
 with the batch size the runs use (3 x popsize rows), timed in the same run:
@@ -38,6 +39,7 @@ from eant_torch.network import compile_genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 MAX_GENERATIONS = 1000
+ROUNDS = 3  # 3 DOF: every backend this many times, round robin; the fastest round is reported
 GENERATIONS_6DOF = 40
 GENERATIONS_SUBSAMPLE = 300
 SUBSAMPLE = 2048
@@ -107,9 +109,15 @@ def main() -> None:
     cma_few = {"window": 5000, "tol_improvement": 1e-5, "tol_std": 5e-4, "max_generations": MAX_GENERATIONS}
     # the kernel alone, at the batch size of each network's lockstep runs (this also compiles it)
     kernel3 = [kernel_seconds_per_feval(task3, g, RUNS * popsize(g)) for g in genomes]
-    for backend in BACKENDS:
-        m = exploit(genomes, task3, CMAES(backend=backend, **cma_few), kernel3)
-        rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, m))
+    # round robin, each backend's fastest round kept (the kernel's figure is a best-of too): on a
+    # noisy machine one round can be 30 % slower than the next
+    rounds: dict[str, list[dict[str, Any]]] = {backend: [] for backend in BACKENDS}
+    for _ in range(ROUNDS):
+        for backend in BACKENDS:
+            rounds[backend].append(exploit(genomes, task3, CMAES(backend=backend, **cma_few), kernel3))
+    for backend, measured in rounds.items():
+        fastest = min(measured, key=lambda m: m["wall_s"])
+        rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, fastest))
     task6 = ServoTask(dof=6, split="train", seed=0)
     genome6 = minimal(16, 6, weight=0.01)
     kernel6 = [kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6))]
@@ -138,7 +146,8 @@ def main() -> None:
           f"{r['speedup_vs_pycma']:.2f}x" if r["speedup_vs_pycma"] and r["backend"] != "pycma" else ""]
          for r in rows])
     notes = (f"Serial, 1 torch thread, {RUNS} lockstep runs per network, CMA-ES capped at {MAX_GENERATIONS} "
-             f"generations (3 DOF) and {GENERATIONS_6DOF} (6 DOF; {GENERATIONS_SUBSAMPLE} with a subsample of "
+             f"generations (3 DOF: {ROUNDS} rounds over the backends, each backend's fastest kept) and "
+             f"{GENERATIONS_6DOF} (6 DOF; {GENERATIONS_SUBSAMPLE} with a subsample of "
              f"{SUBSAMPLE} of {task6.n_tasks} moves, each generation's best per run also on all of them); the kernel was compiled before the clock "
              f"(first evaluation). Load average at the end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}.")
     write_result("e2e", title="End to end: one cmaes_few exploitation per network, on each CMA-ES backend",

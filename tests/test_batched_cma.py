@@ -222,3 +222,18 @@ def test_cholesky_factor_keeps_and_stops_like_the_eigendecomposition():
     cma.sigma[0] = 1e-300
     stops = cma.numerical_stops()
     assert stops[1] == "tolconditioncov" and "noeffectaxis" in stops[0] and "noeffectcoord" in stops[0]
+
+
+def test_cholesky_update_from_the_asked_normals_equals_the_triangular_solve():
+    """Told its own candidates, the Cholesky factor reads A^-1 y off their normals; told a copy
+    of them, it solves for it: the same state either way, up to rounding."""
+    make = lambda: BatchedCMA(x0=np.ones(7), sigma0=0.3, rngs=[np.random.default_rng(s) for s in range(3)],  # noqa: E731
+                              factor="cholesky")
+    own, solved = make(), make()
+    for _ in range(25):
+        x, copy = own.ask(), solved.ask().clone()
+        own.tell(x, torch.from_numpy(ellipsoid(x.numpy())))
+        solved.tell(copy, torch.from_numpy(ellipsoid(copy.numpy())))
+    for name in ("mean", "sigma", "C", "ps", "pc"):
+        a, b = getattr(own, name), getattr(solved, name)
+        assert torch.allclose(a, b, rtol=1e-9, atol=1e-12), name
