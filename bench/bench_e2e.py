@@ -6,9 +6,9 @@ each is exploited as in a ``cmaes_few`` generation (3 lockstep CMA-ES runs,
 the paper's "few fevals" stop criteria, capped at ``MAX_GENERATIONS``
 generations so the benchmark takes minutes), serially, ``ROUNDS`` times per
 backend in the same process, round robin, each backend's fastest round
-reported (one round can be 30 % slower than the next on a shared machine). Time is split into evaluation (``task.evaluate`` and the
-weight matrix it is given), optimiser (ask, tell, stop checks) and the rest
-(glue). "kernel fevals/s" is ``task.evaluate`` alone on the same networks
+reported (one round can be 30 % slower than the next on a shared machine).
+Time is split into evaluation (``task.evaluate`` and the weight matrix it
+is given), optimiser (ask, tell, stop checks) and the rest (glue). "kernel fevals/s" is ``task.evaluate`` alone on the same networks
 with the batch size the runs use (3 x popsize rows), timed in the same run:
 the ceiling for the end-to-end figure. The 6 DOF rows exploit the minimal
 16 -> 6 network for ``GENERATIONS_6DOF`` generations on the full training
@@ -109,8 +109,7 @@ def main() -> None:
     cma_few = {"window": 5000, "tol_improvement": 1e-5, "tol_std": 5e-4, "max_generations": MAX_GENERATIONS}
     # the kernel alone, at the batch size of each network's lockstep runs (this also compiles it)
     kernel3 = [kernel_seconds_per_feval(task3, g, RUNS * popsize(g)) for g in genomes]
-    # round robin, each backend's fastest round kept (the kernel's figure is a best-of too): on a
-    # noisy machine one round can be 30 % slower than the next
+    # each backend's fastest round, as the kernel's figure is a best-of too
     rounds: dict[str, list[dict[str, Any]]] = {backend: [] for backend in BACKENDS}
     for _ in range(ROUNDS):
         for backend in BACKENDS:
