@@ -186,11 +186,12 @@ def _without_new_defaults(saved: Any, current: Any) -> Any:
 def check_fingerprint(run_dir: str | os.PathLike, saved: dict[str, Any], current: dict[str, Any]) -> None:
     """Refuse to resume a run with a configuration that would change its result.
 
-    A component's key that the saved configuration lacks is no change when it
-    holds its class's default (an option added to the code after the run
-    started, which leaves the run's behaviour as it was).
+    A key that the saved configuration lacks is no change when it holds its
+    default: null at the top level, its class's default in a component (an
+    option added to the code after the run started, which leaves the run's
+    behaviour as it was).
     """
-    current = {k: _without_new_defaults(saved.get(k), v) for k, v in current.items()}
+    current = {k: _without_new_defaults(saved.get(k), v) for k, v in current.items() if k in saved or v is not None}
     differing = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
     if differing:
         details = "; ".join(f"{k}: was {saved.get(k)!r}, now {current.get(k)!r}" for k in differing)

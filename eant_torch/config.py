@@ -32,6 +32,7 @@ class RunConfig:
     seed: int = 0
     generations: int = 11
     max_fevals: Any = None
+    halving: Any = None
     population: int = 20
     structural_mutation_probability: float = 0.5
     crossover_probability: float = 0.0

@@ -25,8 +25,8 @@ executor and after a resume.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -35,6 +35,7 @@ import torch
 from eant_torch.executor import Executor, JobError
 from eant_torch.exploitation.base import Exploiter, best_first
 from eant_torch.genome import Genome
+from eant_torch.halving import HALVED, Halving, Pausable, PausedBatch
 from eant_torch.run_result import RunResult
 from eant_torch.network import compile_genome
 from eant_torch.selection import CLONE_TOLERANCE, check_rule, select, top
@@ -164,10 +165,15 @@ class Offspring:
 
 @dataclass(frozen=True)
 class JobResult:
-    """The results of one offspring's optimisations that may stay, and the fevals of all of them."""
+    """The results of one offspring's optimisations that may stay, and the fevals of all of them.
+
+    ``solve_offset``: what a serial run spends in this generation before this job's solving
+    candidate, less the job's own evaluations up to it (set by the loop; see ``_newborn``).
+    """
 
     kept: list[RunResult]
     fevals: int
+    solve_offset: int = 0
 
 
 def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring,
@@ -178,9 +184,26 @@ def exploit_job(exploiter: Exploiter, task: Task, offspring: Offspring,
     """
     results = exploiter.run_batch(offspring.genome, task, list(offspring.seeds), boost=offspring.boost,
                                   progress=progress, max_fevals=offspring.max_fevals)
+    return JobResult(kept=kept_results(exploiter, results), fevals=sum(r.fevals for r in results))
+
+
+def kept_results(exploiter: Exploiter, results: Sequence[RunResult]) -> list[RunResult]:
+    """The best ``exploiter.keep`` of one offspring's results, best first; a solver always stays
+    (the earliest if several solved)."""
     solver = min((r for r in results if r.solved), key=lambda r: r.fevals_at_solve, default=None)
-    return JobResult(kept=top(best_first(results, len(results)), exploiter.keep, keep=solver),
-                     fevals=sum(r.fevals for r in results))
+    return top(best_first(results, len(results)), exploiter.keep, keep=solver)
+
+
+def advance_job(exploiter: Pausable, task: Task, offspring: Offspring, batch: PausedBatch | None,
+                pause_at: int | None, max_fevals: int | None,
+                progress: Callable[[Mapping[str, float]], None] | None = None) -> PausedBatch:
+    """One rung of an offspring's exploitation under halving: start it (``batch`` None) or continue it,
+    until ``pause_at`` generations or its stop criteria, spending at most about ``max_fevals`` more."""
+    spent = 0 if batch is None else batch.fevals
+    if batch is None:
+        batch = exploiter.begin(offspring.genome, task, list(offspring.seeds))
+    limit = None if max_fevals is None else spent + max_fevals
+    return exploiter.advance(batch, task, pause_at=pause_at, max_fevals=limit, progress=progress)
 
 
 def evaluate_genome(task: Task, genome: Genome) -> float:
@@ -234,6 +257,7 @@ class Exploration:
         selection: str = "paper",
         clone_tolerance: float = CLONE_TOLERANCE,
         max_fevals: int | None = None,
+        halving: Halving | None = None,
         reporters: Sequence[Reporter] = (),
     ):
         if population < 1:
@@ -262,7 +286,9 @@ class Exploration:
         self.output_activation = output_activation
         self.initial_structure = Minimal() if initial_structure is None else initial_structure
         self.selection, self.clone_tolerance = selection, float(clone_tolerance)
-        self.max_fevals = max_fevals
+        if halving is not None and not isinstance(exploiter, Pausable):
+            raise ValueError(f"halving needs an exploiter whose runs can pause (CMA-ES), not {type(exploiter).__name__}")
+        self.max_fevals, self.halving = max_fevals, halving
         self.reporters = list(reporters)
 
     # ------------------------------------------------------------ randomness
@@ -339,7 +365,7 @@ class Exploration:
         start = time.perf_counter()
         for reporter in self.reporters:
             reporter.on_generation_start(generation, len(jobs))
-        results = self._run_jobs(generation, jobs)
+        results = self._run_jobs(generation, jobs, state.fevals)
         newborn, solver, fevals_at_solve = self._newborn(state, generation, jobs, results)
         survivors = select(state.population, newborn, size=self.population, rule=self.selection,
                            clone_tolerance=self.clone_tolerance, first=solver)  # the solver stays
@@ -355,21 +381,68 @@ class Exploration:
             reporter.on_generation_end(new_state, newborn)
         return new_state
 
-    def _run_jobs(self, generation: int, jobs: list[Offspring]) -> list[JobResult]:
-        """Every job's result, in job order; a failing job becomes an :class:`ExplorationError` naming it."""
+    def _run_jobs(self, generation: int, jobs: list[Offspring], spent: int) -> list[JobResult]:
+        """Every job's result, in job order (``spent``: the run's evaluations before this generation)."""
+        if self.halving is not None:
+            return self._run_halved(generation, jobs, spent)
         results: list[JobResult | None] = [None] * len(jobs)
+        for index, result in self._execute(generation, exploit_job, jobs, lambda job, progress: (progress,)):
+            results[index] = result
+            for reporter in self.reporters:
+                reporter.on_job_done(generation, jobs[index], result.kept)
+        offsets = np.cumsum([0] + [r.fevals for r in results[:-1]])  # a serial run's evaluations before each job
+        return [replace(r, solve_offset=int(offset)) for r, offset in zip(results, offsets)]
+
+    def _run_halved(self, generation: int, jobs: list[Offspring], spent: int) -> list[JobResult]:
+        """Every job's result under successive halving (:mod:`eant_torch.halving`), rung by rung."""
+        halving, exploiter = self.halving, self.exploiter
+        batches: dict[int, PausedBatch] = {}
+        offsets = [0] * len(jobs)  # solve offsets: see JobResult
+        results: list[JobResult | None] = [None] * len(jobs)
+        serial = 0  # this generation's evaluations so far, rung by rung in slot order (a serial run's count)
+        going, rung = list(range(len(jobs))), 0
+
+        def finish(index: int) -> None:
+            runs = exploiter.results(batches[index], stop=HALVED)
+            results[index] = JobResult(kept=kept_results(exploiter, runs), fevals=batches[index].fevals,
+                                       solve_offset=offsets[index])
+            for reporter in self.reporters:
+                reporter.on_job_done(generation, jobs[index], results[index].kept)
+
+        while going:
+            pause_at = None if len(going) == 1 else halving.pause_at(rung)  # the last one runs to its stop
+            share = self._share(spent + serial, len(going))
+            rung_jobs = [jobs[i] for i in going]
+            finished = dict(self._execute(generation, advance_job, rung_jobs, lambda job, progress: (
+                batches.get(job.slot), pause_at, share, progress)))
+            for k, index in enumerate(going):  # slot order
+                before = batches[index].fevals if index in batches else 0
+                offsets[index] = serial - before
+                batches[index] = finished[k]
+                serial += batches[index].fevals - before
+            stop_all = any(batches[i].solved for i in going) or (
+                self.max_fevals is not None and spent + serial >= self.max_fevals)
+            promoted = [] if stop_all else halving.promote({i: batches[i] for i in going})
+            for index in going:
+                if index not in promoted:
+                    finish(index)
+            going, rung = promoted, rung + 1
+        return results  # type: ignore[return-value]
+
+    def _execute(self, generation: int, fn: Callable[..., Any], jobs: list[Offspring],
+                 extra: Callable[[Offspring, Any], tuple]) -> Iterator[tuple[int, Any]]:
+        """``fn(exploiter, task, job, *extra(job, progress))`` for every job on the executor, as
+        ``(index in jobs, result)`` pairs in completion order; a failing job becomes an
+        :class:`ExplorationError` naming it."""
         in_process = self.executor.in_process
         # longest expected first, so that with several workers a long job does not start last
         order = (list(range(len(jobs))) if in_process
                  else sorted(range(len(jobs)), key=lambda i: -jobs[i].expected_fevals))
-        arguments = [(self.exploiter, self.task, jobs[i], self._progress(generation, jobs[i]) if in_process else None)
-                     for i in order]
+        arguments = [(self.exploiter, self.task, jobs[i],
+                      *extra(jobs[i], self._progress(generation, jobs[i]) if in_process else None)) for i in order]
         try:
-            for submitted, result in self.executor.run(exploit_job, arguments):
-                index = order[submitted]
-                results[index] = result
-                for reporter in self.reporters:
-                    reporter.on_job_done(generation, jobs[index], result.kept)
+            for submitted, result in self.executor.run(fn, arguments):
+                yield order[submitted], result
         except JobError as error:
             job = jobs[order[error.index]]
             who = f"the {job.origin} network" if job.parent is None else f"the offspring of member {job.parent}"
@@ -377,7 +450,6 @@ class Exploration:
                 f"generation {generation}: exploitation of {who} (slot {job.slot}, {job.origin}) failed: "
                 f"{type(error.error).__name__}: {error.error}"
             ) from error.error
-        return results  # type: ignore[return-value]
 
     def _newborn(self, state: ExplorationState, generation: int, jobs: list[Offspring],
                  results: list[JobResult]) -> tuple[list[Member], Member | None, int | None]:
@@ -388,7 +460,7 @@ class Exploration:
         solver's job up to its solving candidate (the literature's count).
         """
         newborn: list[Member] = []
-        solver, fevals_at_solve, fevals = None, None, state.fevals
+        solver, fevals_at_solve = None, None
         for job, result in zip(jobs, results):
             for run in result.kept:
                 test = evaluate_genome(self.test_task, run.genome) if self.test_task else None
@@ -399,8 +471,7 @@ class Exploration:
                 )
                 newborn.append(member)
                 if solver is None and run.solved:
-                    solver, fevals_at_solve = member, fevals + run.fevals_at_solve
-            fevals += result.fevals
+                    solver, fevals_at_solve = member, state.fevals + result.solve_offset + run.fevals_at_solve
         return newborn, solver, fevals_at_solve
 
     def _progress(self, generation: int, job: Offspring) -> Callable[[Mapping[str, float]], None]:

@@ -24,6 +24,7 @@ from eant_torch.config import ConfigError, check_run_config, instantiate
 from eant_torch.executor import Executor
 from eant_torch.exploitation.base import Exploiter
 from eant_torch.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
+from eant_torch.halving import Halving, Pausable
 from eant_torch.reporters import BestWriter, CheckpointWriter, HistoryWriter, ProgressBars, TensorBoardReporter
 from eant_torch.tasks.base import Task
 from eant_torch.run_dir import check_generation_resumable, check_run_dir, start_run_dir
@@ -42,6 +43,7 @@ class Built:
     mutation: Mutator
     executor: Executor
     initial_structure: InitialStructure
+    halving: Halving | None = None
 
 
 def fingerprint(cfg: DictConfig) -> dict[str, Any]:
@@ -60,10 +62,25 @@ def build(cfg: DictConfig) -> Built:
     task_class = type(task)
     if "split" in inspect.signature(task_class).parameters:
         test_task = instantiate(cfg, "task", split="test")
+    halving = build_halving(cfg.halving, exploiter)
     executor = instantiate(cfg, "executor")
     initial_structure = instantiate(cfg, "initial_structure")
     return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor,
-                 initial_structure=initial_structure)
+                 initial_structure=initial_structure, halving=halving)
+
+
+def build_halving(node: Any, exploiter: Exploiter) -> Halving | None:
+    """``halving`` (null, or ``{rung: R, eta: E}``) for ``exploiter`` (raises :class:`ConfigError`)."""
+    if node is None:
+        return None
+    if not isinstance(node, DictConfig) or set(node) - {"rung", "eta"} or "rung" not in node:
+        raise ConfigError(f"halving must be null or {{rung: R, eta: E}} (eta optional), got {node!r}")
+    if not isinstance(exploiter, Pausable):
+        raise ConfigError(f"halving needs an exploitation whose runs can pause (CMA-ES), not {type(exploiter).__name__}")
+    try:
+        return Halving(**OmegaConf.to_container(node, resolve=True))
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
 
 
 def crossover_operator():
@@ -119,7 +136,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
         crossover=crossover_operator() if cfg.crossover_probability > 0 else None,
         output_activation=cfg.output_activation, initial_structure=built.initial_structure,
         selection=cfg.selection, clone_tolerance=cfg.clone_tolerance, max_fevals=cfg.max_fevals,
-        reporters=reporters,
+        halving=built.halving, reporters=reporters,
     )
     started = time.perf_counter()
     try:

@@ -102,6 +102,9 @@ def test_an_option_added_after_the_run_started_is_no_change_at_its_default(tmp_p
                                                                          "window_counts_start": False}})
     with pytest.raises(CheckpointError, match="sigma0"):  # an old key that changed is still refused
         check_fingerprint(tmp_path, saved, {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.3}})
+    check_fingerprint(tmp_path, saved, {**saved, "halving": None})  # a new top-level key at null: no change
+    with pytest.raises(CheckpointError, match="halving"):
+        check_fingerprint(tmp_path, saved, {**saved, "halving": {"rung": 50, "eta": 2}})
 
 
 def test_es_exploitation_and_crossover_run() -> None:

@@ -126,10 +126,13 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
         ("+exploitation.sigma_zero=1", "exploitation.sigma_zero: unknown key"),
         ("+task.colour=red", "task.colour: unknown key"),
         ("exploitation.runs=0", "runs"),
+        ("halving={rung:0}", "halving.rung must be an integer >= 1"),
+        ("halving={rung:5,eta:2,cap:3}", "halving must be null or {rung: R, eta: E}"),
+        ("exploitation=es halving={rung:5}", "halving needs an exploitation whose runs can pause"),
     ],
 )
 def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, message: str) -> None:
-    result = train(tmp_path / "run", override, check=False, timeout=120)
+    result = train(tmp_path / "run", *override.split(" "), check=False, timeout=120)
     assert result.returncode == 2, result.stderr
     assert message in result.stderr, result.stderr
     assert result.stderr.strip().count("\n") == 0, result.stderr

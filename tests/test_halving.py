@@ -1,0 +1,135 @@
+"""Successive halving: paused CMA-ES runs continue exactly, the rung rule, the loop and its counts."""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from eant_torch.executor import ProcessExecutor, SerialExecutor
+from eant_torch.exploitation.cmaes import CMAES
+from eant_torch.exploitation.es import EvolutionStrategy
+from eant_torch.exploration import Exploration
+from eant_torch.genome import minimal
+from eant_torch.halving import HALVED, Halving, Pausable
+from eant_torch.mutation import StructuralMutation
+from eant_torch.tasks.regression import RegressionTask
+
+TASK = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)
+
+
+def seeds(n: int) -> list[np.random.SeedSequence]:
+    return np.random.SeedSequence(5).spawn(n)
+
+
+def summary(results):
+    return [(r.fitness, r.fevals, r.genome.weights.tolist(), r.stats["generations"], r.stats["stop"])
+            for r in results]
+
+
+@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "pycma"])
+def test_a_paused_batch_continues_as_if_it_never_paused(backend: str) -> None:
+    cma = CMAES(backend=backend, max_generations=40, window=8, tol_improvement=1e-3, runs=3)
+    genome = minimal(3, 2, activation="tanh")
+    whole = cma.run_batch(genome, TASK, seeds(3))
+    batch = cma.begin(genome, TASK, seeds(3))
+    for pause_at in (1, 6, 6, 15):
+        batch = pickle.loads(pickle.dumps(cma.advance(batch, TASK, pause_at=pause_at)))  # as a worker hands it back
+        assert batch.generation == pause_at and not batch.done
+    batch = cma.advance(batch, TASK)
+    assert batch.done
+    assert summary(cma.results(batch)) == summary(whole)
+
+
+def test_a_paused_run_ends_with_the_stop_it_is_given() -> None:
+    cma = CMAES(max_generations=100, runs=2)
+    batch = cma.advance(cma.begin(minimal(3, 2), TASK, seeds(2)), TASK, pause_at=4)
+    results = cma.results(batch, stop=HALVED)
+    assert [r.stats["stop"] for r in results] == [HALVED, HALVED]
+    assert [r.stats["generations"] for r in results] == [4, 4]
+    assert batch.fevals == sum(r.fevals for r in results) - 1  # the start point is evaluated once for the batch
+    assert batch.own_best <= max(r.fitness for r in results)
+
+
+@dataclass
+class Paused:
+    done: bool
+    own_best: float
+    solved: bool = False
+    fevals: int = 0
+
+
+def test_a_rung_promotes_the_offspring_whose_own_candidates_did_best() -> None:
+    halving = Halving(rung=10, eta=2)
+    batches = {0: Paused(False, -0.5), 1: Paused(False, -0.1), 2: Paused(True, 0.0), 3: Paused(False, -0.3),
+               4: Paused(False, -0.3)}
+    assert halving.promote(batches) == [1, 3]  # 4 still going, ceil(4 / 2) = 2; the done one is not counted; ties by slot
+    assert Halving(rung=10, eta=4).promote(batches) == [1]
+    assert [halving.pause_at(r) for r in range(4)] == [10, 20, 40, 80]
+    assert Halving(rung=30, eta=1.5).pause_at(2) == 68
+
+
+@pytest.mark.parametrize(("rung", "eta", "message"), [(0, 2, "rung"), (2.5, 2, "rung"), (True, 2, "rung"),
+                                                      (5, 1, "eta"), (5, "2", "eta")])
+def test_bad_halving_values_are_named(rung, eta, message) -> None:
+    with pytest.raises(ValueError, match=f"halving.{message}"):
+        Halving(rung=rung, eta=eta)
+
+
+def exploration(**overrides) -> Exploration:
+    options = dict(
+        task=TASK, exploiter=CMAES(max_generations=60, window=10, tol_improvement=1e-4, runs=1, keep=1),
+        executor=SerialExecutor(), seed=3, population=4, structural_mutation_probability=1.0,
+        mutation=StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.5, p_remove_forward=0.2, input_fraction=1.0),
+    )
+    options.update(overrides)
+    return Exploration(**options)
+
+
+def stable(history):
+    return [{k: v for k, v in row.items() if k not in ("wall_seconds", "fevals_per_second")} for row in history]
+
+
+def untimed(lineage):
+    return [{**r, "stats": {k: v for k, v in r["stats"].items() if not k.endswith("_seconds")}} for r in lineage]
+
+
+def test_halving_spends_less_and_every_offspring_is_still_a_member() -> None:
+    plain = exploration().run(3)
+    halved = exploration(halving=Halving(rung=5, eta=2)).run(3)
+    assert halved.fevals < plain.fevals
+    assert [r["born"] for r in halved.lineage] == [r["born"] for r in plain.lineage]  # one member per offspring
+    last = [r["stats"] for r in halved.lineage if r["born"] == 3]
+    assert len(last) == 4
+    assert sum(s["stop"] == HALVED for s in last) >= 2  # 4 offspring: at most 2 continue past the first rung
+    assert all(s["generations"] in (5, 10) for s in last if s["stop"] == HALVED)
+    assert [s["generations"] for s in last if s["stop"] != HALVED]  # the last one left ran to its own stop
+    assert halved.history[-1]["fevals"] == halved.fevals
+
+
+def test_halving_that_never_pauses_changes_nothing() -> None:
+    plain = exploration().run(2)
+    never = exploration(halving=Halving(rung=1000)).run(2)  # every run stops before its first pause
+    assert stable(never.history) == stable(plain.history)
+    assert untimed(never.lineage) == untimed(plain.lineage)
+
+
+def test_halving_gives_the_same_run_on_every_executor() -> None:
+    serial = exploration(halving=Halving(rung=4, eta=2)).run(2)
+    with ProcessExecutor(workers=2) as executor:
+        pooled = exploration(halving=Halving(rung=4, eta=2), executor=executor).run(2)
+    assert stable(pooled.history) == stable(serial.history)
+    assert pooled.best.genome == serial.best.genome
+
+
+def test_halving_keeps_the_runs_budget() -> None:
+    state = exploration(halving=Halving(rung=5), max_fevals=1500).run(50)
+    assert 1500 <= state.fevals < 1500 + 4 * 30  # spent, then at most a generation of each job still going
+
+
+def test_halving_needs_an_exploiter_that_can_pause() -> None:
+    assert isinstance(CMAES(), Pausable) and not isinstance(EvolutionStrategy(), Pausable)
+    with pytest.raises(ValueError, match="halving needs an exploiter whose runs can pause"):
+        exploration(exploiter=EvolutionStrategy(), halving=Halving(rung=5))
