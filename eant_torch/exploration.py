@@ -404,7 +404,7 @@ class Exploration:
 
         def finish(index: int) -> None:
             runs = exploiter.results(batches[index], stop=HALVED)
-            results[index] = JobResult(kept=kept_results(exploiter, runs), fevals=batches[index].fevals,
+            results[index] = JobResult(kept=kept_results(exploiter, runs), fevals=sum(r.fevals for r in runs),
                                        solve_offset=offsets[index])
             for reporter in self.reporters:
                 reporter.on_job_done(generation, jobs[index], results[index].kept)

@@ -12,6 +12,7 @@ from eant_torch.exploitation import CMAES, Exploiter, Fitness, draw_seeds, train
 from eant_torch.exploitation.base import relative_improvement
 from eant_torch.exploration import JobResult, Offspring, exploit_job
 from eant_torch.genome import Genome, minimal
+from eant_torch.mutation import StructuralMutation
 from eant_torch.tasks.regression import RegressionTask
 
 
@@ -115,6 +116,32 @@ def test_inherited_sigma_scales_the_first_candidates_per_weight(task, genome):
     (result,) = cma.run_batch(grown, task, seeds(1))
     (again,) = cma.run_batch(grown, task, seeds(1))
     assert same(result, again) and result.fitness >= result.stats["start_fitness"]
+
+
+@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "pycma"])
+def test_inherit_stds_stores_the_final_stds_and_starts_the_next_run_there(task, genome, backend):
+    cma = CMAES(runs=1, inherit_stds=True, max_generations=60, tol_std=1e-6, backend=backend)
+    (parent,) = cma.run_batch(genome, task, seeds(1))
+    genes = trainable_genes(genome, outputs=False)
+    stored = parent.genome.step_sizes
+    assert parent.stats["best_generation"] > 0
+    assert np.isnan(stored[genome.output_genes()]).all()  # not optimised: nothing stored
+    assert np.all(np.isfinite(stored[genes])) and np.all(stored[genes] > 0)
+    assert stored[genes].max() == pytest.approx(parent.stats["max_std"])
+    grown = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0).mutate(
+        parent.genome, np.random.default_rng(0), next_id=10).genome
+    grown_genes = trainable_genes(grown, outputs=False)
+    steps = grown.step_sizes[grown_genes]
+    scale = cma.coordinate_scale(grown.weights[grown_genes], steps)
+    known = np.isfinite(steps)
+    assert (~known).any() and known.sum() == len(genes)
+    np.testing.assert_allclose(scale[known] * cma.sigma0, np.maximum(steps[known], 2 * cma.tol_std))
+    np.testing.assert_allclose(scale[~known] * cma.sigma0, min(cma.sigma0, (scale[known] * cma.sigma0).max()))
+    assert CMAES(runs=1).coordinate_scale(grown.weights[grown_genes], steps) is None  # off: sigma0 for all
+    (child,) = cma.run_batch(grown, task, seeds(1, entropy=8))
+    assert child.fitness >= parent.fitness  # it starts at the parent's optimum and searches near it
+    with pytest.raises(ValueError, match="two warm starts"):
+        CMAES(inherit_stds=True, inherited_sigma=0.1)
 
 
 def test_optimises_output_weights_only_when_asked(task, genome):
