@@ -412,14 +412,14 @@ class Exploration:
         while going:
             pause_at = None if len(going) == 1 else halving.pause_at(rung)  # the last one runs to its stop
             share = self._share(spent + serial, len(going))
-            rung_jobs = [jobs[i] for i in going]
-            finished = dict(self._execute(generation, advance_job, rung_jobs, lambda job, progress: (
-                batches.get(job.slot), pause_at, share, progress)))
+            # read before the rung: an in-process executor advances the batches in place
+            before = {i: batches[i].fevals if i in batches else 0 for i in going}
+            finished = dict(self._execute(generation, advance_job, [jobs[i] for i in going],
+                                          lambda job, progress: (batches.get(job.slot), pause_at, share, progress)))
             for k, index in enumerate(going):  # slot order
-                before = batches[index].fevals if index in batches else 0
-                offsets[index] = serial - before
+                offsets[index] = serial - before[index]
                 batches[index] = finished[k]
-                serial += batches[index].fevals - before
+                serial += batches[index].fevals - before[index]
             stop_all = any(batches[i].solved for i in going) or (
                 self.max_fevals is not None and spent + serial >= self.max_fevals)
             promoted = [] if stop_all else halving.promote({i: batches[i] for i in going})

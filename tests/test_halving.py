@@ -15,6 +15,7 @@ from eant_torch.exploration import Exploration
 from eant_torch.genome import minimal
 from eant_torch.halving import HALVED, Halving, Pausable
 from eant_torch.mutation import StructuralMutation
+from eant_torch.run_result import RunResult
 from eant_torch.tasks.regression import RegressionTask
 
 TASK = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)
@@ -117,9 +118,9 @@ def test_halving_that_never_pauses_changes_nothing() -> None:
 
 
 def test_halving_gives_the_same_run_on_every_executor() -> None:
-    serial = exploration(halving=Halving(rung=4, eta=2)).run(2)
+    serial = exploration(halving=Halving(rung=4, eta=2), max_fevals=2500).run(3)  # the budget's shares count too
     with ProcessExecutor(workers=2) as executor:
-        pooled = exploration(halving=Halving(rung=4, eta=2), executor=executor).run(2)
+        pooled = exploration(halving=Halving(rung=4, eta=2), max_fevals=2500, executor=executor).run(3)
     assert stable(pooled.history) == stable(serial.history)
     assert pooled.best.genome == serial.best.genome
 
@@ -133,3 +134,77 @@ def test_halving_needs_an_exploiter_that_can_pause() -> None:
     assert isinstance(CMAES(), Pausable) and not isinstance(EvolutionStrategy(), Pausable)
     with pytest.raises(ValueError, match="halving needs an exploiter whose runs can pause"):
         exploration(exploiter=EvolutionStrategy(), halving=Halving(rung=5))
+
+
+@dataclass
+class Scripted:
+    """A paused batch of :class:`ScriptedExploiter`: ``popsize`` evaluations a generation."""
+
+    genome: object
+    slot: int
+    solve_at: int | None
+    stop_at: int
+    fevals: int = 1
+    generation: int = 0
+    solved: bool = False
+    fevals_at_solve: int | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.solved or self.generation >= self.stop_at
+
+    @property
+    def own_best(self) -> float:
+        return 0.001 * self.generation + {0: 0.0, 1: 0.5, 2: 0.1, 3: 0.4}[self.slot]
+
+
+class ScriptedExploiter:
+    """An exploiter whose runs follow a script keyed by (generation, slot): the counts are known."""
+
+    name, keep, popsize = "scripted", 1, 10
+
+    def n_runs(self, *, boost: bool = False) -> int:
+        return 1
+
+    def needs_boost(self, stats) -> bool:
+        return False
+
+    def planned_generations(self) -> None:
+        return None
+
+    def run_batch(self, genome, task, seeds, *, boost=False, progress=None, max_fevals=None):
+        raise AssertionError("halving runs the exploitation through begin/advance/results")
+
+    def begin(self, genome, task, seeds):
+        generation, slot = seeds[0].spawn_key[:2]
+        return Scripted(genome=genome, slot=slot, solve_at=23 if (generation, slot) == (3, 1) else None,
+                        stop_at=15 + 10 * slot)
+
+    def advance(self, batch, task, *, pause_at=None, max_fevals=None, progress=None):
+        while not batch.done and (pause_at is None or batch.generation < pause_at):
+            batch.generation += 1
+            batch.fevals += self.popsize
+            if batch.generation == batch.solve_at:
+                batch.solved, batch.fevals_at_solve = True, batch.fevals
+        return batch
+
+    def results(self, batch, *, stop="paused"):
+        return [RunResult(genome=batch.genome, fitness=batch.own_best, fevals=batch.fevals,
+                          stats={"generations": batch.generation, "stop": "solved" if batch.solved else stop},
+                          solved=batch.solved, fevals_at_solve=batch.fevals_at_solve)]
+
+
+@pytest.mark.parametrize("executor", ["serial", "process"])
+def test_the_solve_is_counted_as_a_serial_run_spends_it_rung_by_rung(executor) -> None:
+    chosen = SerialExecutor() if executor == "serial" else ProcessExecutor(workers=2)
+    with chosen:
+        state = exploration(exploiter=ScriptedExploiter(), halving=Halving(rung=10, eta=2), executor=chosen).run(5)
+    assert state.generation == 3 and state.solved_by is not None
+    before = state.history[2]["fevals"]
+    # generation 3, 4 jobs: rung 0 all to generation 10 (4 x 101), rung 1 slots 1 and 3 (the best own
+    # candidates) to 20 (2 x 100), then slot 1 alone, solving at its generation 23 (231 of its own evaluations,
+    # 201 of them before this segment)
+    assert state.fevals_at_solve == before + 4 * 101 + 2 * 100 + (231 - 201)
+    last = [r for r in state.lineage if r["born"] == 3]
+    assert [r["stats"]["generations"] for r in last] == [10, 23, 10, 20]
+    assert [r["stats"]["stop"] for r in last] == [HALVED, "solved", HALVED, HALVED]
