@@ -11,7 +11,7 @@ import torch
 from eant_torch.exploitation import CMAES, Exploiter, Fitness, draw_seeds, trainable_genes
 from eant_torch.exploitation.base import relative_improvement
 from eant_torch.exploration import JobResult, Offspring, exploit_job
-from eant_torch.genome import Genome, minimal
+from eant_torch.genome import INPUT, Genome, minimal
 from eant_torch.mutation import StructuralMutation
 from eant_torch.tasks.regression import RegressionTask
 
@@ -132,11 +132,13 @@ def test_inherit_stds_stores_the_final_stds_and_starts_the_next_run_there(task, 
         parent.genome, np.random.default_rng(0), next_id=10).genome
     grown_genes = trainable_genes(grown, outputs=False)
     steps = grown.step_sizes[grown_genes]
-    scale = cma.coordinate_scale(grown.weights[grown_genes], steps)
-    known = np.isfinite(steps)
-    assert (~known).any() and known.sum() == len(genes)
+    kinds = grown.kind[grown_genes]
+    scale = cma.coordinate_scale(grown.weights[grown_genes], steps, kinds)
+    known, inputs = np.isfinite(steps), kinds == INPUT
+    assert (~known & inputs).any() and (~known & ~inputs).any() and known.sum() == len(genes)
     np.testing.assert_allclose(scale[known] * cma.sigma0, np.maximum(steps[known], 2 * cma.tol_std))
-    np.testing.assert_allclose(scale[~known] * cma.sigma0, min(cma.sigma0, (scale[known] * cma.sigma0).max()))
+    np.testing.assert_allclose(scale[~known & inputs], 1.0)  # the new neuron's inputs: at sigma0
+    np.testing.assert_allclose(scale[~known & ~inputs] * cma.sigma0, min(cma.sigma0, (scale[known] * cma.sigma0).max()))
     assert CMAES(runs=1).coordinate_scale(grown.weights[grown_genes], steps) is None  # off: sigma0 for all
     (child,) = cma.run_batch(grown, task, seeds(1, entropy=8))
     assert child.fitness >= parent.fitness  # it starts at the parent's optimum and searches near it
