@@ -45,6 +45,7 @@ FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitat
          "exploitation.max_generations=100000000"]
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
+    "eant_plus_halving": ["+experiment=eant_plus", "halving={rung:200,eta:2}"],  # successive halving (session 8)
     "cmaes_few": ["+experiment=cmaes_few"],
     "fixed5": ["+experiment=cmaes_fixed5", *FIXED],
     "fixed10": ["+experiment=cmaes_fixed10", *FIXED],
