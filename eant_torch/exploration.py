@@ -402,8 +402,8 @@ class Exploration:
         serial = 0  # this generation's evaluations so far, rung by rung in slot order (a serial run's count)
         going, rung = list(range(len(jobs))), 0
 
-        def finish(index: int) -> None:
-            runs = exploiter.results(batches[index], stop=HALVED)
+        def finish(index: int, stop: str) -> None:
+            runs = exploiter.results(batches[index], stop=stop)
             results[index] = JobResult(kept=kept_results(exploiter, runs), fevals=sum(r.fevals for r in runs),
                                        solve_offset=offsets[index])
             for reporter in self.reporters:
@@ -420,12 +420,15 @@ class Exploration:
                 offsets[index] = serial - before[index]
                 batches[index] = finished[k]
                 serial += batches[index].fevals - before[index]
-            stop_all = any(batches[i].solved for i in going) or (
-                self.max_fevals is not None and spent + serial >= self.max_fevals)
-            promoted = [] if stop_all else halving.promote({i: batches[i] for i in going})
+            if any(batches[i].solved for i in going):
+                stop, promoted = "solved_by_other_job", []
+            elif self.max_fevals is not None and spent + serial >= self.max_fevals:
+                stop, promoted = "max_fevals", []
+            else:
+                stop, promoted = HALVED, halving.promote({i: batches[i] for i in going})
             for index in going:
                 if index not in promoted:
-                    finish(index)
+                    finish(index, stop)
             going, rung = promoted, rung + 1
         return results  # type: ignore[return-value]
 

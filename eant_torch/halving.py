@@ -8,7 +8,9 @@ still going continue to ``rung * eta`` generations, the best ``1/eta`` of
 those to ``rung * eta^2``, and so on until one is left, which runs to its stop
 criteria (Jamieson & Talwalkar 2016, with a generation's offspring as the
 arms). The others end with their best so far (stop ``"halved"``) and become
-members like any other result.
+members like any other result. A rung in which a run solved the task, or
+after which the run's budget is spent, is the last (the exploitations still
+going end with ``"solved_by_other_job"`` or ``"max_fevals"``).
 
 Ranking at a rung: by the best fitness of the exploitation's own candidates
 (its start point, for a grown network the parent's optimum, not counted: an
