@@ -194,11 +194,9 @@ class ScriptedExploiter:
                           solved=batch.solved, fevals_at_solve=batch.fevals_at_solve)]
 
 
-@pytest.mark.parametrize("executor", ["serial", "process"])
-def test_the_solve_is_counted_as_a_serial_run_spends_it_rung_by_rung(executor) -> None:
-    chosen = SerialExecutor() if executor == "serial" else ProcessExecutor(workers=2)
-    with chosen:
-        state = exploration(exploiter=ScriptedExploiter(), halving=Halving(rung=10, eta=2), executor=chosen).run(5)
+def test_the_solve_is_counted_as_a_serial_run_spends_it_rung_by_rung() -> None:
+    # in process, where the batches advance in place (a pool returns copies; the executors agree: above)
+    state = exploration(exploiter=ScriptedExploiter(), halving=Halving(rung=10, eta=2)).run(5)
     assert state.generation == 3 and state.solved_by is not None
     before = state.history[2]["fevals"]
     # generation 3, 4 jobs: rung 0 all to generation 10 (4 x 101), rung 1 slots 1 and 3 (the best own

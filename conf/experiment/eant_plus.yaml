@@ -10,6 +10,8 @@
 # - a run stops when its own candidates improved by less than 1e-5 over 100 generations
 #   (the start point not counted: a grown network starts at its parent's optimum);
 # - population 6, so that the budget buys generations of growth.
+# Measured and left off (probes.md, session 8): halving={rung:200,eta:2} (better at 0.5 M, not
+# later) and exploitation.inherit_stds=true (mixed over two seeds).
 defaults:
   - override /exploitation: cmaes_few
 experiment: eant_plus
