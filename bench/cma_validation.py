@@ -93,7 +93,7 @@ def run_torch(f: Callable, n: int, seeds: list[int], popsize: int | None = None,
         values = f(x.numpy())
         cma.tell(x, torch.from_numpy(values))
         best[active] = np.minimum(best[active], values.min(axis=1))
-        stds = cma.stds().max(dim=1).values.numpy()
+        stds = cma.stds().max(axis=1)
         numerical = cma.numerical_stops()
         keep = []
         for a, r in enumerate(active):

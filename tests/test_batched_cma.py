@@ -51,12 +51,12 @@ def test_update_equals_pycmas_given_the_same_candidates(f, n, generations):
         es.tell(list(x), values.tolist())
         ours.tell(torch.from_numpy(x)[None], torch.from_numpy(values)[None])
         scale = np.abs(es.sm.C).max()
-        np.testing.assert_allclose(ours.mean[0].numpy(), es.mean, rtol=0, atol=1e-12 * max(1, np.abs(es.mean).max()))
+        np.testing.assert_allclose(ours.mean[0], es.mean, rtol=0, atol=1e-12 * max(1, np.abs(es.mean).max()))
         assert float(ours.sigma[0]) == pytest.approx(es.sigma, rel=1e-9)
-        np.testing.assert_allclose(ours.C[0].numpy(), es.sm.C, rtol=0, atol=1e-9 * scale)
-        np.testing.assert_allclose(ours.pc[0].numpy(), es.pc, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(ours.ps[0].numpy(), es.adapt_sigma.ps, rtol=0, atol=1e-9)
-    assert np.max(ours.stds()[0].numpy()) == pytest.approx(np.max(es.stds), rel=1e-9)
+        np.testing.assert_allclose(ours.C[0], es.sm.C, rtol=0, atol=1e-9 * scale)
+        np.testing.assert_allclose(ours.pc[0], es.pc, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ours.ps[0], es.adapt_sigma.ps, rtol=0, atol=1e-9)
+    assert np.max(ours.stds()[0]) == pytest.approx(np.max(es.stds), rel=1e-9)
 
 
 def test_first_candidates_equal_pycmas_for_the_same_generator():
@@ -74,21 +74,21 @@ def test_runs_are_independent_of_their_company(n):
         for _ in range(generations):
             x = cma.ask()
             cma.tell(x, torch.from_numpy(rosenbrock(x.numpy())))
-        return cma.mean[0].clone(), cma.C[0].clone()
+        return cma.mean[0].copy(), cma.C[0].copy()
 
     alone = trajectory([np.random.default_rng(1)], np.zeros(n))
     company = trajectory([np.random.default_rng(1), np.random.default_rng(2), np.random.default_rng(3)],
                          np.stack([np.zeros(n), np.ones(n), -np.ones(n)]))
-    assert torch.equal(alone[0], company[0]) and torch.equal(alone[1], company[1])
+    assert np.array_equal(alone[0], company[0]) and np.array_equal(alone[1], company[1])
 
 
 def test_keep_drops_runs_and_the_rest_go_on():
     cma = BatchedCMA(x0=np.zeros(5), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(3)])
     x = cma.ask()
     cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
-    means = cma.mean.clone()
+    means = cma.mean.copy()
     cma.keep([True, False, True])
-    assert cma.runs == 2 and torch.equal(cma.mean, means[[0, 2]])
+    assert cma.runs == 2 and np.array_equal(cma.mean, means[[0, 2]])
     assert cma.ask().shape == (2, cma.params.popsize, 5)
 
 
@@ -100,14 +100,14 @@ def test_non_finite_values_rank_last():
     cma.tell(x, values)
     finite = values[0].isfinite()
     order = torch.argsort(values[0, finite])
-    expected = torch.einsum("k,kn->n", cma._positive, x[0, finite][order][: cma.params.mu])
-    assert torch.allclose(cma.mean[0], expected)
+    expected = np.einsum("k,kn->n", cma._positive, x[0, finite][order][: cma.params.mu].numpy())
+    np.testing.assert_allclose(cma.mean[0], expected)
 
 
 def test_numerical_stops_name_the_criterion():
     cma = BatchedCMA(x0=np.ones(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(3)])
     assert cma.numerical_stops() == ["", "", ""]
-    cma.D[1] = torch.tensor([1e-8, 1.0, 1.0])  # condition of C 1e16 > 1e14
+    cma.D[1] = [1e-8, 1.0, 1.0]  # condition of C 1e16 > 1e14
     cma.sigma[2] = 1e-300  # a step that cannot move the mean
     stops = cma.numerical_stops()
     assert stops[0] == "" and stops[1] == "tolconditioncov" and "noeffectcoord" in stops[2]
@@ -191,11 +191,11 @@ def test_cholesky_factor_samples_from_C_and_whitens_exactly():
         x = cma.ask()
         cma.tell(x, torch.from_numpy(ellipsoid(x.numpy())))
     cma.ask()
-    A = cma.A
-    assert torch.allclose(A @ A.transpose(1, 2), cma.C, rtol=0, atol=1e-12 * float(cma.C.abs().max()))
+    A, C = torch.from_numpy(cma.A), torch.from_numpy(cma.C)
+    assert torch.allclose(A @ A.transpose(1, 2), C, rtol=0, atol=1e-12 * float(C.abs().max()))
     assert torch.equal(A, A.tril())
     v = torch.randn(2, 6, 1, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    values, vectors = torch.linalg.eigh(cma.C)
+    values, vectors = torch.linalg.eigh(C)
     symmetric = vectors @ torch.diag_embed(values.rsqrt()) @ vectors.transpose(1, 2)  # C^(-1/2)
     triangular = torch.linalg.solve_triangular(A, v, upper=False)
     assert torch.allclose(triangular.norm(dim=1), (symmetric @ v).norm(dim=1), rtol=1e-10)
@@ -205,9 +205,9 @@ def test_cholesky_factor_repairs_a_covariance_that_is_not_positive_definite():
     cma = BatchedCMA(x0=np.zeros(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(2)], factor="cholesky")
     x = cma.ask()
     cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
-    cma.C[1] = torch.diag(torch.tensor([1.0, 1.0, -0.5], dtype=torch.float64))
+    cma.C[1] = np.diag([1.0, 1.0, -0.5])
     assert cma.ask().isfinite().all()
-    assert torch.linalg.eigvalsh(cma.C[1]).min() > 0 and torch.allclose(cma.C[1], cma.A[1] @ cma.A[1].T)
+    assert np.linalg.eigvalsh(cma.C[1]).min() > 0 and np.allclose(cma.C[1], cma.A[1] @ cma.A[1].T)
 
 
 def test_cholesky_factor_keeps_and_stops_like_the_eigendecomposition():
@@ -215,10 +215,10 @@ def test_cholesky_factor_keeps_and_stops_like_the_eigendecomposition():
     x = cma.ask()
     cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
     cma.ask()
-    factors = cma.A.clone()
+    factors = cma.A.copy()
     cma.keep([True, False, True])
-    assert torch.equal(cma.A, factors[[0, 2]]) and cma.ask().shape == (2, cma.params.popsize, 3)
-    cma.D[1] = torch.tensor([1e-8, 1.0, 1.0])
+    assert np.array_equal(cma.A, factors[[0, 2]]) and cma.ask().shape == (2, cma.params.popsize, 3)
+    cma.D[1] = [1e-8, 1.0, 1.0]
     cma.sigma[0] = 1e-300
     stops = cma.numerical_stops()
     assert stops[1] == "tolconditioncov" and "noeffectaxis" in stops[0] and "noeffectcoord" in stops[0]
@@ -236,4 +236,4 @@ def test_cholesky_update_from_the_asked_normals_equals_the_triangular_solve():
         solved.tell(copy, torch.from_numpy(ellipsoid(copy.numpy())))
     for name in ("mean", "sigma", "C", "ps", "pc"):
         a, b = getattr(own, name), getattr(solved, name)
-        assert torch.allclose(a, b, rtol=1e-9, atol=1e-12), name
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=name)
