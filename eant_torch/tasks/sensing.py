@@ -107,8 +107,8 @@ class Disturbances:
         sub = copy.copy(self)
         sub._parent, sub._rows = (self, rows) if self._parent is None else (self._parent, self._rows[rows])
         sub.n_tasks, sub._cache = len(rows), {}
-        sub.focal_factor = None if self.focal_factor is None else self.focal_factor[rows]
-        sub.gain = None if self.gain is None else self.gain[rows]
+        sub.focal_factor = None if self.focal_factor is None else self.focal_factor.index_select(0, rows)
+        sub.gain = None if self.gain is None else self.gain.index_select(0, rows)
         return sub
 
     def feature_noise(self, look: int) -> Tensor | None:
@@ -127,7 +127,7 @@ class Disturbances:
         """Standard normal draws ``[s, width]`` of ``kind`` at ``look``, times ``scale`` (cached per look)."""
         if (kind, look) not in self._cache:
             if self._parent is not None:
-                self._cache[kind, look] = self._parent._cached(kind, look, width, scale)[self._rows]
+                self._cache[kind, look] = self._parent._cached(kind, look, width, scale).index_select(0, self._rows)
             else:
                 draws = self._rng(kind, look).standard_normal((self.n_tasks, width))
                 self._cache[kind, look] = torch.from_numpy(draws) * scale

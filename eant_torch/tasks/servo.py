@@ -151,12 +151,13 @@ class ServoTask(BuiltFromArguments):
         sub.__dict__.update(self.__dict__)
         sub._source = (self, rows) if self._source is None else (self._source[0], self._source[1][rows])
         sub.n_tasks = len(rows)
+        # index_select: a third of the time of tensor[rows] for these row gathers
         for name in ("teach_index", "start_rotation", "marker_points", "teach_points", "true_focal_length",
                      "start_features", "desired_features"):
             value = getattr(self, name)
-            setattr(sub, name, None if value is None else value[rows])
+            setattr(sub, name, None if value is None else value.index_select(0, rows))
         sub.disturbances = self.disturbances.subset(rows)
-        sub._inputs = {dtype: inputs[rows] for dtype, inputs in self._inputs.items()}
+        sub._inputs = {dtype: inputs.index_select(0, rows) for dtype, inputs in self._inputs.items()}
         sub.inputs, sub._noise = sub._inputs[torch.float32], {}
         sub._errors = MoveErrors(points=sub.marker_points, desired=sub.desired_features,
                                  focal=sub.true_focal_length, compiled=self._errors.compiled)
