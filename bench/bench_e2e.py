@@ -9,8 +9,8 @@ backend in the same process, round robin, each backend's fastest round
 reported (one round can be 30 % slower than the next on a shared machine).
 Time is split into evaluation (``task.evaluate`` and the weight matrix it
 is given), optimiser (ask, tell, stop checks) and the rest (glue). "kernel fevals/s" is ``task.evaluate`` alone on the same networks
-with the batch size the runs use (3 x popsize rows), timed in the same run:
-the ceiling for the end-to-end figure. The 6 DOF rows exploit the minimal
+with the batch size the runs use (3 x popsize rows), timed at the start of
+the same round: the ceiling for the end-to-end figure. The 6 DOF rows exploit the minimal
 16 -> 6 network for ``GENERATIONS_6DOF`` generations on the full training
 set, and (torch backends) for ``GENERATIONS_SUBSAMPLE`` generations with
 candidates scored on ``SUBSAMPLE`` training moves (the servo6dof
@@ -107,11 +107,12 @@ def main() -> None:
     task3 = ServoTask(dof=3, split="train", seed=0)
     genomes = population()
     cma_few = {"window": 5000, "tol_improvement": 1e-5, "tol_std": 5e-4, "max_generations": MAX_GENERATIONS}
-    # the kernel alone, at the batch size of each network's lockstep runs (this also compiles it)
-    kernel3 = [kernel_seconds_per_feval(task3, g, RUNS * popsize(g)) for g in genomes]
-    # each backend's fastest round, as the kernel's figure is a best-of too
+    # each backend's fastest round, as the kernel's figure is a best-of too; the kernel alone (at the
+    # batch size of each network's lockstep runs) is timed again in every round, so that a round's
+    # share of the kernel compares two figures of the same machine state
     rounds: dict[str, list[dict[str, Any]]] = {backend: [] for backend in BACKENDS}
     for _ in range(ROUNDS):
+        kernel3 = [kernel_seconds_per_feval(task3, g, RUNS * popsize(g)) for g in genomes]
         for backend in BACKENDS:
             rounds[backend].append(exploit(genomes, task3, CMAES(backend=backend, **cma_few), kernel3))
     for backend, measured in rounds.items():

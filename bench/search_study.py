@@ -46,6 +46,9 @@ FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitat
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
     "eant_plus_halving": ["+experiment=eant_plus", "halving={rung:200,eta:2}"],  # successive halving (session 8)
+    # halving, and the run that survives it goes on until 1,000 generations bring no gain, uncapped (session 9)
+    "eant_plus_long": ["+experiment=eant_plus", "halving={rung:200,eta:2}", "exploitation.window=1000",
+                       "exploitation.max_generations=100000000"],
     "cmaes_few": ["+experiment=cmaes_few"],
     "fixed5": ["+experiment=cmaes_fixed5", *FIXED],
     "fixed10": ["+experiment=cmaes_fixed10", *FIXED],
