@@ -11,7 +11,9 @@
 #   (the start point not counted: a grown network starts at its parent's optimum);
 # - population 6, so that the budget buys generations of growth.
 # Measured and left off (probes.md, session 8): halving={rung:200,eta:2} (better at 0.5 M, not
-# later) and exploitation.inherit_stds=true (mixed over two seeds).
+# later) and exploitation.inherit_stds=true (mixed over two seeds). For budgets of 3 M and more
+# (session 9): halving={rung:200,eta:2} exploitation.window=1000
+# exploitation.max_generations=100000000 (-0.0658 test at 3 M against -0.0673; worse at 0.5-1 M).
 defaults:
   - override /exploitation: cmaes_few
 experiment: eant_plus
