@@ -4,8 +4,8 @@
 [--inherited-sigma S] [--out FILE.md]``
 
 Takes the population of a servo3dof run's checkpoint as parents, makes
-``--offspring`` offspring of each with eant_plus's structural mutation, and runs
-each offspring's CMA-ES exploitation (eant_plus's settings: one run, a window of
+``--offspring`` offspring of each with eant_plus's structural mutation (two new
+neurons per step), and runs each offspring's CMA-ES exploitation (one run, a window of
 100 generations on the run's own candidates, at most 10,000 generations; the
 start step size and the warm start from the flags) to its stop, pausing at the
 generations of :data:`CHECKPOINTS` to read the best fitness of its own candidates

@@ -45,10 +45,14 @@ FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitat
          "exploitation.max_generations=100000000"]
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
-    "eant_plus_halving": ["+experiment=eant_plus", "halving={rung:200,eta:2}"],  # successive halving (session 8)
-    # halving, and the run that survives it goes on until 1,000 generations bring no gain, uncapped (session 9)
-    "eant_plus_long": ["+experiment=eant_plus", "halving={rung:200,eta:2}", "exploitation.window=1000",
-                       "exploitation.max_generations=100000000"],
+    # eant_plus with two new neurons per structural step instead of four
+    "eant_plus_2n": ["+experiment=eant_plus", "mutation.new_neurons=2"],
+    # ... and a run stops after 100 generations without a gain, at most 10,000 (cmaes_few's cap)
+    "eant_plus_2n_w100": ["+experiment=eant_plus", "mutation.new_neurons=2", "exploitation.window=100",
+                          "exploitation.max_generations=10000"],
+    # ... and without successive halving: every offspring's run goes to its stop
+    "eant_plus_2n_w100_all": ["+experiment=eant_plus", "mutation.new_neurons=2", "exploitation.window=100",
+                              "exploitation.max_generations=10000", "halving=null"],
     "cmaes_few": ["+experiment=cmaes_few"],
     "fixed5": ["+experiment=cmaes_fixed5", *FIXED],
     "fixed10": ["+experiment=cmaes_fixed10", *FIXED],

@@ -262,3 +262,5 @@ def test_every_experiment_composes_and_builds_its_operators(experiment: str) -> 
     mutation, exploitation = instantiate(cfg.mutation), instantiate(cfg.exploitation)
     if experiment == "eant_plus_pole":
         assert mutation.self_recurrent and exploitation.runs == 1 and not exploitation.window_counts_start
+    if experiment == "eant_plus":  # the settings docs/results/search/ measured as eant_plus
+        assert (mutation.new_neurons, exploitation.window, cfg.halving.rung) == (4, 1000, 200)
