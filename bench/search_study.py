@@ -127,23 +127,30 @@ def plot(results: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 5))
-    for index, (method, rows) in enumerate(results.items()):
-        for k, row in enumerate(rows):
-            fevals = [c[0] for c in row["curve"]]
-            test = [-c[2] for c in row["curve"]]
-            ax.step(fevals, test, where="post", color=f"C{index}", alpha=0.8, label=method if k == 0 else None)
-            for budget in BUDGETS:  # the table's values (for a fixed network, its run with that budget)
-                if row[str(budget)] is not None:
-                    ax.plot([budget], [-row[str(budget)]["test"]], "o", color=f"C{index}", markersize=4)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("fitness evaluations")
-    ax.set_ylabel("test error, -fitness (eq. 1), of the best network so far")
-    ax.set_title("servo3dof: growing (EANT) against hand-picked fixed networks, one line per seed\n"
-                 "(dots: the best network delivered within 0.5, 1 and 3 M evaluations)", fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    for ax in axes:
+        for index, (method, rows) in enumerate(results.items()):
+            for k, row in enumerate(rows):
+                fevals = [c[0] for c in row["curve"]]
+                test = [-c[2] for c in row["curve"]]
+                ax.step(fevals, test, where="post", color=f"C{index}", alpha=0.8, label=method if k == 0 else None)
+                for budget in BUDGETS:  # the table's values (for a fixed network, its run with that budget)
+                    if row[str(budget)] is not None:
+                        ax.plot([budget], [-row[str(budget)]["test"]], "o", color=f"C{index}", markersize=4)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("fitness evaluations")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("test error, -fitness (eq. 1), of the best network so far")
+    axes[0].set_title("every method, one line per seed\n(dots: the best network delivered within 0.5, 1 and 3 M)",
+                      fontsize=10)
+    axes[0].legend()
+    zoom = axes[1]  # where the growing and the fixed networks compete
+    zoom.set_xlim(1e5, 3.5e6)
+    zoom.set_ylim(0.0635, 0.0700)
+    zoom.set_yscale("linear")
+    zoom.set_title("the same, zoomed in on the best networks", fontsize=10)
+    fig.suptitle("servo3dof: growing (EANT) against hand-picked fixed networks", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
