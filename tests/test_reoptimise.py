@@ -11,6 +11,7 @@ import pytest
 from eant_torch.exploration import evaluate_genome
 from eant_torch.genome import Genome, minimal
 from eant_torch.reoptimise import grow, main
+from eant_torch.tasks import servo_kernel
 from eant_torch.tasks.registry import make_task
 
 
@@ -45,7 +46,9 @@ def test_grow_to_reaches_the_size_and_keeps_the_fitness(tmp_path: Path) -> None:
     assert grow(Genome.load(genome), weights=60, rng=np.random.default_rng(0)) == start  # seeded
 
 
-def test_task_options_and_train_cases_set_the_objective_and_the_sample(tmp_path: Path, capsys) -> None:
+def test_task_options_and_train_cases_set_the_objective_and_the_sample(tmp_path: Path, capsys, monkeypatch) -> None:
+    # the eager kernel: compiling the closed loop's steps for three task counts would cost a minute on a cold cache
+    monkeypatch.setenv(servo_kernel.COMPILE_ENV, "0")
     genome = tmp_path / "net.json"
     minimal(10, 3).with_weights(np.linspace(-0.2, 0.2, 33)).save(genome)
     out = tmp_path / "closed"
