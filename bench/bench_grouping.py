@@ -87,8 +87,6 @@ def grouped(fitnesses: list[Fitness], task: ServoTask, *, one_kernel_call: bool)
             with torch.inference_mode():
                 outputs = [f.net(inputs, weights=f.weight_rows(r.numpy())) for f, r in zip(fitnesses, rows)]
                 v = task.fitness_of_motion(torch.cat(outputs)).to(torch.float64).numpy()
-            for f in fitnesses:
-                f.fevals += rows.shape[1]
         else:
             v = np.concatenate([f(r) for f, r in zip(fitnesses, rows)])
         v = v.reshape(k * RUNS, -1)
@@ -105,11 +103,11 @@ def main() -> None:
     task = ServoTask(dof=3, split="train", seed=0)
     genome = max(population(), key=lambda g: len(trainable_genes(g, outputs=False)))
     n = len(trainable_genes(genome, outputs=False))
+    variants = {"separate": separate,
+                "grouped": lambda f: grouped(f, task, one_kernel_call=False),
+                "grouped, one kernel call": lambda f: grouped(f, task, one_kernel_call=True)}
     rows: list[dict[str, Any]] = []
     for k in GROUP_SIZES:
-        variants = {"separate": lambda f: separate(f),
-                    "grouped": lambda f: grouped(f, task, one_kernel_call=False),
-                    "grouped, one kernel call": lambda f: grouped(f, task, one_kernel_call=True)}
         timings: dict[str, list[float]] = {name: [] for name in variants}
         results: dict[str, list[np.ndarray]] = {}
         for _ in range(ROUNDS):
@@ -125,8 +123,8 @@ def main() -> None:
             fevals = k * GENERATIONS * reference[0].shape[1] * reference[0].shape[2]
             rows.append({"jobs": k, "variant": name, "n": n, "seconds": fastest, "fevals_per_s": fevals / fastest,
                          "ms_per_job_generation": 1e3 * fastest / (k * GENERATIONS), "same_values": same})
-        base = rows[-3]["seconds"]
-        for r in rows[-3:]:
+        base = rows[-len(variants)]["seconds"]  # separate
+        for r in rows[-len(variants):]:
             r["speedup"] = base / r["seconds"]
             print(f"  {k} jobs, {r['variant']}: {r['fevals_per_s']:,.0f} fevals/s, {r['speedup']:.2f}x, "
                   f"same values: {r['same_values']}", flush=True)

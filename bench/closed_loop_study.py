@@ -33,6 +33,7 @@ from typing import Any
 import torch
 
 from bench.common import ROOT, markdown_table
+from bench.search_study import METHODS
 from eant_torch.baselines import NetworkController, closed_loop, conditions_task, controller_table
 from eant_torch.genome import Genome
 from eant_torch.network import compile_genome
@@ -48,9 +49,7 @@ LONGER = ["+experiment=cmaes_few", "population=10", "generations=8", "exploitati
 CLOSED_LOOP = ["task.objective=closed_loop", "task.steps=5"]
 # the closed-loop objective with the first step weighted in (task.one_step_weight), grown by eant_plus with
 # the settings these networks were grown with (two new neurons per step, no halving, a window of 100 generations)
-EANT_PLUS_2N = ["+experiment=eant_plus", "mutation.new_neurons=2", "halving=null", "exploitation.window=100",
-                "exploitation.max_generations=10000"]
-WEIGHTED = [*EANT_PLUS_2N, "max_fevals=1000000", *CLOSED_LOOP, "task.one_step_weight=0.5"]
+WEIGHTED = [*METHODS["eant_plus_2n_w100_all"], "max_fevals=1000000", *CLOSED_LOOP, "task.one_step_weight=0.5"]
 NETWORKS = {
     "servo3dof_one_step_ideal": [*SMALL, "task=servo3dof"],
     "servo3dof_closed_loop_ideal": [*SMALL, "task=servo3dof", *CLOSED_LOOP],

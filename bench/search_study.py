@@ -43,16 +43,15 @@ BUDGETS = (500_000, 1_000_000, 3_000_000)
 SLACK = 1.01  # a generation that ends within 1 % past a budget counts for it (the run's last one ends past it)
 FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitation.keep=1",
          "exploitation.max_generations=100000000"]
+TWO_NEURONS = ["+experiment=eant_plus", "mutation.new_neurons=2"]  # eant_plus with two new neurons per step, not four
+WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  # cmaes_few's cap
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
-    # eant_plus with two new neurons per structural step instead of four
-    "eant_plus_2n": ["+experiment=eant_plus", "mutation.new_neurons=2"],
-    # ... and a run stops after 100 generations without a gain, at most 10,000 (cmaes_few's cap)
-    "eant_plus_2n_w100": ["+experiment=eant_plus", "mutation.new_neurons=2", "exploitation.window=100",
-                          "exploitation.max_generations=10000"],
+    "eant_plus_2n": TWO_NEURONS,
+    # ... and a run stops after 100 generations without a gain, at most 10,000
+    "eant_plus_2n_w100": [*TWO_NEURONS, *WINDOW_100],
     # ... and without successive halving: every offspring's run goes to its stop
-    "eant_plus_2n_w100_all": ["+experiment=eant_plus", "mutation.new_neurons=2", "exploitation.window=100",
-                              "exploitation.max_generations=10000", "halving=null"],
+    "eant_plus_2n_w100_all": [*TWO_NEURONS, *WINDOW_100, "halving=null"],
     "cmaes_few": ["+experiment=cmaes_few"],
     "fixed5": ["+experiment=cmaes_fixed5", *FIXED],
     "fixed10": ["+experiment=cmaes_fixed10", *FIXED],
