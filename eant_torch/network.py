@@ -29,6 +29,13 @@ taken with ``narrow`` (cheaper per call than ``tensor[:, a:b]``). For the
 networks EANT grows this dense form is faster than per-edge gathers
 (measurements: ``docs/measurements.md``).
 
+tanh. A tanh neuron computes ``tanh(a) = 2 sigmoid(2 a) - 1``: the weights
+feeding it are doubled (exactly) as ``F`` is filled, then one in-place
+sigmoid and one fused ``2 s - 1``. On CPU that is 3x cheaper than
+``torch.tanh`` (Sleef's 1-ulp tanh), which took more time than the servo
+kernel itself for a network of 10 hidden neurons; the result is within 2e-7
+of ``torch.tanh`` in float32 (4e-16 in float64).
+
 Non-finite inputs: a NaN or infinite input value makes the outputs that depend
 on it NaN (or inf), and may make every output of that sample NaN, because the
 dense kernel multiplies it by zero weights; other samples (and, for a NaN
@@ -93,6 +100,7 @@ class _Plan:
     rec_offset: int
     output_columns: np.ndarray  # [n_outputs]
     output_offset: int  # output weights are F[:, output_offset:output_offset + n_outputs]
+    tanh_inputs: np.ndarray  # [L] bool: the gene's weight feeds a tanh neuron
 
 
 def _plan(genome: Genome) -> _Plan:
@@ -161,6 +169,7 @@ def _plan(genome: Genome) -> _Plan:
         rec_offset=rec_offset,
         output_columns=np.array([column[int(g)] for g in outputs], dtype=np.int64),
         output_offset=offset,
+        tanh_inputs=(parent >= 0) & (genome.activation[np.maximum(parent, 0)] == _TANH),
     )
 
 
@@ -216,6 +225,12 @@ class CompiledNetwork(nn.Module):
         self._output_start = int(columns[0]) if bool((np.diff(columns) == 1).all()) else None
         for name in ("slots", "state_columns", "output_columns"):
             self.register_buffer(f"_{name}", torch.tensor(getattr(plan, name), dtype=torch.long), persistent=False)
+        # tanh(a) = 2 sigmoid(2 a) - 1: the weights feeding a tanh neuron are doubled (exact) as the slots are
+        # filled, and the neuron takes a sigmoid and one fused 2 s - 1 (module docstring)
+        self._has_tanh = bool(plan.tanh_inputs.any())
+        self.register_buffer("_weight_scale", torch.tensor(np.where(plan.tanh_inputs, 2.0, 1.0), dtype=dtype),
+                             persistent=False)
+        self.register_buffer("_minus_one", torch.tensor(-1.0, dtype=dtype), persistent=False)
 
     @property
     def dtype(self) -> torch.dtype:
@@ -266,6 +281,8 @@ class CompiledNetwork(nn.Module):
         # narrow() rather than [:, a:b]: tensor indexing costs several microseconds a call.
         population, batch = weights.shape[0], x.shape[-2]
         n, n_in = self.n_neurons, self.n_inputs
+        if self._has_tanh:
+            weights = weights * self._weight_scale
         slots = weights.new_zeros(population, self._n_slots).index_add_(1, self._slots, weights)
         w_in = slots.narrow(1, 0, n * n_in)
         if x.dim() == 2:  # one GEMM for all candidates: [P * n, n_in] @ [n_in, B]
@@ -280,8 +297,9 @@ class CompiledNetwork(nn.Module):
             if k:
                 w = slots.narrow(1, offset, m * k).view(population, m, k)
                 acts.narrow(1, start, m).add_(torch.bmm(w, acts.narrow(1, lo, k)))
-            if n_tanh:
-                acts.narrow(1, tanh_start, n_tanh).tanh_()
+            if n_tanh:  # 2 sigmoid(2 a) - 1, the 2 a from the doubled weights
+                tanh = acts.narrow(1, tanh_start, n_tanh).sigmoid_()
+                torch.add(self._minus_one, tanh, alpha=2, out=tanh)
             if n_sigmoid:
                 acts.narrow(1, sigmoid_start, n_sigmoid).sigmoid_()
         out_w = slots.narrow(1, self._out_offset, self.n_outputs).unsqueeze(-1)
