@@ -13,7 +13,9 @@ samples; its time per evaluation is that per-sample time times B.
 
 A second table compares the dense per-level kernel of ``eant_torch.network``
 with the per-edge gather kernel it replaced (``index_select`` of each edge's
-source row, scaled, ``index_add_`` into its neuron).
+source row, scaled, ``index_add_`` into its neuron), and a third the tanh of
+the hidden neurons as the kernel computes it (``2 sigmoid(2 a) - 1``) with
+``torch.tanh_``, on the ``[P, hidden, B]`` activations of a pass.
 """
 
 from __future__ import annotations
@@ -156,6 +158,28 @@ def gather_forward(genome: Genome) -> Callable[[torch.Tensor, torch.Tensor], tor
     return forward
 
 
+def _tanh_times(hidden: int, population: int, batch: int, generator: torch.Generator) -> dict:
+    """``torch.tanh_`` against the kernel's tanh on ``[population, hidden, batch]`` activations."""
+    a = 2.0 * torch.randn(population, hidden, batch, generator=generator)
+    work, minus_one = torch.empty_like(a), torch.tensor(-1.0)
+
+    def exact() -> None:
+        work.copy_(a).tanh_()
+
+    def sigmoid_form() -> None:
+        s = work.copy_(a).mul_(2.0).sigmoid_()  # the kernel's doubling is in the weights: its mul_ is not timed
+        torch.add(minus_one, s, alpha=2, out=s)
+
+    copy_s = timeit(lambda: work.copy_(a), min_time=0.2)
+    double_s = timeit(lambda: work.copy_(a).mul_(2.0), min_time=0.2)
+    exact_s = timeit(exact, min_time=0.2) - copy_s
+    sigmoid_s = timeit(sigmoid_form, min_time=0.2) - double_s
+    sigmoid_form()
+    difference = float((work - torch.tanh(a)).abs().max())
+    return dict(hidden=hidden, P=population, B=batch, tanh_ms=exact_s * 1e3, sigmoid_ms=sigmoid_s * 1e3,
+                ratio=exact_s / sigmoid_s, max_difference=difference)
+
+
 def _level(genome: Genome, g: int, parent: np.ndarray, gene_of: dict[int, int], memo: dict[int, int]) -> int:
     if g not in memo:
         deps = [i if genome.kind[i] == NEURON else gene_of[int(genome.ref[i])]
@@ -192,7 +216,7 @@ def _measure() -> None:
     rng = np.random.default_rng(2024)
     generator = torch.Generator().manual_seed(2024)
     load = os.getloadavg()[0]
-    rows, kernel_rows = [], []
+    rows, kernel_rows, tanh_rows = [], [], []
     for target in (54, 200):
         genome = grown_genome(rng, target)
         net = compile_genome(genome)
@@ -223,6 +247,8 @@ def _measure() -> None:
             gather_s = timeit(lambda: gather(x, W), min_time=0.3)
         kernel_rows.append(dict(weights=len(genome), levels=net.n_levels, P=15, B=1023,
                                 dense_ms=dense_s * 1e3, gather_ms=gather_s * 1e3, ratio=gather_s / dense_s))
+        for population in (15, 45):
+            tanh_rows.append(_tanh_times(genome.n_hidden, population, 1023, generator))
 
     headers = ["weights", "hidden", "levels", "P", "B", "ms/pass", "evals/s", "neat-python evals/s", "speedup"]
     table = markdown_table(headers, [[r["weights"], r["hidden"], r["levels"], r["P"], r["B"], r["ms_per_pass"],
@@ -230,6 +256,10 @@ def _measure() -> None:
     kernels = markdown_table(["weights", "levels", "P", "B", "dense ms/pass", "gather ms/pass", "gather / dense"],
                              [[r["weights"], r["levels"], r["P"], r["B"], r["dense_ms"], r["gather_ms"], r["ratio"]]
                               for r in kernel_rows])
+    tanhs = markdown_table(["hidden", "P", "B", "torch.tanh_ ms", "sigmoid form ms", "tanh_ / sigmoid form",
+                            "max difference"],
+                           [[r["hidden"], r["P"], r["B"], r["tanh_ms"], r["sigmoid_ms"], r["ratio"],
+                             f"{r['max_difference']:.1e}"] for r in tanh_rows])
     design = next(r for r in rows if r["weights"] < 100 and r["P"] == 15 and r["B"] == 1023)
     notes = (
         "One evaluation = one candidate network over all B samples (float32, `torch.inference_mode()`, best of 5, "
@@ -240,7 +270,11 @@ def _measure() -> None:
         f"{design['ms_per_pass']:.3f} ms/pass (target < 0.3), {design['speedup']:.0f}x neat-python (target >= 100x). "
         f"1-minute load average at the start: {load:.1f} (the 2 cores are shared with other jobs).\n\n"
         "Kernel choice (same run): dense per-level batched matmuls vs per-edge gathers.\n\n" + kernels
+        + "\n\ntanh of the hidden neurons (same run): ``torch.tanh_`` against the kernel's ``sigmoid_`` and fused "
+        "``2 s - 1`` (its input weights doubled as the weight buffer is filled: no extra pass), on activations "
+        "``[P, hidden, B]`` drawn from N(0, 2^2); 'max difference' is the largest over those values (compare the ms/pass of the first table).\n\n" + tanhs
     )
     write_result("network", title="Compiled network throughput (population-batched fitness evaluation)",
-                 command="python -m bench network", rows=rows + [dict(kernel=True, **r) for r in kernel_rows],
+                 command="python -m bench network", rows=rows + [dict(kernel=True, **r) for r in kernel_rows]
+                 + [dict(activation="tanh", **r) for r in tanh_rows],
                  markdown=table, notes=notes)

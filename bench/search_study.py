@@ -47,6 +47,7 @@ TWO_NEURONS = ["+experiment=eant_plus", "mutation.new_neurons=2"]  # eant_plus w
 WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  # cmaes_few's cap
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
+    "eant_plus_8n": ["+experiment=eant_plus", "mutation.new_neurons=8"],  # eight new neurons per step
     "eant_plus_2n": TWO_NEURONS,
     # ... and a run stops after 100 generations without a gain, at most 10,000
     "eant_plus_2n_w100": [*TWO_NEURONS, *WINDOW_100],
