@@ -234,7 +234,11 @@ class StructuralMutation:
     neuron of a fully connected hidden layer is; the paper's EANT feeds only
     the chosen parent (the default, ``False``). ``new_neurons`` sub-networks
     are added per ``add_subnetwork`` mutation (the paper: 1), each into a
-    parent drawn independently. ``self_recurrent=True`` gives a new hidden
+    parent drawn independently. ``into_outputs=True`` draws a new hidden
+    neuron's parent among the output neurons only (with ``feed_all_outputs``
+    and no forward-jumper operators the network stays one hidden layer, as a
+    hand-picked fully connected one is); the paper draws it among all neurons
+    (the default, ``False``). ``self_recurrent=True`` gives a new hidden
     neuron a recurrent jumper from itself (weight 0): a neuron with memory in
     one step, where the paper's operators need two (a sub-network, then a
     recurrent jumper), for tasks that need state (double pole, no velocities).
@@ -254,6 +258,7 @@ class StructuralMutation:
         hidden_activation: str = "tanh",
         feed_all_outputs: bool = False,
         new_neurons: int = 1,
+        into_outputs: bool = False,
         self_recurrent: bool = False,
     ):
         weights = dict(
@@ -271,6 +276,8 @@ class StructuralMutation:
         self.feed_all_outputs = feed_all_outputs
         check("new_neurons", is_int(new_neurons) and new_neurons >= 1, "an integer >= 1", new_neurons)
         self.new_neurons = int(new_neurons)
+        check("into_outputs", isinstance(into_outputs, bool), "a bool", into_outputs)
+        self.into_outputs = into_outputs
         check("self_recurrent", isinstance(self_recurrent, bool), "a bool", self_recurrent)
         self.self_recurrent = self_recurrent
         self.p_add_subnetwork = float(p_add_subnetwork)
@@ -288,7 +295,7 @@ class StructuralMutation:
         fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in (
             "p_add_subnetwork", "p_add_forward", "p_remove_forward", "p_add_recurrent",
             "p_remove_recurrent", "p_add_input", "p_remove_input", "input_fraction", "hidden_activation",
-            "feed_all_outputs", "new_neurons", "self_recurrent"))
+            "feed_all_outputs", "new_neurons", "into_outputs", "self_recurrent"))
         return f"StructuralMutation({fields})"
 
     def n_new_inputs(self, n_inputs: int) -> int:
@@ -297,7 +304,7 @@ class StructuralMutation:
 
     def _add_subnetwork(self, genome: Genome, rng: np.random.Generator, new_id: int) -> tuple[Genome, str]:
         """One new hidden neuron ``new_id`` on random inputs, into a random neuron (and every output)."""
-        neurons = np.flatnonzero(genome.kind == NEURON)
+        neurons = genome.output_genes() if self.into_outputs else np.flatnonzero(genome.kind == NEURON)
         parent = int(neurons[rng.integers(len(neurons))])
         k = self.n_new_inputs(genome.n_inputs)
         if k == genome.n_inputs:

@@ -457,6 +457,19 @@ def test_new_neurons_adds_several_subnetworks_in_one_step() -> None:
         StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0, new_neurons=0)
 
 
+def test_into_outputs_grows_one_hidden_layer() -> None:
+    mutation = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0,
+                                  feed_all_outputs=True, new_neurons=4, into_outputs=True)
+    genome, next_id, rng = minimal(5, 3), 3, np.random.default_rng(0)
+    for _ in range(3):
+        result = mutation.mutate(genome, rng, next_id=next_id)
+        genome, next_id = result.genome, result.next_id
+        assert set(re.findall(r" into N(\d+)", result.description)) <= {"0", "1", "2"}  # output neurons only
+    assert genome.n_hidden == 12 and compile_genome(genome).n_levels == 2  # one hidden layer, then the outputs
+    with pytest.raises(ValueError, match="into_outputs"):
+        StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0, into_outputs=1)
+
+
 @settings(max_examples=40)
 @given(genomes(), st.integers(0, 2**32 - 1))
 def test_self_recurrent_gives_the_new_neuron_memory_and_changes_nothing(genome: Genome, seed: int) -> None:

@@ -13,4 +13,5 @@ input_fraction: 0.5
 hidden_activation: tanh
 feed_all_outputs: false  # true: a new hidden neuron also feeds every output (a fully connected layer's neuron)
 new_neurons: 1          # sub-networks added by one add-subnetwork mutation (the paper: 1)
+into_outputs: false     # true: a new hidden neuron goes into an output neuron, not into any neuron (one hidden layer)
 self_recurrent: false   # true: a new hidden neuron also reads its own previous output (memory in one step)
