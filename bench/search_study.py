@@ -48,6 +48,9 @@ WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
     "eant_plus_8n": ["+experiment=eant_plus", "mutation.new_neurons=8"],  # eight new neurons per step
+    # ... each into an output neuron, and no jumper operators: one hidden layer, grown eight neurons at a time
+    "eant_plus_l8": ["+experiment=eant_plus", "mutation.new_neurons=8", "mutation.into_outputs=true",
+                     "mutation.p_add_forward=0", "mutation.p_remove_forward=0"],
     "eant_plus_2n": TWO_NEURONS,
     # ... and a run stops after 100 generations without a gain, at most 10,000
     "eant_plus_2n_w100": [*TWO_NEURONS, *WINDOW_100],

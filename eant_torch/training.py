@@ -70,11 +70,11 @@ def build(cfg: DictConfig) -> Built:
 
 
 def build_halving(node: Any, exploiter: Exploiter) -> Halving | None:
-    """``halving`` (null, or ``{rung: R, eta: E}``) for ``exploiter`` (raises :class:`ConfigError`)."""
+    """``halving`` (null, or ``{rung: R, eta: E, rank: K}``) for ``exploiter`` (raises :class:`ConfigError`)."""
     if node is None:
         return None
-    if not isinstance(node, DictConfig) or set(node) - {"rung", "eta"} or "rung" not in node:
-        raise ConfigError(f"halving must be null or {{rung: R, eta: E}} (eta optional), got {node!r}")
+    if not isinstance(node, DictConfig) or set(node) - {"rung", "eta", "rank"} or "rung" not in node:
+        raise ConfigError(f"halving must be null or {{rung: R, eta: E, rank: K}} (eta and rank optional), got {node!r}")
     if not isinstance(exploiter, Pausable):
         raise ConfigError(f"halving needs an exploitation whose runs can pause (CMA-ES), not {type(exploiter).__name__}")
     try:

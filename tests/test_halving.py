@@ -51,13 +51,14 @@ def test_a_paused_run_ends_with_the_stop_it_is_given() -> None:
     assert [r.stats["stop"] for r in results] == [HALVED, HALVED]
     assert [r.stats["generations"] for r in results] == [4, 4]
     assert batch.fevals == sum(r.fevals for r in results) - 1  # the start point is evaluated once for the batch
-    assert batch.own_best <= max(r.fitness for r in results)
+    assert batch.own_best <= max(r.fitness for r in results) == batch.best  # best: the start point counted
 
 
 @dataclass
 class Paused:
     done: bool
     own_best: float
+    best: float = -1.0
     solved: bool = False
     fevals: int = 0
 
@@ -70,6 +71,15 @@ def test_a_rung_promotes_the_offspring_whose_own_candidates_did_best() -> None:
     assert Halving(rung=10, eta=4).promote(batches) == [1]
     assert [halving.pause_at(r) for r in range(4)] == [10, 20, 40, 80]
     assert Halving(rung=30, eta=1.5).pause_at(2) == 68
+
+
+def test_rank_overall_counts_the_start_point() -> None:
+    # slot 0: a good parent's offspring whose own candidates are still far off; slot 1: a poor parent's, improving
+    batches = {0: Paused(False, own_best=-0.3, best=-0.064), 1: Paused(False, own_best=-0.1, best=-0.1)}
+    assert Halving(rung=10, eta=2).promote(batches) == [1]
+    assert Halving(rung=10, eta=2, rank="overall").promote(batches) == [0]
+    with pytest.raises(ValueError, match="halving.rank"):
+        Halving(rung=10, rank="start")
 
 
 @pytest.mark.parametrize(("rung", "eta", "message"), [(0, 2, "rung"), (2.5, 2, "rung"), (True, 2, "rung"),
@@ -156,6 +166,10 @@ class Scripted:
     @property
     def own_best(self) -> float:
         return 0.001 * self.generation + {0: 0.0, 1: 0.5, 2: 0.1, 3: 0.4}[self.slot]
+
+    @property
+    def best(self) -> float:
+        return self.own_best
 
 
 class ScriptedExploiter:

@@ -127,7 +127,8 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
         ("+task.colour=red", "task.colour: unknown key"),
         ("exploitation.runs=0", "runs"),
         ("halving={rung:0}", "halving.rung must be an integer >= 1"),
-        ("halving={rung:5,eta:2,cap:3}", "halving must be null or {rung: R, eta: E}"),
+        ("halving={rung:5,eta:2,cap:3}", "halving must be null or {rung: R, eta: E, rank: K}"),
+        ("halving={rung:5,rank:start}", "halving.rank must be one of"),
         ("exploitation=es halving={rung:5}", "halving needs an exploitation whose runs can pause"),
     ],
 )
