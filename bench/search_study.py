@@ -43,14 +43,15 @@ BUDGETS = (500_000, 1_000_000, 3_000_000)
 SLACK = 1.01  # a generation that ends within 1 % past a budget counts for it (the run's last one ends past it)
 FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitation.keep=1",
          "exploitation.max_generations=100000000"]
-TWO_NEURONS = ["+experiment=eant_plus", "mutation.new_neurons=2"]  # eant_plus with two new neurons per step, not four
+# the earlier eant_plus settings: the paper's parents for a new neuron (any neuron) and its jumper operators
+PAPER_PARENTS = ["+experiment=eant_plus", "mutation.into_outputs=false", "mutation.p_add_forward=1.0",
+                 "mutation.p_remove_forward=0.5"]
+TWO_NEURONS = [*PAPER_PARENTS, "mutation.new_neurons=2"]  # ... two new neurons per step
 WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  # cmaes_few's cap
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
-    "eant_plus_8n": ["+experiment=eant_plus", "mutation.new_neurons=8"],  # eight new neurons per step
-    # ... each into an output neuron, and no jumper operators: one hidden layer, grown eight neurons at a time
-    "eant_plus_l8": ["+experiment=eant_plus", "mutation.new_neurons=8", "mutation.into_outputs=true",
-                     "mutation.p_add_forward=0", "mutation.p_remove_forward=0"],
+    "eant_plus_8n": PAPER_PARENTS,  # eight new neurons per step, into any neuron, and jumpers
+    "eant_plus_4n": [*PAPER_PARENTS, "mutation.new_neurons=4"],  # ... four (eant_plus of session 10)
     "eant_plus_2n": TWO_NEURONS,
     # ... and a run stops after 100 generations without a gain, at most 10,000
     "eant_plus_2n_w100": [*TWO_NEURONS, *WINDOW_100],

@@ -3,8 +3,10 @@
 # growing from the minimal structure as the paper's variants do (docs/results/search/):
 #   python train.py +experiment=eant_plus max_fevals=3000000
 # What differs from cmaes_few, each measured on servo3dof (docs/results/search/probes.md):
-# - a new hidden neuron reads every input and feeds every output (a fully connected
-#   layer's neuron), four per structural step, and every offspring gets a new structure;
+# - a structural step adds eight hidden neurons, each reading every input and going into an
+#   output neuron while feeding every output, and no jumper is added or removed: the network
+#   is one hidden layer (as a hand-picked fully connected one is) that grows eight neurons at
+#   a time, and every offspring gets a new structure;
 # - one CMA-ES run per offspring, its one result kept (the paper's 3 runs, 2 kept, end in
 #   near-clones: docs/results/search/budget.md);
 # - successive halving of each generation's runs: every offspring gets 200 CMA-ES
@@ -15,8 +17,11 @@
 #   cap on its generations, so that the run that survives halving converges;
 # - population 6, so that the budget buys generations of growth.
 # Measured and left off: exploitation.inherit_stds=true (mixed over two seeds) and
-# exploitation.inherited_sigma (no better); two neurons per step, a window of 100 and the
-# 10,000-generation cap (the search study's eant_plus_2n* rows: worse at every budget).
+# exploitation.inherited_sigma (no better); two or four neurons per step with the paper's
+# parents and jumper operators, a window of 100 and the 10,000-generation cap (the search
+# study's eant_plus_4n and eant_plus_2n* rows: worse at every budget); eight per step with
+# the paper's parents and jumpers (eant_plus_8n: deeper networks, one of three seeds fails
+# on a few unseen poses).
 defaults:
   - override /exploitation: cmaes_few
 experiment: eant_plus
@@ -27,9 +32,12 @@ halving:
   rung: 200
   eta: 2
 mutation:
+  p_add_forward: 0.0
+  p_remove_forward: 0.0
   input_fraction: 1.0
   feed_all_outputs: true
-  new_neurons: 4
+  new_neurons: 8
+  into_outputs: true
 exploitation:
   runs: 1
   keep: 1

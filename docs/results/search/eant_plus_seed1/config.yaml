@@ -16,8 +16,8 @@ pruning: null
 mutation:
   _target_: eant_torch.mutation.StructuralMutation
   p_add_subnetwork: 1.0
-  p_add_forward: 1.0
-  p_remove_forward: 0.5
+  p_add_forward: 0
+  p_remove_forward: 0
   p_add_recurrent: 0.0
   p_remove_recurrent: 0.0
   p_add_input: 0.0
@@ -25,7 +25,8 @@ mutation:
   input_fraction: 1.0
   hidden_activation: tanh
   feed_all_outputs: true
-  new_neurons: 4
+  new_neurons: 8
+  into_outputs: true
   self_recurrent: false
 task:
   _target_: eant_torch.tasks.servo.ServoTask
