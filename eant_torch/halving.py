@@ -18,9 +18,9 @@ parent's optimum, not counted: an offspring that merely kept its parent's
 weights has shown nothing yet); ``"overall"``, by its best so far with the
 start point counted, so that the offspring of a good parent, whose candidates
 at a large step size are still far off, are not passed over for those of a
-poor one that improve from a low start; ties by slot. A paused exploitation continues exactly where it
-paused, so an offspring promoted at every rung gets the result it would have
-got without halving.
+poor one that improve from a low start; ties by slot. A paused exploitation
+continues exactly where it paused, so an offspring promoted at every rung gets
+the result it would have got without halving.
 """
 
 from __future__ import annotations
@@ -105,11 +105,12 @@ class Halving:
         """The generation at which the exploitations of rung ``rung`` (0 first) pause."""
         return int(round(self.rung * self.eta ** rung))
 
+    def score(self, batch: PausedBatch) -> float:
+        """What a rung ranks ``batch`` by (:attr:`rank`)."""
+        return batch.own_best if self.rank == "own" else batch.best
+
     def promote(self, batches: Mapping[int, PausedBatch]) -> list[int]:
         """The slots, of those whose exploitation is still going, that continue: the best ``ceil(k / eta)``."""
         going = [slot for slot, batch in batches.items() if not batch.done]
-        def score(batch: PausedBatch) -> float:
-            return batch.own_best if self.rank == "own" else batch.best
-
-        ranked = sorted(going, key=lambda s: (-score(batches[s]), s))
+        ranked = sorted(going, key=lambda s: (-self.score(batches[s]), s))
         return sorted(ranked[:math.ceil(len(ranked) / self.eta)])
