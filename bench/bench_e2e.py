@@ -31,7 +31,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench.common import ROOT, markdown_table, timeit, write_result  # noqa: E402
+from bench.common import ROOT, load_average, markdown_table, timeit, write_result  # noqa: E402
 from eant_torch.exploitation import CMAES, trainable_genes  # noqa: E402
 from eant_torch.exploitation.batched_cma import CMAParameters  # noqa: E402
 from eant_torch.genome import Genome, minimal  # noqa: E402
@@ -149,7 +149,7 @@ def main() -> None:
              f"generations (3 DOF: {ROUNDS} rounds over the backends, each backend's fastest kept) and "
              f"{GENERATIONS_6DOF} (6 DOF; {GENERATIONS_SUBSAMPLE} with a subsample of "
              f"{SUBSAMPLE} of {task6.n_tasks} moves, each generation's best per run also on all of them); the kernel was compiled before the clock "
-             f"(first evaluation). Load average at the end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}.")
+             f"(first evaluation). Load average at the end: {load_average()}.")
     write_result("e2e", title="End to end: one cmaes_few exploitation per network, on each CMA-ES backend",
                  command="python -m bench e2e", rows=rows, markdown=table, notes=notes)
 

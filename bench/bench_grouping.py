@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bench.bench_e2e import population  # noqa: E402
-from bench.common import markdown_table, write_result  # noqa: E402
+from bench.common import load_average, markdown_table, write_result  # noqa: E402
 from eant_torch.exploitation import Fitness, trainable_genes  # noqa: E402
 from eant_torch.exploitation.batched_cma import BatchedCMA  # noqa: E402
 from eant_torch.genome import Genome  # noqa: E402
@@ -135,7 +135,7 @@ def main() -> None:
           f"{r['speedup']:.2f}x", "yes" if r["same_values"] else "NO"] for r in rows])
     notes = (f"Serial, 1 torch thread, torch_cholesky state, {RUNS} runs per job, {GENERATIONS} generations "
              f"without stop criteria, the fastest of {ROUNDS} rounds per variant. Load average at the end: "
-             f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}.")
+             f"{load_average()}.")
     write_result("grouping", title="What batching the CMA-ES runs of same-sized jobs would buy (not built)",
                  command="python -m bench grouping", rows=rows, markdown=table, notes=notes)
 

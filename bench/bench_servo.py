@@ -21,13 +21,12 @@ the machine was busy.
 
 from __future__ import annotations
 
-import os
 import time
 from typing import Any
 
 import torch
 
-from bench.common import genome_54, markdown_table, timeit, write_result
+from bench.common import genome_54, load_average, markdown_table, timeit, write_result
 from eant_torch.genome import minimal
 from eant_torch.network import compile_genome
 from eant_torch.tasks.servo import ServoTask, build_scene
@@ -128,7 +127,7 @@ def main() -> None:
              f"by CPU time), < {TARGET_6DOF_MS} ms per 6 DOF evaluation (best float64: "
              f"{best('servo6dof', 'ms_per_feval'):.2f} ms wall, {best('servo6dof', 'cpu_ms_per_feval'):.2f} ms CPU; "
              f"the paper: about {PAPER_6DOF_MS:.0f} ms). Generating the 6 DOF training set (58,677 tasks): "
-             f"{generation_s:.2f} s. Load average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}.")
+             f"{generation_s:.2f} s. Load average at the end: {load_average(1)}.")
     write_result("servo", title="Visual-servoing fitness evaluation", command="python -m bench servo",
                  rows=rows, markdown=table, notes=notes)
 

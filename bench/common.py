@@ -75,6 +75,11 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str
     return "\n".join(lines)
 
 
+def load_average(digits: int = 2) -> str:
+    """The 1, 5 and 15-minute load averages, ``"1.00, 1.00, 1.08"``: recorded beside a timing."""
+    return ", ".join(f"{x:.{digits}f}" for x in os.getloadavg())
+
+
 def write_result(name: str, *, title: str, command: str, rows: Sequence[Mapping[str, Any]],
                  markdown: str, notes: str = "") -> Path:
     """Write ``bench/results/<name>.json`` (rows, the markdown table, machine, command)."""

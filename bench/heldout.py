@@ -30,13 +30,12 @@ from bench.common import markdown_table  # noqa: E402
 from bench.search_study import seed_list  # noqa: E402
 from eant_torch.checkpoint import load_checkpoint  # noqa: E402
 from eant_torch.genome import Genome  # noqa: E402
-from eant_torch.network import compile_genome  # noqa: E402
+from eant_torch.network import CompiledNetwork, compile_genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 
-def scores(task: ServoTask, genome: Genome) -> tuple[float, float]:
-    """(eq. 1, the largest per-pose error in mm^2) of ``genome`` on ``task``, in float32 as runs score it."""
-    net = compile_genome(genome)
+def scores(task: ServoTask, net: CompiledNetwork) -> tuple[float, float]:
+    """(eq. 1, the largest per-pose error in mm^2) of ``net`` on ``task``, in float32 as runs score it."""
     with torch.inference_mode():
         errors = task.errors_of_motion(net(task.inputs_as(torch.float32))).double()
     return float(-errors.mean().sqrt()), float(errors.max())
@@ -68,7 +67,8 @@ def main(argv: list[str] | None = None) -> None:
     tasks = [ServoTask(dof=3, split=split, seed=seed) for split, seed in sets]
     rows = []
     for path, genome in [named for path in args.genomes for named in genomes(path)]:
-        measured = [scores(task, genome) for task in tasks]
+        net = compile_genome(genome)
+        measured = [scores(task, net) for task in tasks]
         rows.append([path] + [f"{f:.4f} ({worst:.2f})" for f, worst in measured])
     table = markdown_table(["genome"] + [f"{split}, scene seed {seed}" for split, seed in sets], rows)
     text = ("Eq. (1) on each set of 1,023 start poses, and in brackets the largest per-pose error (mm^2).\n\n"
