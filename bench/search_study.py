@@ -50,6 +50,8 @@ TWO_NEURONS = [*PAPER_PARENTS, "mutation.new_neurons=2"]  # ... two new neurons 
 WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  # cmaes_few's cap
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
+    "eant_plus_pop1": ["+experiment=eant_plus", "population=1"],  # one member: each generation grows the best
+    "eant_plus_pop2": ["+experiment=eant_plus", "population=2"],
     "eant_plus_8n": PAPER_PARENTS,  # eight new neurons per step, into any neuron, and jumpers
     "eant_plus_4n": [*PAPER_PARENTS, "mutation.new_neurons=4"],  # ... four (eant_plus of session 10)
     "eant_plus_2n": TWO_NEURONS,

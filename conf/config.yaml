@@ -15,6 +15,7 @@ generations: 11               # exploration generations after the initial exploi
 max_fevals: null              # a budget: the run ends once this many fitness evaluations are spent (resumable)
 halving: null                 # {rung: R, eta: E, rank: own|overall}: successive halving of each generation's CMA-ES runs (eant_torch/halving.py)
 population: 20                # up to this many individuals in the exploration
+offspring: null               # offspring per generation, the members in rank order as parents, cycled (null: one per member, the paper's)
 structural_mutation_probability: 0.5
 crossover_probability: 0.0    # off in the paper's experiments
 output_activation: linear     # activation of the output neurons of the initial network

@@ -34,6 +34,7 @@ class RunConfig:
     max_fevals: Any = None
     halving: Any = None
     population: int = 20
+    offspring: Any = None
     structural_mutation_probability: float = 0.5
     crossover_probability: float = 0.0
     output_activation: str = "linear"
@@ -79,6 +80,7 @@ def check_run_config(cfg: DictConfig) -> None:
             raise ConfigError(f"{key}: unknown top-level key (known: {', '.join(sorted(known))})")
     try:
         check_int("population", cfg.population, 1)
+        check_int("offspring", cfg.offspring, 1, none_ok=True)
         check_int("generations", cfg.generations, 0)
         check_int("max_fevals", cfg.max_fevals, 1, none_ok=True)
         check_int("torch_threads", cfg.torch_threads, 1, none_ok=True)

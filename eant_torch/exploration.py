@@ -2,7 +2,8 @@
 
 Generation 0 exploits the initial structure (``initial_structure``, by default
 the minimal one; see :mod:`eant_torch.structures`). Every later generation, each
-member of the population makes one offspring: a structural mutation with
+member of the population makes one offspring (or, with ``offspring``, that many
+offspring are made, the members in rank order as parents, cycled): a structural mutation with
 probability ``structural_mutation_probability`` (otherwise an unchanged copy,
 whose weights the exploitation then refines further), optionally a crossover
 with another member first. Every offspring is exploited (``n_runs``
@@ -248,6 +249,7 @@ class Exploration:
         executor: Executor,
         seed: int,
         population: int = 20,
+        offspring: int | None = None,
         structural_mutation_probability: float = 0.5,
         crossover_probability: float = 0.0,
         crossover: Callable[[Genome, Genome, np.random.Generator], Genome] | None = None,
@@ -262,6 +264,8 @@ class Exploration:
     ):
         if population < 1:
             raise ValueError(f"population must be >= 1, got {population}")
+        if offspring is not None and (isinstance(offspring, bool) or not isinstance(offspring, int) or offspring < 1):
+            raise ValueError(f"offspring must be null or an integer >= 1, got {offspring!r}")
         for name, p in (("structural_mutation_probability", structural_mutation_probability),
                         ("crossover_probability", crossover_probability)):
             if not 0.0 <= p <= 1.0:
@@ -279,7 +283,7 @@ class Exploration:
         self.task, self.test_task = task, test_task
         self.exploiter, self.mutation, self.executor = exploiter, mutation, executor
         self.seed = seed
-        self.population = population
+        self.population, self.offspring = population, offspring
         self.p_structural = structural_mutation_probability
         self.p_crossover = crossover_probability
         self.crossover = crossover
@@ -341,7 +345,7 @@ class Exploration:
         generation = state.generation + 1
         next_id = state.next_neuron_id
         jobs = []
-        for slot, parent in enumerate(state.population):
+        for slot, parent in enumerate(self.parents(state.population)):
             genome, origin = parent.genome, "copy"
             rng = self._rng(generation, slot, MUTATION)
             if self.p_crossover and rng.random() < self.p_crossover and len(state.population) > 1:
@@ -355,9 +359,18 @@ class Exploration:
             boost = self.exploiter.needs_boost(parent.stats)
             jobs.append(Offspring(slot=slot, parent=parent.id, genome=genome, origin=origin, boost=boost,
                                   seeds=self._seeds(generation, slot, boost),
-                                  max_fevals=self._share(state.fevals, len(state.population)),
+                                  max_fevals=self._share(state.fevals, self._n_offspring(state.population)),
                                   expected_fevals=parent.fevals))
         return self._exploit_and_select(state, generation, jobs, next_id)
+
+    def parents(self, population: Sequence[Member]) -> list[Member]:
+        """Each offspring's parent, slot by slot: every member once (the paper), or with ``offspring``
+        that many, the members in rank order, cycled (a small population early on still makes a full
+        generation: several offspring of the minimal network, each with its own mutation and seeds)."""
+        return [population[slot % len(population)] for slot in range(self._n_offspring(population))]
+
+    def _n_offspring(self, population: Sequence[Member]) -> int:
+        return len(population) if self.offspring is None else self.offspring
 
     def _exploit_and_select(self, state: ExplorationState, generation: int, jobs: list[Offspring],
                             next_neuron_id: int) -> ExplorationState:

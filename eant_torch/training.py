@@ -130,7 +130,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     ]
     exploration = Exploration(
         task=built.task, test_task=built.test_task, exploiter=built.exploiter, mutation=built.mutation,
-        executor=built.executor, seed=cfg.seed, population=cfg.population,
+        executor=built.executor, seed=cfg.seed, population=cfg.population, offspring=cfg.offspring,
         structural_mutation_probability=cfg.structural_mutation_probability,
         crossover_probability=cfg.crossover_probability,
         crossover=crossover_operator() if cfg.crossover_probability > 0 else None,

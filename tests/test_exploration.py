@@ -142,6 +142,21 @@ def test_bad_arguments_are_refused() -> None:
         exploration(structural_mutation_probability=2.0)
     with pytest.raises(ValueError, match="crossover operator"):
         exploration(crossover_probability=0.5)
+    with pytest.raises(ValueError, match="offspring"):
+        exploration(offspring=0)
+
+
+def test_offspring_fills_a_generation_from_the_members_in_rank_order() -> None:
+    state = exploration(offspring=3, exploiter=CMAES(max_generations=15, runs=1, keep=1)).run(2)
+    first = [r for r in state.lineage if r["born"] == 1]
+    assert [r["parent"] for r in first] == [0, 0, 0]  # the minimal network is the only member
+    assert len({r["fitness"] for r in first}) == 3  # each with its own mutation and seeds
+    ranked = sorted((r for r in state.lineage if r["born"] <= 1), key=lambda r: (-r["fitness"], r["id"]))
+    second = [r["parent"] for r in state.lineage if r["born"] == 2]
+    assert second == [r["id"] for r in ranked[:3]]
+    # without the option, every member makes one offspring
+    plain = exploration(exploiter=CMAES(max_generations=15, runs=1, keep=1)).run(1)
+    assert [r["parent"] for r in plain.lineage if r["born"] == 1] == [0]
 
 
 def test_seeds_depend_only_on_the_place_in_the_run() -> None:
