@@ -10,7 +10,10 @@ reported (one round can be 30 % slower than the next on a shared machine).
 Time is split into evaluation (``task.evaluate`` and the weight matrix it
 is given), optimiser (ask, tell, stop checks) and the rest (glue). "kernel fevals/s" is ``task.evaluate`` alone on the same networks
 with the batch size the runs use (3 x popsize rows), timed at the start of
-the same round: the ceiling for the end-to-end figure. The 6 DOF rows exploit the minimal
+every round, each network's fastest time over the rounds counting (6 DOF:
+timed before and after the runs, the faster counting): the ceiling for the
+end-to-end figure, which one slow moment of a shared machine during a short
+kernel timing cannot lower. The 6 DOF rows exploit the minimal
 16 -> 6 network for ``GENERATIONS_6DOF`` generations on the full training
 set, and (torch backends) for ``GENERATIONS_SUBSAMPLE`` generations with
 candidates scored on ``SUBSAMPLE`` training moves (the servo6dof
@@ -70,7 +73,7 @@ def kernel_seconds_per_feval(task: ServoTask, genome: Genome, rows: int) -> floa
 def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES, kernel_s: list[float]) -> dict[str, float]:
     """Exploit every genome; ``kernel_s[i]``: the kernel's seconds per feval for genome ``i``."""
     wall = fevals = eval_s = cma_s = kernel = 0.0
-    best = []
+    best, per_network = [], []
     for index, genome in enumerate(genomes):
         seeds = np.random.SeedSequence(index).spawn(RUNS)
         start = time.perf_counter()
@@ -78,11 +81,13 @@ def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES, kernel_s: list[f
         wall += time.perf_counter() - start
         used = sum(r.fevals for r in results)
         fevals += used
+        per_network.append(used)
         kernel += used * kernel_s[index]
         eval_s += results[0].stats["eval_seconds"]  # one Fitness per job: the same for every run
         cma_s += results[0].stats["cma_seconds"]
         best.append(max(r.fitness for r in results))
-    return {"wall_s": wall, "fevals": fevals, "eval_s": eval_s, "cma_s": cma_s, "kernel_s": kernel, "best": best}
+    return {"wall_s": wall, "fevals": fevals, "eval_s": eval_s, "cma_s": cma_s, "kernel_s": kernel, "best": best,
+            "fevals_per_network": per_network}
 
 
 def row(label: str, backend: str, measured: dict[str, float]) -> dict[str, Any]:
@@ -107,31 +112,44 @@ def main() -> None:
     task3 = ServoTask(dof=3, split="train", seed=0)
     genomes = population()
     cma_few = {"window": 5000, "tol_improvement": 1e-5, "tol_std": 5e-4, "max_generations": MAX_GENERATIONS}
-    # each backend's fastest round, as the kernel's figure is a best-of too; the kernel alone (at the
-    # batch size of each network's lockstep runs) is timed again in every round, so that a round's
-    # share of the kernel compares two figures of the same machine state
+    # each backend's fastest round against the kernel's fastest figure (the ceiling): the kernel alone
+    # (at the batch size of each network's lockstep runs) is timed in every round, and each network's
+    # fastest time over the rounds counts, so that a slow moment of a shared machine during one
+    # short kernel timing cannot raise a backend's share
     rounds: dict[str, list[dict[str, Any]]] = {backend: [] for backend in BACKENDS}
+    kernel3 = [float("inf")] * len(genomes)
     for _ in range(ROUNDS):
-        kernel3 = [kernel_seconds_per_feval(task3, g, RUNS * popsize(g)) for g in genomes]
+        kernel3 = [min(k, kernel_seconds_per_feval(task3, g, RUNS * popsize(g))) for k, g in zip(kernel3, genomes)]
         for backend in BACKENDS:
             rounds[backend].append(exploit(genomes, task3, CMAES(backend=backend, **cma_few), kernel3))
     for backend, measured in rounds.items():
         fastest = min(measured, key=lambda m: m["wall_s"])
+        fastest["kernel_s"] = sum(f * k for f, k in zip(fastest["fevals_per_network"], kernel3))
         rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, fastest))
     task6 = ServoTask(dof=6, split="train", seed=0)
     genome6 = minimal(16, 6, weight=0.01)
-    kernel6 = [kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6))]
-    for backend in BACKENDS:
-        m = exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_6DOF, tol_std=0.0), kernel6)
+    kernel6 = kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6))
+    measured6 = {backend: exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_6DOF,
+                                                          tol_std=0.0), [kernel6]) for backend in BACKENDS}
+    kernel6 = min(kernel6, kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6)))  # the faster of two
+    for backend, m in measured6.items():
+        m["kernel_s"] = m["fevals"] * kernel6
         rows.append(row("6 DOF, minimal network", backend, m))
     pop6 = popsize(genome6)
     cases = np.sort(np.random.default_rng(0).choice(task6.n_tasks, size=SUBSAMPLE, replace=False))
-    subset = kernel_seconds_per_feval(task6.subset(cases), genome6, pop6)
-    full = kernel_seconds_per_feval(task6, genome6, RUNS)
-    mixed = [(pop6 * subset + full) / (pop6 + 1)]
-    for backend in TORCH_BACKENDS:
-        m = exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_SUBSAMPLE, tol_std=0.0,
-                                            window=10**6, subsample=SUBSAMPLE), mixed)
+
+    def mix() -> float:
+        subset = kernel_seconds_per_feval(task6.subset(cases), genome6, pop6)
+        full = kernel_seconds_per_feval(task6, genome6, RUNS)
+        return (pop6 * subset + full) / (pop6 + 1)
+
+    mixed = mix()
+    measured_sub = {backend: exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_SUBSAMPLE,
+                                                             tol_std=0.0, window=10**6, subsample=SUBSAMPLE), [mixed])
+                    for backend in TORCH_BACKENDS}
+    mixed = min(mixed, mix())
+    for backend, m in measured_sub.items():
+        m["kernel_s"] = m["fevals"] * mixed
         rows.append(row(f"6 DOF, minimal network, subsample {SUBSAMPLE}", backend, m))
     pycma = {r["case"]: r["fevals_per_s"] for r in rows if r["backend"] == "pycma"}
     for r in rows:
@@ -149,7 +167,8 @@ def main() -> None:
              f"generations (3 DOF: {ROUNDS} rounds over the backends, each backend's fastest kept) and "
              f"{GENERATIONS_6DOF} (6 DOF; {GENERATIONS_SUBSAMPLE} with a subsample of "
              f"{SUBSAMPLE} of {task6.n_tasks} moves, each generation's best per run also on all of them); the kernel was compiled before the clock "
-             f"(first evaluation). Load average at the end: {load_average()}.")
+             f"(first evaluation); the kernel's figure is its fastest timing (3 DOF: over the rounds; 6 DOF: before or "
+             f"after the runs). Load average at the end: {load_average()}.")
     write_result("e2e", title="End to end: one cmaes_few exploitation per network, on each CMA-ES backend",
                  command="python -m bench e2e", rows=rows, markdown=table, notes=notes)
 
