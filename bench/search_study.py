@@ -53,8 +53,6 @@ METHODS = {
     "eant_plus_pop1": ["+experiment=eant_plus", "population=1"],  # one member: each generation grows the best
     "eant_plus_pop2": ["+experiment=eant_plus", "population=2"],
     "eant_plus_fill": ["+experiment=eant_plus", "offspring=6"],  # six offspring from the first generation on
-    # offspring started at their parent's stds, and a rung ranked with the start point counted
-    "eant_plus_warm": ["+experiment=eant_plus", "exploitation.inherit_stds=true", "+halving.rank=overall"],
     "eant_plus_8n": PAPER_PARENTS,  # eight new neurons per step, into any neuron, and jumpers
     "eant_plus_4n": [*PAPER_PARENTS, "mutation.new_neurons=4"],  # ... four (eant_plus of session 10)
     "eant_plus_2n": TWO_NEURONS,
