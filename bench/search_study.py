@@ -51,7 +51,6 @@ WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
     "eant_plus_pop1": ["+experiment=eant_plus", "population=1"],  # one member: each generation grows the best
-    "eant_plus_pop2": ["+experiment=eant_plus", "population=2"],
     "eant_plus_fill": ["+experiment=eant_plus", "offspring=6"],  # six offspring from the first generation on
     "eant_plus_8n": PAPER_PARENTS,  # eight new neurons per step, into any neuron, and jumpers
     "eant_plus_4n": [*PAPER_PARENTS, "mutation.new_neurons=4"],  # ... four (eant_plus of session 10)

@@ -105,8 +105,8 @@ def check_run_config(cfg: DictConfig) -> None:
 
 # The parts of an EANT run; a NEAT run (a `neat` node, conf/experiment/neat.yaml) has none of them.
 EANT_GROUPS = ("exploitation", "executor", "mutation", "initial_structure")
-EANT_KEYS = ("structural_mutation_probability", "crossover_probability", "output_activation", "selection",
-             "clone_tolerance")
+EANT_KEYS = ("offspring", "structural_mutation_probability", "crossover_probability", "output_activation",
+             "selection", "clone_tolerance")
 
 
 def _check_neat_run(cfg: DictConfig) -> None:

@@ -245,6 +245,7 @@ BAD = {
     "neat.checkpoint_every=0": "neat: checkpoint_every must be an integer >= 1, got 0",
     "exploitation=es": "exploitation: EANT's, not used by the NEAT control",
     "selection=legacy": "selection=legacy: EANT's, not used by the NEAT control",
+    "offspring=3": "offspring=3: EANT's, not used by the NEAT control",
     "population=0": "population must be an integer >= 1, got 0",
     "population=1": "population=1 is less than one NEAT species (min_species_size and elitism make it 2",
 }
