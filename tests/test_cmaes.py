@@ -142,8 +142,14 @@ def test_inherit_stds_stores_the_final_stds_and_starts_the_next_run_there(task, 
     assert CMAES(runs=1).coordinate_scale(grown.weights[grown_genes], steps) is None  # off: sigma0 for all
     (child,) = cma.run_batch(grown, task, seeds(1, entropy=8))
     assert child.fitness >= parent.fitness  # it starts at the parent's optimum and searches near it
+    floored = CMAES(runs=1, inherit_stds=True, tol_std=1e-6, new_outgoing_sigma=0.1)
+    fixed = floored.coordinate_scale(grown.weights[grown_genes], steps, kinds)
+    np.testing.assert_allclose(fixed[~known & ~inputs] * 0.5, 0.1)  # the new neuron's outputs at the set std
+    np.testing.assert_array_equal(fixed[known | inputs], scale[known | inputs])  # the rest as without it
     with pytest.raises(ValueError, match="two warm starts"):
         CMAES(inherit_stds=True, inherited_sigma=0.1)
+    with pytest.raises(ValueError, match="setting of inherit_stds"):
+        CMAES(new_outgoing_sigma=0.1)
 
 
 def test_optimises_output_weights_only_when_asked(task, genome):
