@@ -146,10 +146,16 @@ def test_inherit_stds_stores_the_final_stds_and_starts_the_next_run_there(task, 
     fixed = floored.coordinate_scale(grown.weights[grown_genes], steps, kinds)
     np.testing.assert_allclose(fixed[~known & ~inputs] * 0.5, 0.1)  # the new neuron's outputs at the set std
     np.testing.assert_array_equal(fixed[known | inputs], scale[known | inputs])  # the rest as without it
+    floor = 2 * np.median(steps[known])
+    raised = CMAES(runs=1, inherit_stds=True, tol_std=1e-6, min_inherited_sigma=floor).coordinate_scale(
+        grown.weights[grown_genes], steps, kinds)
+    np.testing.assert_allclose(raised[known] * 0.5, np.maximum(steps[known], floor))  # no inherited std below it
     with pytest.raises(ValueError, match="two warm starts"):
         CMAES(inherit_stds=True, inherited_sigma=0.1)
     with pytest.raises(ValueError, match="setting of inherit_stds"):
         CMAES(new_outgoing_sigma=0.1)
+    with pytest.raises(ValueError, match="min_inherited_sigma is a setting of inherit_stds"):
+        CMAES(min_inherited_sigma=0.1)
 
 
 def test_optimises_output_weights_only_when_asked(task, genome):
