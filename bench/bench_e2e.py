@@ -70,9 +70,9 @@ def kernel_seconds_per_feval(task: ServoTask, genome: Genome, rows: int) -> floa
         return timeit(lambda: task.evaluate(net, weights), min_time=0.2, repeats=3) / rows
 
 
-def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES, kernel_s: list[float]) -> dict[str, float]:
-    """Exploit every genome; ``kernel_s[i]``: the kernel's seconds per feval for genome ``i``."""
-    wall = fevals = eval_s = cma_s = kernel = 0.0
+def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES) -> dict[str, Any]:
+    """Exploit every genome: wall, evaluation and optimiser seconds, and the evaluations per genome."""
+    wall = fevals = eval_s = cma_s = 0.0
     best, per_network = [], []
     for index, genome in enumerate(genomes):
         seeds = np.random.SeedSequence(index).spawn(RUNS)
@@ -82,12 +82,18 @@ def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES, kernel_s: list[f
         used = sum(r.fevals for r in results)
         fevals += used
         per_network.append(used)
-        kernel += used * kernel_s[index]
         eval_s += results[0].stats["eval_seconds"]  # one Fitness per job: the same for every run
         cma_s += results[0].stats["cma_seconds"]
         best.append(max(r.fitness for r in results))
-    return {"wall_s": wall, "fevals": fevals, "eval_s": eval_s, "cma_s": cma_s, "kernel_s": kernel, "best": best,
+    return {"wall_s": wall, "fevals": fevals, "eval_s": eval_s, "cma_s": cma_s, "best": best,
             "fevals_per_network": per_network}
+
+
+def with_kernel(measured: dict[str, Any], seconds_per_feval: list[float]) -> dict[str, Any]:
+    """``measured`` with ``kernel_s``: what its evaluations cost in the kernel alone (``seconds_per_feval[i]``
+    for genome ``i``)."""
+    kernel = sum(f * k for f, k in zip(measured["fevals_per_network"], seconds_per_feval))
+    return {**measured, "kernel_s": kernel}
 
 
 def row(label: str, backend: str, measured: dict[str, float]) -> dict[str, Any]:
@@ -121,20 +127,22 @@ def main() -> None:
     for _ in range(ROUNDS):
         kernel3 = [min(k, kernel_seconds_per_feval(task3, g, RUNS * popsize(g))) for k, g in zip(kernel3, genomes)]
         for backend in BACKENDS:
-            rounds[backend].append(exploit(genomes, task3, CMAES(backend=backend, **cma_few), kernel3))
+            rounds[backend].append(exploit(genomes, task3, CMAES(backend=backend, **cma_few)))
     for backend, measured in rounds.items():
         fastest = min(measured, key=lambda m: m["wall_s"])
-        fastest["kernel_s"] = sum(f * k for f, k in zip(fastest["fevals_per_network"], kernel3))
-        rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, fastest))
+        rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, with_kernel(fastest, kernel3)))
     task6 = ServoTask(dof=6, split="train", seed=0)
     genome6 = minimal(16, 6, weight=0.01)
-    kernel6 = kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6))
+
+    def full6() -> float:
+        return kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6))
+
+    kernel6 = full6()
     measured6 = {backend: exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_6DOF,
-                                                          tol_std=0.0), [kernel6]) for backend in BACKENDS}
-    kernel6 = min(kernel6, kernel_seconds_per_feval(task6, genome6, RUNS * popsize(genome6)))  # the faster of two
+                                                          tol_std=0.0)) for backend in BACKENDS}
+    kernel6 = min(kernel6, full6())  # the faster of the timings before and after the runs
     for backend, m in measured6.items():
-        m["kernel_s"] = m["fevals"] * kernel6
-        rows.append(row("6 DOF, minimal network", backend, m))
+        rows.append(row("6 DOF, minimal network", backend, with_kernel(m, [kernel6])))
     pop6 = popsize(genome6)
     cases = np.sort(np.random.default_rng(0).choice(task6.n_tasks, size=SUBSAMPLE, replace=False))
 
@@ -145,12 +153,11 @@ def main() -> None:
 
     mixed = mix()
     measured_sub = {backend: exploit([genome6], task6, CMAES(backend=backend, max_generations=GENERATIONS_SUBSAMPLE,
-                                                             tol_std=0.0, window=10**6, subsample=SUBSAMPLE), [mixed])
+                                                             tol_std=0.0, window=10**6, subsample=SUBSAMPLE))
                     for backend in TORCH_BACKENDS}
     mixed = min(mixed, mix())
     for backend, m in measured_sub.items():
-        m["kernel_s"] = m["fevals"] * mixed
-        rows.append(row(f"6 DOF, minimal network, subsample {SUBSAMPLE}", backend, m))
+        rows.append(row(f"6 DOF, minimal network, subsample {SUBSAMPLE}", backend, with_kernel(m, [mixed])))
     pycma = {r["case"]: r["fevals_per_s"] for r in rows if r["backend"] == "pycma"}
     for r in rows:
         r["speedup_vs_pycma"] = r["fevals_per_s"] / pycma[r["case"]] if r["case"] in pycma else None

@@ -63,19 +63,23 @@ def in_run(fitness: Fitness, strategy: CMARuns, task: ServoTask, seconds: dict[s
     return weights
 
 
+def generators(index: int) -> list[np.random.Generator]:
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(index).spawn(RUNS)]
+
+
 def main() -> None:
     torch.set_num_threads(1)
     task = ServoTask(dof=3, split="train", seed=0)
     cma = CMAES(backend=BACKEND)
+    genomes = population()
     inside: dict[str, float] = defaultdict(float)
     alone: dict[str, float] = defaultdict(float)
-    for index, genome in enumerate(population()):
+    for index, genome in enumerate(genomes):
         fitness = Fitness(genome, task, trainable_genes(genome, outputs=False))
         x0 = genome.weights[fitness.genes]
-        rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(index).spawn(RUNS)]
         fitness(np.repeat(x0[None], 2, axis=0))  # the kernel compiled before the clock
-        weights = in_run(fitness, cma.start(x0, rngs), task, inside)
-        strategy = cma.start(x0, [np.random.default_rng(s) for s in np.random.SeedSequence(index).spawn(RUNS)])
+        weights = in_run(fitness, cma.start(x0, generators(index)), task, inside)
+        strategy = cma.start(x0, generators(index))
         values = np.random.default_rng(index).standard_normal((RUNS, strategy.popsize))
         start = time.perf_counter()
         for _ in range(GENERATIONS):
@@ -85,7 +89,7 @@ def main() -> None:
         with torch.inference_mode():
             alone["evaluation"] += GENERATIONS * timeit(lambda: task.evaluate(fitness.net, weights), min_time=0.2,
                                                         repeats=3)
-    generations = GENERATIONS * len(population())
+    generations = GENERATIONS * len(genomes)
     per = {k: 1e6 * v / generations for k, v in inside.items()}
     optimiser = per["ask"] + per["tell and stop checks"]
     base = {k: 1e6 * v / generations for k, v in alone.items()}
@@ -106,7 +110,7 @@ def main() -> None:
                              else round(r["tight_loop_us"]), "" if r["ratio"] is None else f"{r['ratio']:.2f}x"]
                             for r in rows])
     notes = (f"`{BACKEND}` backend, {RUNS} lockstep runs per network, {GENERATIONS} generations on each of the "
-             f"{len(population())} networks of `bench e2e` (mean per generation over all of them); tight loops: the "
+             f"{len(genomes)} networks of `bench e2e` (mean per generation over all of them); tight loops: the "
              f"optimiser alone for as many generations, `task.evaluate` best of 3 blocks of 0.2 s on the last "
              f"generation's rows; the kernel compiled before the clock. Load average at the end: {load_average()}.")
     write_result("inrun", title="Inside a run against a tight loop (3 DOF, one generation's parts)",

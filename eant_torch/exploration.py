@@ -345,7 +345,9 @@ class Exploration:
         generation = state.generation + 1
         next_id = state.next_neuron_id
         jobs = []
-        for slot, parent in enumerate(self.parents(state.population)):
+        parents = self.parents(state.population)
+        share = self._share(state.fevals, len(parents))
+        for slot, parent in enumerate(parents):
             genome, origin = parent.genome, "copy"
             rng = self._rng(generation, slot, MUTATION)
             if self.p_crossover and rng.random() < self.p_crossover and len(state.population) > 1:
@@ -359,7 +361,7 @@ class Exploration:
             boost = self.exploiter.needs_boost(parent.stats)
             jobs.append(Offspring(slot=slot, parent=parent.id, genome=genome, origin=origin, boost=boost,
                                   seeds=self._seeds(generation, slot, boost),
-                                  max_fevals=self._share(state.fevals, self._n_offspring(state.population)),
+                                  max_fevals=share,
                                   expected_fevals=parent.fevals))
         return self._exploit_and_select(state, generation, jobs, next_id)
 
@@ -367,10 +369,8 @@ class Exploration:
         """Each offspring's parent, slot by slot: every member once (the paper), or with ``offspring``
         that many, the members in rank order, cycled (a small population early on still makes a full
         generation: several offspring of the minimal network, each with its own mutation and seeds)."""
-        return [population[slot % len(population)] for slot in range(self._n_offspring(population))]
-
-    def _n_offspring(self, population: Sequence[Member]) -> int:
-        return len(population) if self.offspring is None else self.offspring
+        count = len(population) if self.offspring is None else self.offspring
+        return [population[slot % len(population)] for slot in range(count)]
 
     def _exploit_and_select(self, state: ExplorationState, generation: int, jobs: list[Offspring],
                             next_neuron_id: int) -> ExplorationState:
