@@ -50,6 +50,9 @@ TWO_NEURONS = [*PAPER_PARENTS, "mutation.new_neurons=2"]  # ... two new neurons 
 WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  # cmaes_few's cap
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
+    "eant_plus_10n": ["+experiment=eant_plus", "mutation.new_neurons=10"],  # ten new neurons per step
+    # ... and the run's champion chosen on the validation split (fresh poses), not on train fitness
+    "eant_plus_10n_val": ["+experiment=eant_plus", "mutation.new_neurons=10", "champion=validation"],
     "eant_plus_pop1": ["+experiment=eant_plus", "population=1"],  # one member: each generation grows the best
     "eant_plus_fill": ["+experiment=eant_plus", "offspring=6"],  # six offspring from the first generation on
     "eant_plus_8n": PAPER_PARENTS,  # eight new neurons per step, into any neuron, and jumpers

@@ -21,6 +21,7 @@ crossover_probability: 0.0    # off in the paper's experiments
 output_activation: linear     # activation of the output neurons of the initial network
 selection: paper              # paper: a structure at most doubles per generation, near-clones kept once; legacy: best first
 clone_tolerance: 1.0e-06      # near-clones: same structure, train fitness equal within this (relative)
+champion: null                # the run's result: null, the best member on train fitness; validation: on the task's validation split
 pruning: null                 # a tolerance (e.g. 0.005): prune the final champion into best_pruned.json
 resume: null                  # a run directory to continue from its last complete generation
 overwrite: false              # true: clear a previous run's results from the run directory and start afresh

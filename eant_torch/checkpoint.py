@@ -137,6 +137,7 @@ def _check_payload(payload: dict[str, Any]) -> None:
         ids.add(member_id)
         _get(member, "fitness", where, "number")
         _get(member, "test_fitness", where, "number", optional=True)
+        _get(member, "validation_fitness", where, "number", optional=True)
         _get(member, "parent", where, "count", optional=True)
         born = _get(member, "born", where, "count")
         if born > generation:

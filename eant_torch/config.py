@@ -40,6 +40,7 @@ class RunConfig:
     output_activation: str = "linear"
     selection: str = "paper"
     clone_tolerance: float = 1e-6
+    champion: Any = None
     initial_structure: Any = None
     pruning: Any = None
     mutation: Any = None
@@ -89,6 +90,8 @@ def check_run_config(cfg: DictConfig) -> None:
         check_probability("crossover_probability", cfg.crossover_probability)
         check_choice("output_activation", cfg.output_activation, ACTIVATIONS)
         check_choice("selection", cfg.selection, SELECTION_RULES)
+        if cfg.champion is not None:
+            check_choice("champion", cfg.champion, CHAMPION_RULES)
         check_in_range("clone_tolerance", cfg.clone_tolerance, 0.0, 1.0, high_open=True)
         check_in_range("pruning", cfg.pruning, 0.0, 1.0, high_open=True, none_ok=True)
     except ValueError as error:
@@ -106,7 +109,8 @@ def check_run_config(cfg: DictConfig) -> None:
 # The parts of an EANT run; a NEAT run (a `neat` node, conf/experiment/neat.yaml) has none of them.
 EANT_GROUPS = ("exploitation", "executor", "mutation", "initial_structure")
 EANT_KEYS = ("offspring", "structural_mutation_probability", "crossover_probability", "output_activation",
-             "selection", "clone_tolerance")
+             "selection", "clone_tolerance", "champion")
+CHAMPION_RULES = ("validation",)  # champion: how the run's result is chosen (null: best train fitness)
 
 
 def _check_neat_run(cfg: DictConfig) -> None:

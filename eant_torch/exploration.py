@@ -63,6 +63,7 @@ class Member:
     origin: str
     fevals: int = 0
     stats: dict[str, Any] = field(default_factory=dict)
+    validation_fitness: float | None = None  # on the task's validation split (champion=validation)
 
     @property
     def size(self) -> dict[str, int]:
@@ -72,7 +73,7 @@ class Member:
         """Everything but the genome: the line of ``members.jsonl``."""
         return {
             "id": self.id, "fitness": self.fitness, "test_fitness": self.test_fitness,
-            "parent": self.parent, "born": self.born, "origin": self.origin, "fevals": self.fevals,
+            "validation_fitness": self.validation_fitness, "parent": self.parent, "born": self.born, "origin": self.origin, "fevals": self.fevals,
             "stats": self.stats, **self.size,
         }
 
@@ -85,6 +86,7 @@ class Member:
             id=data["id"], genome=Genome.from_dict(data["genome"]), fitness=data["fitness"],
             test_fitness=data["test_fitness"], parent=data["parent"], born=data["born"],
             origin=data["origin"], fevals=data["fevals"], stats=data["stats"],
+            validation_fitness=data.get("validation_fitness"),
         )
 
 
@@ -113,8 +115,13 @@ class ExplorationState:
 
     @property
     def champion(self) -> Member:
-        """The member that solved the task, if one did; otherwise the best."""
-        return next((m for m in self.population if m.id == self.solved_by), self.best)
+        """The member that solved the task, if one did; otherwise the best on the validation split
+        where members were scored on one (champion=validation, ties in train rank), else the best."""
+        solver = next((m for m in self.population if m.id == self.solved_by), None)
+        if solver is not None:
+            return solver
+        validated = [m for m in self.population if m.validation_fitness is not None]
+        return max(validated, key=lambda m: m.validation_fitness) if validated else self.best
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -254,6 +261,7 @@ class Exploration:
         crossover_probability: float = 0.0,
         crossover: Callable[[Genome, Genome, np.random.Generator], Genome] | None = None,
         test_task: Task | None = None,
+        validation_task: Task | None = None,
         output_activation: str = "linear",
         initial_structure: InitialStructure | None = None,
         selection: str = "paper",
@@ -280,7 +288,7 @@ class Exploration:
             0.0 <= clone_tolerance < 1.0
         ):
             raise ValueError(f"clone_tolerance must be a number in [0, 1), got {clone_tolerance!r}")
-        self.task, self.test_task = task, test_task
+        self.task, self.test_task, self.validation_task = task, test_task, validation_task
         self.exploiter, self.mutation, self.executor = exploiter, mutation, executor
         self.seed = seed
         self.population, self.offspring = population, offspring
@@ -380,11 +388,13 @@ class Exploration:
             reporter.on_generation_start(generation, len(jobs))
         results = self._run_jobs(generation, jobs, state.fevals)
         newborn, solver, fevals_at_solve = self._newborn(state, generation, jobs, results)
+        validated = sum(m.validation_fitness is not None for m in newborn)  # one evaluation each, counted
         survivors = select(state.population, newborn, size=self.population, rule=self.selection,
                            clone_tolerance=self.clone_tolerance, first=solver)  # the solver stays
         new_state = ExplorationState(
             generation=generation, population=survivors, next_member_id=state.next_member_id + len(newborn),
-            next_neuron_id=next_neuron_id, fevals=state.fevals + sum(r.fevals for r in results),
+            next_neuron_id=next_neuron_id,
+            fevals=state.fevals + sum(r.fevals for r in results) + validated,
             wall_seconds=state.wall_seconds + (time.perf_counter() - start), history=list(state.history),
             lineage=state.lineage + [m.record() for m in newborn],
             solved_by=None if solver is None else solver.id, fevals_at_solve=fevals_at_solve,
@@ -480,10 +490,11 @@ class Exploration:
         for job, result in zip(jobs, results):
             for run in result.kept:
                 test = evaluate_genome(self.test_task, run.genome) if self.test_task else None
+                validation = evaluate_genome(self.validation_task, run.genome) if self.validation_task else None
                 member = Member(
                     id=state.next_member_id + len(newborn), genome=run.genome, fitness=float(run.fitness),
                     test_fitness=test, parent=job.parent, born=generation, origin=job.origin,
-                    fevals=run.fevals, stats=dict(run.stats),
+                    fevals=run.fevals, stats=dict(run.stats), validation_fitness=validation,
                 )
                 newborn.append(member)
                 if solver is None and run.solved:
@@ -501,7 +512,7 @@ class Exploration:
 
 def history_row(state: ExplorationState, newborn: Sequence[Member], seconds: float) -> dict[str, Any]:
     """The ``history.jsonl`` line of a complete generation."""
-    best = state.best
+    best, champion = state.best, state.champion
     fitness = np.array([m.fitness for m in state.population])
     tests = [m.test_fitness for m in state.population if m.test_fitness is not None]
     new_fevals = sum(m.fevals for m in newborn)
@@ -520,5 +531,10 @@ def history_row(state: ExplorationState, newborn: Sequence[Member], seconds: flo
         "fevals_per_second": round(new_fevals / seconds, 1) if seconds > 0 else None,
         "solved_by": state.solved_by,
         "fevals_at_solve": state.fevals_at_solve,
+        # the run's result (best.json): the solver, the best on the validation split, or the best
+        "champion_id": champion.id,
+        "champion_train": champion.fitness,
+        "champion_validation": champion.validation_fitness,
+        "champion_test": champion.test_fitness,
     }
 

@@ -39,6 +39,7 @@ class Built:
 
     task: Task
     test_task: Task | None
+    validation_task: Task | None
     exploiter: Exploiter
     mutation: Mutator
     executor: Executor
@@ -58,15 +59,20 @@ def build(cfg: DictConfig) -> Built:
     exploiter = instantiate(cfg, "exploitation")
     mutation = instantiate(cfg, "mutation")
     task = instantiate(cfg, "task")
-    test_task = None
+    test_task = validation_task = None
     task_class = type(task)
-    if "split" in inspect.signature(task_class).parameters:
+    has_splits = "split" in inspect.signature(task_class).parameters
+    if has_splits:
         test_task = instantiate(cfg, "task", split="test")
+    if cfg.champion == "validation":
+        if not has_splits:
+            raise ConfigError(f"champion=validation: the task {task_class.__name__} has no validation split")
+        validation_task = instantiate(cfg, "task", split="validation")
     halving = build_halving(cfg.halving, exploiter)
     executor = instantiate(cfg, "executor")
     initial_structure = instantiate(cfg, "initial_structure")
-    return Built(task=task, test_task=test_task, exploiter=exploiter, mutation=mutation, executor=executor,
-                 initial_structure=initial_structure, halving=halving)
+    return Built(task=task, test_task=test_task, validation_task=validation_task, exploiter=exploiter,
+                 mutation=mutation, executor=executor, initial_structure=initial_structure, halving=halving)
 
 
 def build_halving(node: Any, exploiter: Exploiter) -> Halving | None:
@@ -129,7 +135,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
                      exploitation_budget=built.exploiter.planned_generations()),
     ]
     exploration = Exploration(
-        task=built.task, test_task=built.test_task, exploiter=built.exploiter, mutation=built.mutation,
+        task=built.task, test_task=built.test_task, validation_task=built.validation_task, exploiter=built.exploiter, mutation=built.mutation,
         executor=built.executor, seed=cfg.seed, population=cfg.population, offspring=cfg.offspring,
         structural_mutation_probability=cfg.structural_mutation_probability,
         crossover_probability=cfg.crossover_probability,
@@ -157,8 +163,12 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: 
     """The short table printed at the end of a run (``state``: anything with its ``champion`` and counters)."""
     best = state.champion
     test = "n/a" if best.test_fitness is None else f"{best.test_fitness:.4f}"
+    validated = state.solved_by is None and best.validation_fitness is not None  # champion=validation
+    label = ("champion fitness" if state.solved_by is not None
+             else "champion's train fitness" if validated else "best train fitness")
     rows = [
-        ("best train fitness" if state.solved_by is None else "champion fitness", f"{best.fitness:.4f}"),
+        (label, f"{best.fitness:.4f}"),
+        *([("its validation fitness", f"{best.validation_fitness:.4f}")] if validated else []),
         ("its test fitness", test),
         ("size", f"{len(best.genome)} weights, {best.genome.n_hidden} hidden, {best.genome.n_jumpers} jumpers"),
         ("generations", str(state.generation)),

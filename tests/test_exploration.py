@@ -165,3 +165,23 @@ def test_seeds_depend_only_on_the_place_in_the_run() -> None:
     b = exploration()._seeds(3, 2, False)
     assert [s.generate_state(2).tolist() for s in a] == [s.generate_state(2).tolist() for s in b]
     assert len({tuple(s.generate_state(2)) for s in a + e._seeds(3, 1, False)}) == 2 * len(a)
+
+
+def test_a_validation_task_chooses_the_champion_and_its_evaluations_count() -> None:
+    validation = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=3)
+    plain = exploration(exploiter=CMAES(max_generations=15, runs=1, keep=1)).run(2)
+    state = exploration(exploiter=CMAES(max_generations=15, runs=1, keep=1), validation_task=validation).run(2)
+    assert stable(state.history) != stable(plain.history)  # the rows gain the validated champion
+    assert [m.fitness for m in state.population] == [m.fitness for m in plain.population]  # the search is the same
+    for member in state.population:
+        assert member.validation_fitness == evaluate_genome(validation, member.genome)
+    assert state.champion.validation_fitness == max(m.validation_fitness for m in state.population)
+    assert plain.champion is plain.best and all(m.validation_fitness is None for m in plain.population)
+    # one evaluation per member on the validation split, counted in the run's evaluations
+    assert state.fevals == plain.fevals + len(state.lineage)
+    last = state.history[-1]
+    assert last["champion_id"] == state.champion.id and last["champion_test"] == state.champion.test_fitness
+    assert last["champion_validation"] == state.champion.validation_fitness
+    assert all(r["validation_fitness"] is not None for r in state.lineage)
+    again = ExplorationState.from_dict(json.loads(json.dumps(state.to_dict())))
+    assert again.champion.id == state.champion.id

@@ -246,6 +246,7 @@ BAD = {
     "exploitation=es": "exploitation: EANT's, not used by the NEAT control",
     "selection=legacy": "selection=legacy: EANT's, not used by the NEAT control",
     "offspring=3": "offspring=3: EANT's, not used by the NEAT control",
+    "champion=validation": "champion=validation: EANT's, not used by the NEAT control",
     "population=0": "population must be an integer >= 1, got 0",
     "population=1": "population=1 is less than one NEAT species (min_species_size and elitism make it 2",
 }

@@ -214,6 +214,15 @@ def test_train_and_test_differ_but_share_the_no_move_level(task3: ServoTask, tas
             assert abs(task.no_move_fitness() + 0.85) < 0.01
 
 
+def test_the_validation_split_is_fresh_poses_like_the_test_split(task3_test: ServoTask, task6_test: ServoTask) -> None:
+    for test in (task3_test, task6_test):
+        validation = ServoTask(dof=test.dof, split="validation", seed=0)
+        assert validation.n_tasks == test.n_tasks == 1023
+        assert not torch.equal(validation.marker_points, test.marker_points)
+        assert float(camera.badness(validation.marker_points, validation.start_features).abs().max()) == 0.0
+    assert abs(ServoTask(dof=3, split="validation").no_move_fitness() + 0.85) < 0.01
+
+
 def test_set_sizes(task6: ServoTask, task6_test: ServoTask) -> None:
     assert (task6.n_tasks, task6_test.n_tasks) == (58_677, 1023)
     assert (task6.n_inputs, task6.n_outputs) == (16, 6)

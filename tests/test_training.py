@@ -120,6 +120,8 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     [
         ("population=-3", "population must be an integer >= 1"),
         ("offspring=0", "offspring must be an integer >= 1"),
+        ("champion=test", "champion must be one of"),
+        ("champion=validation task=double_pole", "champion=validation: the task PoleTask has no validation split"),
         ("generations=-1", "generations must be an integer >= 0"),
         ("structural_mutation_probability=1.5", "structural_mutation_probability must be a number in [0, 1]"),
         ("mutation.input_fraction=2", "input_fraction"),

@@ -17,9 +17,12 @@ from torch import Tensor
 from eant_torch.tasks import camera
 
 N_TEACH = 29
-N_TASKS = {(3, "train"): 1023, (3, "test"): 1023, (6, "train"): 58_677, (6, "test"): 1023, (6, "hard"): 1023}
+N_TASKS = {(3, "train"): 1023, (3, "test"): 1023, (6, "train"): 58_677, (6, "test"): 1023, (6, "hard"): 1023,
+           (3, "validation"): 1023, (6, "validation"): 1023}
 SPLITS = ("train", "test")  # the paper's pair; "hard" (6 DOF only) is an extra test set
-ALL_SPLITS = (*SPLITS, "hard")
+# "validation": fresh start poses from the test split's distribution, for choosing a run's champion
+# (champion=validation) without looking at the test split
+ALL_SPLITS = (*SPLITS, "hard", "validation")
 
 # Marker centres in the object plane (mm, x right / y down as seen from a teach pose).
 # Deliberately not a square: the diagonals 1-3 and 2-4 are 109.8 mm and 99.2 mm long.
