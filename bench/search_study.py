@@ -8,7 +8,8 @@ artefacts to ``docs/results/search/<method>_seed<s>/``.
 ``python -m bench.search_study report`` reads those copies and writes
 ``results.md``, ``results.json`` and ``fitness_vs_fevals.png`` there: for every
 method and budget in :data:`BUDGETS`, the test fitness (eq. 1 on the test split)
-of the best training-fitness network of the last generation that ended within
+of the run's champion (the best training-fitness network; with ``champion=validation``
+the best on the validation split) at the end of the last generation that ended within
 the budget, per seed, and their mean; where a run of that method and seed with
 that budget exists (``run --max-fevals B``: ``<method>_seed<s>_max<B>``), its
 final result instead (a fixed network's single generation outlasts 0.5 M
@@ -103,6 +104,11 @@ def at_budget(history: list[dict[str, Any]], budget: int) -> dict[str, Any] | No
     return within[-1] if within else None
 
 
+def champion(row: dict[str, Any]) -> tuple[float, float]:
+    """(train, test) fitness of a history row's champion (rows before champion=validation: the train-best)."""
+    return row.get("champion_train", row["best_train"]), row.get("champion_test", row["best_test"])
+
+
 def collect() -> dict[str, Any]:
     results: dict[str, Any] = {}
     for method in METHODS:
@@ -113,12 +119,12 @@ def collect() -> dict[str, Any]:
             row = {"seed": int(path.parent.name.rsplit("seed", 1)[1]), "wall_s": history[-1]["wall_seconds"],
                    "fevals": history[-1]["fevals"], "weights": history[-1]["best_weights"],
                    "hidden": history[-1]["best_hidden"],
-                   "curve": [[h["fevals"], h["best_train"], h["best_test"]] for h in history]}
+                   "curve": [[h["fevals"], *champion(h)] for h in history]}
             for budget in BUDGETS:
                 own = path.parent.with_name(f"{path.parent.name}_max{budget}") / "history.jsonl"
                 hit = (json.loads(own.read_text().splitlines()[-1]) if own.exists()  # a run with that budget
                        else at_budget(history, budget))
-                row[str(budget)] = None if hit is None else {"train": hit["best_train"], "test": hit["best_test"]}
+                row[str(budget)] = None if hit is None else dict(zip(("train", "test"), champion(hit)))
             per_seed.append(row)
         if per_seed:
             results[method] = per_seed
