@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import ROOT, markdown_table
+from eant_torch.genome import Genome
 
 OUT = ROOT / "docs" / "results" / "search"
 RUNS = ROOT / "outputs" / "search"
@@ -44,19 +45,21 @@ BUDGETS = (500_000, 1_000_000, 3_000_000)
 SLACK = 1.01  # a generation that ends within 1 % past a budget counts for it (the run's last one ends past it)
 FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitation.keep=1",
          "exploitation.max_generations=100000000"]
-# the earlier eant_plus settings: the paper's parents for a new neuron (any neuron) and its jumper operators
-PAPER_PARENTS = ["+experiment=eant_plus", "mutation.into_outputs=false", "mutation.p_add_forward=1.0",
+# the earlier eant_plus settings, each champion the train-best member
+# eant_plus of sessions 11-12: eight new neurons per step
+EIGHT = ["+experiment=eant_plus", "mutation.new_neurons=8", "champion=null"]
+# ... the paper's parents for a new neuron (any neuron) and its jumper operators
+PAPER_PARENTS = ["+experiment=eant_plus", "champion=null", "mutation.into_outputs=false", "mutation.p_add_forward=1.0",
                  "mutation.p_remove_forward=0.5"]
 TWO_NEURONS = [*PAPER_PARENTS, "mutation.new_neurons=2"]  # ... two new neurons per step
 WINDOW_100 = ["exploitation.window=100", "exploitation.max_generations=10000"]  # cmaes_few's cap
 METHODS = {
     "eant_plus": ["+experiment=eant_plus"],
-    "eant_plus_10n": ["+experiment=eant_plus", "mutation.new_neurons=10"],  # ten new neurons per step
-    # ... and the run's champion chosen on the validation split (fresh poses), not on train fitness
-    "eant_plus_10n_val": ["+experiment=eant_plus", "mutation.new_neurons=10", "champion=validation"],
-    "eant_plus_pop1": ["+experiment=eant_plus", "population=1"],  # one member: each generation grows the best
-    "eant_plus_fill": ["+experiment=eant_plus", "offspring=6"],  # six offspring from the first generation on
-    "eant_plus_8n": PAPER_PARENTS,  # eight new neurons per step, into any neuron, and jumpers
+    "eant_plus_10n": ["+experiment=eant_plus", "champion=null"],  # its champion the train-best member
+    "eant_plus_8h": EIGHT,
+    "eant_plus_pop1": [*EIGHT, "population=1"],  # one member: each generation grows the best
+    "eant_plus_fill": [*EIGHT, "offspring=6"],  # six offspring from the first generation on
+    "eant_plus_8n": [*PAPER_PARENTS, "mutation.new_neurons=8"],  # eight per step, into any neuron, and jumpers
     "eant_plus_4n": [*PAPER_PARENTS, "mutation.new_neurons=4"],  # ... four (eant_plus of session 10)
     "eant_plus_2n": TWO_NEURONS,
     # ... and a run stops after 100 generations without a gain, at most 10,000
@@ -109,6 +112,12 @@ def champion(row: dict[str, Any]) -> tuple[float, float]:
     return row.get("champion_train", row["best_train"]), row.get("champion_test", row["best_test"])
 
 
+def final_size(run: Path) -> dict[str, int]:
+    """Weights and hidden neurons of the run's champion (``best.json``)."""
+    genome = Genome.load(run / "best.json")
+    return {"weights": len(genome), "hidden": genome.n_hidden}
+
+
 def collect() -> dict[str, Any]:
     results: dict[str, Any] = {}
     for method in METHODS:
@@ -117,8 +126,7 @@ def collect() -> dict[str, Any]:
         for path in runs:
             history = [json.loads(line) for line in path.read_text().splitlines()]
             row = {"seed": int(path.parent.name.rsplit("seed", 1)[1]), "wall_s": history[-1]["wall_seconds"],
-                   "fevals": history[-1]["fevals"], "weights": history[-1]["best_weights"],
-                   "hidden": history[-1]["best_hidden"],
+                   "fevals": history[-1]["fevals"], **final_size(path.parent),
                    "curve": [[h["fevals"], *champion(h)] for h in history]}
             for budget in BUDGETS:
                 own = path.parent.with_name(f"{path.parent.name}_max{budget}") / "history.jsonl"

@@ -267,5 +267,6 @@ def test_every_experiment_composes_and_builds_its_operators(experiment: str) -> 
     if experiment == "eant_plus_pole":
         assert mutation.self_recurrent and exploitation.runs == 1 and not exploitation.window_counts_start
     if experiment == "eant_plus":  # the settings docs/results/search/ measured as eant_plus
-        assert (mutation.new_neurons, mutation.into_outputs, exploitation.window, cfg.halving.rung) == (8, True, 1000, 200)
+        assert (mutation.new_neurons, mutation.into_outputs, exploitation.window, cfg.halving.rung) == (10, True, 1000, 200)
+        assert cfg.champion == "validation"
         assert mutation.p_add_forward == mutation.p_remove_forward == 0.0  # one hidden layer

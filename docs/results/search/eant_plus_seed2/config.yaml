@@ -5,19 +5,21 @@ halving:
   rung: 200
   eta: 2
 population: 6
+offspring: null
 structural_mutation_probability: 1.0
 crossover_probability: 0.0
 output_activation: linear
 selection: paper
 clone_tolerance: 1.0e-06
+champion: validation
 initial_structure:
   _target_: eant_torch.structures.Minimal
 pruning: null
 mutation:
   _target_: eant_torch.mutation.StructuralMutation
   p_add_subnetwork: 1.0
-  p_add_forward: 0
-  p_remove_forward: 0
+  p_add_forward: 0.0
+  p_remove_forward: 0.0
   p_add_recurrent: 0.0
   p_remove_recurrent: 0.0
   p_add_input: 0.0
@@ -25,7 +27,7 @@ mutation:
   input_fraction: 1.0
   hidden_activation: tanh
   feed_all_outputs: true
-  new_neurons: 8
+  new_neurons: 10
   into_outputs: true
   self_recurrent: false
 task:
@@ -50,6 +52,8 @@ exploitation:
   window_counts_start: false
   inherited_sigma: null
   inherit_stds: false
+  new_outgoing_sigma: null
+  min_inherited_sigma: null
   tol_improvement: 1.0e-05
   tol_std: 0.0005
   max_generations: 100000000

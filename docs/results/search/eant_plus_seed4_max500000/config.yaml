@@ -11,6 +11,7 @@ crossover_probability: 0.0
 output_activation: linear
 selection: paper
 clone_tolerance: 1.0e-06
+champion: validation
 initial_structure:
   _target_: eant_torch.structures.Minimal
 pruning: null
@@ -26,7 +27,7 @@ mutation:
   input_fraction: 1.0
   hidden_activation: tanh
   feed_all_outputs: true
-  new_neurons: 8
+  new_neurons: 10
   into_outputs: true
   self_recurrent: false
 task:
@@ -51,6 +52,8 @@ exploitation:
   window_counts_start: false
   inherited_sigma: null
   inherit_stds: false
+  new_outgoing_sigma: null
+  min_inherited_sigma: null
   tol_improvement: 1.0e-05
   tol_std: 0.0005
   max_generations: 100000000
