@@ -73,8 +73,8 @@ class Member:
         """Everything but the genome: the line of ``members.jsonl``."""
         return {
             "id": self.id, "fitness": self.fitness, "test_fitness": self.test_fitness,
-            "validation_fitness": self.validation_fitness, "parent": self.parent, "born": self.born, "origin": self.origin, "fevals": self.fevals,
-            "stats": self.stats, **self.size,
+            "validation_fitness": self.validation_fitness, "parent": self.parent, "born": self.born,
+            "origin": self.origin, "fevals": self.fevals, "stats": self.stats, **self.size,
         }
 
     def to_dict(self) -> dict[str, Any]:

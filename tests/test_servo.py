@@ -220,7 +220,7 @@ def test_the_validation_split_is_fresh_poses_like_the_test_split(task3_test: Ser
         assert validation.n_tasks == test.n_tasks == 1023
         assert not torch.equal(validation.marker_points, test.marker_points)
         assert float(camera.badness(validation.marker_points, validation.start_features).abs().max()) == 0.0
-    assert abs(ServoTask(dof=3, split="validation").no_move_fitness() + 0.85) < 0.01
+    assert abs(ServoTask(dof=3, split="validation", compiled=False).no_move_fitness() + 0.85) < 0.01
 
 
 def test_set_sizes(task6: ServoTask, task6_test: ServoTask) -> None:
