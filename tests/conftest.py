@@ -3,8 +3,16 @@
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as train.py: single-threaded BLAS for pycma
+# The servo kernel runs eagerly in the tests, in-process and in the train.py subprocesses they start:
+# compiling it costs every process seconds (a fresh machine, tens of seconds), which was 40 % of the
+# suite. The tests marked ``compiled`` run it compiled: those of tests/test_servo_kernel.py, which check
+# every compiled kind against the eager kernel, and a train.py run of cmaes_few as a user starts it.
+# ``EANT_TORCH_COMPILE=1 pytest`` runs every test compiled.
+os.environ.setdefault("EANT_TORCH_COMPILE", "0")
 
-from hypothesis import HealthCheck, settings
+import pytest  # noqa: E402
+
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 settings.register_profile(
     "ci", max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
@@ -34,11 +42,17 @@ def _elementwise_is_shape_invariant() -> bool:
 
 def pytest_configure(config) -> None:
     config.addinivalue_line("markers", "float_bits: pins exact float bits (batch-shape invariance or recorded values)")
+    config.addinivalue_line("markers", "compiled: runs the servo kernel compiled (the other tests run it eagerly)")
+
+
+@pytest.fixture(autouse=True)
+def _servo_kernel_compiled_if_marked(request, monkeypatch) -> None:
+    """``EANT_TORCH_COMPILE=1`` for a test marked ``compiled``, and for the processes it starts."""
+    if request.node.get_closest_marker("compiled"):
+        monkeypatch.setenv("EANT_TORCH_COMPILE", "1")
 
 
 def pytest_collection_modifyitems(config, items) -> None:
-    import pytest
-
     if _elementwise_is_shape_invariant():
         return
     reason = "on this CPU, vectorised and scalar elementwise ops differ in the last bit (see conftest)"

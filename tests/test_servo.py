@@ -175,7 +175,7 @@ def test_fitness_is_finite_for_any_output(values: list[float]) -> None:
 
 
 # ------------------------------------------------------------- fast = exact
-@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("compiled", [pytest.param(True, marks=pytest.mark.compiled), False])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("dof", [3, 6])
 def test_fast_fitness_path_equals_the_geometric_one(dof: int, dtype: torch.dtype, compiled: bool) -> None:

@@ -86,6 +86,7 @@ def test_bad_indices_name_the_key() -> None:
             task.subset(bad)
 
 
+@pytest.mark.compiled
 def test_a_new_subset_of_the_same_size_reuses_the_compiled_kernel() -> None:
     task, eager = ServoTask(dof=3, split="test"), ServoTask(dof=3, split="test", compiled=False)
     net, weights = _net_and_weights(task)

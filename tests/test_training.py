@@ -37,7 +37,8 @@ def stable(rows: list[dict]) -> list[dict]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("experiment", ["eant_original", "cmaes_few", "cmaes_many"])
+@pytest.mark.parametrize("experiment", ["eant_original", pytest.param("cmaes_few", marks=pytest.mark.compiled),
+                                        "cmaes_many"])
 def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) -> None:
     run_dir = tmp_path / experiment
     result = train(run_dir, f"+experiment={experiment}", *TINY)
@@ -70,8 +71,8 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "pycma"])
 def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> None:
-    overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=60",
-                 f"exploitation.backend={backend}"]
+    overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=30",
+                 f"exploitation.backend={backend}", "export=false"]
     reference = tmp_path / "reference"
     train(reference, *overrides)
 
