@@ -6,7 +6,9 @@ generation (8 exploitation jobs of 3 CMA-ES runs each, capped at
 is timed on each executor; every executor must give the serial result.
 Workers are started, have built the task and compiled its fitness kernel
 (one evaluation) before the clock starts, as they have after the first
-generation of a run.
+generation of a run. ``ROUNDS`` rounds over the executors, round robin, each
+executor's fastest round reported (on a shared 2-core machine one timing of
+the same code can be 30 % off the next).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time  # noqa: E402
 
 import torch  # noqa: E402
 
-from bench.common import markdown_table, write_result  # noqa: E402
+from bench.common import load_average, markdown_table, write_result  # noqa: E402
 from eant_torch.executor import ProcessExecutor, RayExecutor, SerialExecutor  # noqa: E402
 from eant_torch.exploitation.cmaes import CMAES  # noqa: E402
 from eant_torch.exploration import Exploration, ExplorationState  # noqa: E402
@@ -30,6 +32,7 @@ from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 MAX_GENERATIONS = 300
 POPULATION = 8
+ROUNDS = 3
 
 
 def _warm_up(task: ServoTask) -> int:
@@ -60,33 +63,40 @@ def time_generation(executor, state: ExplorationState) -> tuple[float, Explorati
 def main() -> None:
     torch.set_num_threads(1)
     state = exploration(SerialExecutor()).run(3)
-    rows, reference = [], None
-    for name, make in [
-        ("serial", SerialExecutor),
-        ("process, 1 worker", lambda: ProcessExecutor(workers=1)),
-        ("process, 2 workers", lambda: ProcessExecutor(workers=2)),
-        ("ray, 1 worker", lambda: RayExecutor(workers=1)),
-        ("ray, 2 workers", lambda: RayExecutor(workers=2)),
-    ]:
-        with make() as executor:
-            seconds, new = time_generation(executor, state)
-        result = (new.history[-1]["best_train"], new.history[-1]["fevals"], new.best.genome.to_dict())
-        reference = reference or result
-        rows.append({"executor": name, "seconds": seconds, "jobs": len(state.population),
-                     "fevals": new.fevals - state.fevals, "same_result_as_serial": result == reference})
-        print(f"{name:<20} {seconds:8.2f} s", flush=True)
-    serial = rows[0]["seconds"]
-    for row in rows:
-        row["speedup"] = serial / row["seconds"]
+    executors = {
+        "serial": SerialExecutor,
+        "process, 1 worker": lambda: ProcessExecutor(workers=1),
+        "process, 2 workers": lambda: ProcessExecutor(workers=2),
+        "ray, 1 worker": lambda: RayExecutor(workers=1),
+        "ray, 2 workers": lambda: RayExecutor(workers=2),
+    }
+    seconds: dict[str, list[float]] = {name: [] for name in executors}
+    same: dict[str, bool] = dict.fromkeys(executors, True)
+    reference = None
+    for round_ in range(ROUNDS):
+        for name, make in executors.items():
+            with make() as executor:
+                spent, new = time_generation(executor, state)
+            result = (new.history[-1]["best_train"], new.history[-1]["fevals"], new.best.genome.to_dict())
+            reference = reference or result
+            same[name] = same[name] and result == reference
+            seconds[name].append(spent)
+            print(f"round {round_ + 1}: {name:<20} {spent:8.2f} s", flush=True)
+    fevals = new.fevals - state.fevals
+    serial = min(seconds["serial"])
+    rows = [{"executor": name, "seconds": min(times), "rounds_s": times, "jobs": len(state.population),
+             "fevals": fevals, "speedup": serial / min(times), "same_result_as_serial": same[name]}
+            for name, times in seconds.items()]
     table = markdown_table(
-        ["executor", "jobs", "fevals", "seconds", "speedup vs serial", "same result"],
-        [[r["executor"], r["jobs"], r["fevals"], r["seconds"], r["speedup"], r["same_result_as_serial"]]
-         for r in rows])
+        ["executor", "jobs", "fevals", "seconds (fastest)", "every round, s", "speedup vs serial", "same result"],
+        [[r["executor"], r["jobs"], r["fevals"], r["seconds"], " ".join(f"{t:.2f}" for t in r["rounds_s"]),
+          r["speedup"], r["same_result_as_serial"]] for r in rows])
     write_result("executor", title="One cmaes_few exploration generation (3 DOF): executors",
                  command="python -m bench executor", rows=rows, markdown=table,
                  notes=f"Population {POPULATION} grown serially first; CMA-ES capped at {MAX_GENERATIONS} "
-                       "generations per run; one torch thread per process; worker start-up and the "
-                       "kernel's compilation (one warm-up evaluation per worker) not timed.")
+                       f"generations per run; one torch thread per process; {ROUNDS} rounds over the executors, "
+                       "each executor's fastest kept; worker start-up and the kernel's compilation (one warm-up "
+                       f"evaluation per worker) not timed. Load average at the end: {load_average()}.")
 
 
 if __name__ == "__main__":
