@@ -135,7 +135,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
                      exploitation_budget=built.exploiter.planned_generations()),
     ]
     exploration = Exploration(
-        task=built.task, test_task=built.test_task, validation_task=built.validation_task, exploiter=built.exploiter, mutation=built.mutation,
+        task=built.task, test_task=built.test_task, validation_task=built.validation_task,
+        exploiter=built.exploiter, mutation=built.mutation,
         executor=built.executor, seed=cfg.seed, population=cfg.population, offspring=cfg.offspring,
         structural_mutation_probability=cfg.structural_mutation_probability,
         crossover_probability=cfg.crossover_probability,
