@@ -9,6 +9,7 @@ import torch
 from eant_torch.exploitation import CMAES
 from eant_torch.exploitation.batched_cma import BatchedCMA, CMAParameters
 from eant_torch.exploitation.cma_backends import pycma_strategy
+from eant_torch.exploitation.native_cma import NativeCholeskyCMA
 from eant_torch.genome import minimal
 from eant_torch.tasks.regression import RegressionTask
 
@@ -126,7 +127,7 @@ def test_bad_arguments_are_named():
         CMAES(backend="numpy")
 
 
-@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "pycma"])
+@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "native", "pycma"])
 def test_every_backend_solves_a_regression(backend):
     task = RegressionTask.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, scale=2.0, seed=1)
     genome = minimal(3, 2, activation="tanh")
@@ -142,11 +143,11 @@ def test_backends_agree_in_distribution_on_a_regression():
     genome = minimal(3, 2, activation="tanh")
     seeds = np.random.SeedSequence(5).spawn(12)
     medians = {}
-    for backend in ("torch", "torch_cholesky", "pycma"):
+    for backend in ("torch", "torch_cholesky", "native", "pycma"):
         results = CMAES(runs=12, max_generations=150, tol_std=0.0, backend=backend).run_batch(genome, task, seeds)
         medians[backend] = np.median([r.fitness for r in results])
-    assert medians["torch"] == pytest.approx(medians["pycma"], rel=0.25)
-    assert medians["torch_cholesky"] == pytest.approx(medians["pycma"], rel=0.25)
+    for backend in ("torch", "torch_cholesky", "native"):
+        assert medians[backend] == pytest.approx(medians["pycma"], rel=0.25), backend
 
 
 # ------------------------------------------------------------------ the Cholesky factor
@@ -201,8 +202,17 @@ def test_cholesky_factor_samples_from_C_and_whitens_exactly():
     assert torch.allclose(triangular.norm(dim=1), (symmetric @ v).norm(dim=1), rtol=1e-10)
 
 
-def test_cholesky_factor_repairs_a_covariance_that_is_not_positive_definite():
-    cma = BatchedCMA(x0=np.zeros(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(2)], factor="cholesky")
+def cholesky_cma(state: str, **kwargs) -> BatchedCMA:
+    """The Cholesky-factored state, in numpy or in C (the native backend)."""
+    return BatchedCMA(factor="cholesky", **kwargs) if state == "numpy" else NativeCholeskyCMA(**kwargs)
+
+
+CHOLESKY_STATES = pytest.mark.parametrize("state", ["numpy", "native"])
+
+
+@CHOLESKY_STATES
+def test_cholesky_factor_repairs_a_covariance_that_is_not_positive_definite(state):
+    cma = cholesky_cma(state, x0=np.zeros(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(2)])
     x = cma.ask()
     cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
     cma.C[1] = np.diag([1.0, 1.0, -0.5])
@@ -210,8 +220,9 @@ def test_cholesky_factor_repairs_a_covariance_that_is_not_positive_definite():
     assert np.linalg.eigvalsh(cma.C[1]).min() > 0 and np.allclose(cma.C[1], cma.A[1] @ cma.A[1].T)
 
 
-def test_cholesky_factor_keeps_and_stops_like_the_eigendecomposition():
-    cma = BatchedCMA(x0=np.ones(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(3)], factor="cholesky")
+@CHOLESKY_STATES
+def test_cholesky_factor_keeps_and_stops_like_the_eigendecomposition(state):
+    cma = cholesky_cma(state, x0=np.ones(3), sigma0=1.0, rngs=[np.random.default_rng(s) for s in range(3)])
     x = cma.ask()
     cma.tell(x, torch.from_numpy((x.numpy() ** 2).sum(-1)))
     cma.ask()
@@ -224,11 +235,12 @@ def test_cholesky_factor_keeps_and_stops_like_the_eigendecomposition():
     assert stops[1] == "tolconditioncov" and "noeffectaxis" in stops[0] and "noeffectcoord" in stops[0]
 
 
-def test_cholesky_update_from_the_asked_normals_equals_the_triangular_solve():
+@CHOLESKY_STATES
+def test_cholesky_update_from_the_asked_normals_equals_the_triangular_solve(state):
     """Told its own candidates, the Cholesky factor reads A^-1 y off their normals; told a copy
     of them, it solves for it: the same state either way, up to rounding."""
-    make = lambda: BatchedCMA(x0=np.ones(7), sigma0=0.3, rngs=[np.random.default_rng(s) for s in range(3)],  # noqa: E731
-                              factor="cholesky")
+    make = lambda: cholesky_cma(state, x0=np.ones(7), sigma0=0.3,  # noqa: E731
+                                rngs=[np.random.default_rng(s) for s in range(3)])
     own, solved = make(), make()
     for _ in range(25):
         x, copy = own.ask(), solved.ask().clone()

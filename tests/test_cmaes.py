@@ -118,7 +118,7 @@ def test_inherited_sigma_scales_the_first_candidates_per_weight(task, genome):
     assert same(result, again) and result.fitness >= result.stats["start_fitness"]
 
 
-@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "pycma"])
+@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "native", "pycma"])
 def test_inherit_stds_stores_the_final_stds_and_starts_the_next_run_there(task, genome, backend):
     cma = CMAES(runs=1, inherit_stds=True, max_generations=60, tol_std=1e-6, backend=backend)
     (parent,) = cma.run_batch(genome, task, seeds(1))

@@ -30,7 +30,7 @@ def summary(results):
             for r in results]
 
 
-@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "pycma"])
+@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "native", "pycma"])
 def test_a_paused_batch_continues_as_if_it_never_paused(backend: str) -> None:
     cma = CMAES(backend=backend, max_generations=40, window=8, tol_improvement=1e-3, runs=3)
     genome = minimal(3, 2, activation="tanh")
