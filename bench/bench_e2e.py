@@ -47,7 +47,7 @@ GENERATIONS_6DOF = 40
 GENERATIONS_SUBSAMPLE = 300
 SUBSAMPLE = 2048
 RUNS = 3
-BACKENDS = ("pycma", "torch", "torch_cholesky")
+BACKENDS = ("pycma", "torch", "torch_cholesky", "native")
 TORCH_BACKENDS = BACKENDS[1:]
 
 
