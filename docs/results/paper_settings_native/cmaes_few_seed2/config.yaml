@@ -1,0 +1,73 @@
+seed: 2
+generations: 11
+max_fevals: null
+halving: null
+population: 20
+offspring: null
+structural_mutation_probability: 0.5
+crossover_probability: 0.0
+output_activation: linear
+selection: paper
+clone_tolerance: 1.0e-06
+champion: null
+initial_structure:
+  _target_: eant_torch.structures.Minimal
+pruning: null
+mutation:
+  _target_: eant_torch.mutation.StructuralMutation
+  p_add_subnetwork: 1.0
+  p_add_forward: 1.0
+  p_remove_forward: 0.5
+  p_add_recurrent: 0.0
+  p_remove_recurrent: 0.0
+  p_add_input: 0.0
+  p_remove_input: 0.0
+  input_fraction: 0.5
+  hidden_activation: tanh
+  feed_all_outputs: false
+  new_neurons: 1
+  into_outputs: false
+  self_recurrent: false
+task:
+  _target_: eant_torch.tasks.servo.ServoTask
+  dof: 3
+  split: train
+  seed: 0
+  compiled: true
+  dtype: float64
+  objective: one_step
+  steps: 10
+  one_step_weight: 0.0
+  feature_noise: 0.0
+  focal_error: 0.0
+  gain_error: 0.0
+  move_noise: 0.0
+exploitation:
+  _target_: eant_torch.exploitation.cmaes.CMAES
+  sigma0: 0.5
+  popsize: null
+  window: 5000
+  window_counts_start: true
+  inherited_sigma: null
+  inherit_stds: false
+  new_outgoing_sigma: null
+  min_inherited_sigma: null
+  tol_improvement: 1.0e-05
+  tol_std: 0.0005
+  max_generations: 10000
+  runs: 3
+  keep: 2
+  outputs: false
+  backend: native
+  subsample: null
+executor:
+  _target_: eant_torch.executor.ProcessExecutor
+  workers: 2
+  max_restarts: 3
+neat: null
+resume: null
+overwrite: false
+progress: false
+torch_threads: 1
+export: true
+experiment: cmaes_few
