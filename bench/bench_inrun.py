@@ -33,7 +33,7 @@ from eant_torch.exploitation.cma_backends import WORST, CMARuns  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 GENERATIONS = 300
-BACKEND = "torch_cholesky"
+BACKEND = os.environ.get("EANT_BENCH_BACKEND", "torch_cholesky")
 PARTS = ("ask", "weight rows", "evaluation", "tell and stop checks")
 
 

@@ -93,11 +93,14 @@ def test_keep_drops_runs_and_the_rest_go_on():
     assert cma.ask().shape == (2, cma.params.popsize, 5)
 
 
-def test_non_finite_values_rank_last():
-    cma = BatchedCMA(x0=np.zeros(4), sigma0=1.0, rngs=[np.random.default_rng(0)])
+@pytest.mark.parametrize("state", ["eigen", "numpy", "native"])
+def test_non_finite_values_rank_last(state):
+    kwargs = dict(x0=np.zeros(4), sigma0=1.0, rngs=[np.random.default_rng(0)])
+    cma = BatchedCMA(**kwargs) if state == "eigen" else cholesky_cma(state, **kwargs)
     x = cma.ask()
     values = torch.from_numpy((x.numpy() ** 2).sum(-1))
     values[0, : cma.params.mu] = torch.nan  # the first mu candidates are "broken"
+    values[0, 0] = -torch.inf
     cma.tell(x, values)
     finite = values[0].isfinite()
     order = torch.argsort(values[0, finite])

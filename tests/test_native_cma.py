@@ -37,6 +37,8 @@ def test_each_step_equals_the_numpy_one_to_rounding(n, popsize):
         values = ((x.numpy() - 0.3) ** 2).sum(-1)
         native.tell(native_x, values)  # its own candidates: the update reads A^-1 y off its normals
         numpy_cma.tell(x, values)
+        np.testing.assert_allclose(native.stds(), numpy_cma.stds(), rtol=1e-10)  # computed by the tell's C call
+        assert native.numerical_stops() == numpy_cma.numerical_stops()
         for name in STATE:
             expected = getattr(numpy_cma, name)
             np.testing.assert_allclose(getattr(native, name), expected, rtol=1e-10, atol=1e-11 * np.abs(expected).max(),
@@ -48,6 +50,18 @@ def test_each_step_equals_the_numpy_one_to_rounding(n, popsize):
         if generation == 60 and numpy_cma.runs == 3:
             numpy_cma.keep([True, False, True])
             native.keep([True, False, True])
+
+
+def test_the_tell_reports_the_stops_of_the_state_it_made():
+    """Steps far below float64's resolution at the mean: noeffectcoord and noeffectaxis, as numpy finds them."""
+    rngs = lambda: [np.random.default_rng(s) for s in range(2)]  # noqa: E731
+    kwargs = dict(x0=np.full(5, 1e20), sigma0=1.0, popsize=None)
+    numpy_cma = BatchedCMA(rngs=rngs(), factor="cholesky", **kwargs)
+    native = NativeCholeskyCMA(rngs=rngs(), **kwargs)
+    for cma in (numpy_cma, native):
+        x = cma.ask()
+        cma.tell(x, (x.numpy() ** 2).sum(-1))
+    assert native.numerical_stops() == numpy_cma.numerical_stops() == ["noeffectcoord,noeffectaxis"] * 2
 
 
 def test_a_run_follows_the_numpy_trajectory():
