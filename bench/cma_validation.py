@@ -1,4 +1,4 @@
-"""Validation of the torch CMA-ES (both factors of C) against pycma on standard test functions.
+"""Validation of the torch CMA-ES backends (torch, torch_cholesky, native) against pycma on standard test functions.
 
 ``python -m bench.cma_validation [--seeds 15] [--dims 10 30 54]`` writes
 ``docs/results/cma_validation.md`` and ``.json``: for sphere, ellipsoid
@@ -12,7 +12,9 @@ elsewhere, for Rastrigin's local optima), at a numerical-safety stop, or
 at ``2000 n`` generations. The servo part compares one exploitation of the
 minimal 3 DOF network (``cmaes_few`` settings, capped) over 10 seeds.
 "torch" is the backend of that name (C eigendecomposed on pycma's schedule),
-"torch_cholesky" the one that Cholesky-factors C every generation.
+"torch_cholesky" the one that Cholesky-factors C every generation, "native"
+that one with its generation in C (the same normals, its arithmetic in
+another order).
 """
 
 from __future__ import annotations
@@ -30,11 +32,16 @@ import torch
 from bench.common import ROOT, machine_info, markdown_table
 from eant_torch.exploitation.batched_cma import BatchedCMA
 from eant_torch.exploitation.cma_backends import pycma_strategy
+from eant_torch.exploitation.native_cma import NativeCholeskyCMA
 
 TARGET = 1e-8
 MIN_STD = 1e-9
 OUT = ROOT / "docs" / "results" / "cma_validation"
-OURS = {"torch": "eigen", "torch_cholesky": "cholesky"}  # backend -> BatchedCMA factor
+OURS: dict[str, Callable[..., BatchedCMA]] = {  # backend -> its batched state
+    "torch": lambda **kwargs: BatchedCMA(factor="eigen", **kwargs),
+    "torch_cholesky": lambda **kwargs: BatchedCMA(factor="cholesky", **kwargs),
+    "native": NativeCholeskyCMA,
+}
 
 
 def sphere(x: np.ndarray) -> np.ndarray:
@@ -81,12 +88,12 @@ def run_pycma(f: Callable, n: int, seed: int, popsize: int | None = None) -> dic
 
 
 def run_torch(f: Callable, n: int, seeds: list[int], popsize: int | None = None,
-              factor: str = "eigen") -> list[dict[str, Any]]:
+              backend: str = "torch") -> list[dict[str, Any]]:
     starts = [start(n, s) for s in seeds]
     results: list[dict[str, Any] | None] = [None] * len(seeds)
     active = list(range(len(seeds)))
-    cma = BatchedCMA(x0=np.stack([x0 for x0, _ in starts]), sigma0=1.0, rngs=[rng for _, rng in starts],
-                     popsize=popsize, factor=factor)
+    cma = OURS[backend](x0=np.stack([x0 for x0, _ in starts]), sigma0=1.0, rngs=[rng for _, rng in starts],
+                        popsize=popsize)
     best = np.full(len(seeds), math.inf)
     for generation in range(1, 2000 * n + 1):
         x = cma.ask()
@@ -128,7 +135,7 @@ def functions_study(dims: list[int], n_seeds: int) -> list[dict[str, Any]]:
         for backend in ("pycma", *OURS):
             tic = time.perf_counter()
             runs = ([run_pycma(f, n, s, popsize) for s in seeds] if backend == "pycma"
-                    else run_torch(f, n, seeds, popsize, OURS[backend]))
+                    else run_torch(f, n, seeds, popsize, backend))
             row[f"{backend}_seconds"] = time.perf_counter() - tic
             row[backend], row[f"{backend}_runs"] = summarise(runs), runs
         a = row["pycma"]["median_evaluations"]
@@ -196,9 +203,8 @@ def write(rows: list[dict[str, Any]], servo: list[dict[str, Any]] | None, comman
                       *(f"{row[b]['success_rate']:.0%}" for b in ("pycma", *OURS))])
     text = ["# The torch CMA-ES against pycma", "", f"Command: `{command}`", "",
             __doc__.split("\n\n", 1)[1].strip(), "",
-            markdown_table(["function", "n", "popsize", "pycma median evals", "torch median evals",
-                            "torch_cholesky median evals", "torch / pycma", "torch_cholesky / pycma",
-                            "pycma success", "torch success", "torch_cholesky success"], table)]
+            markdown_table(["function", "n", "popsize", *(f"{b} median evals" for b in ("pycma", *OURS)),
+                            *(f"{b} / pycma" for b in OURS), *(f"{b} success" for b in ("pycma", *OURS))], table)]
     if servo:
         lines = []
         for row in servo:
