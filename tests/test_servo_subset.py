@@ -9,7 +9,8 @@ import torch
 
 from eant_torch.genome import minimal
 from eant_torch.network import compile_genome
-from eant_torch.tasks.servo import ServoTask
+from eant_torch.tasks.servo import PER_MOVE, ServoTask
+from eant_torch.tasks.servo_kernel import MoveErrors
 
 REAL = {"feature_noise": 1.0, "focal_error": 0.05, "gain_error": 0.03, "move_noise": 0.2, "turn_noise": 0.002}
 
@@ -57,12 +58,29 @@ def test_a_subsets_fitness_is_eq1_over_its_tasks_only(dof: int, conditions: dict
     expected = _explicit(task, net, weights, rows, steps)
     torch.testing.assert_close(sub.evaluate(net, weights), expected, rtol=1e-10, atol=1e-12)
     assert not torch.allclose(sub.evaluate(net, weights), task.evaluate(net, weights), rtol=1e-3)  # not the full set
+    for name in PER_MOVE:  # gathered when read, as the full task's rows
+        full = getattr(task, name)
+        assert full is None and getattr(sub, name) is None or torch.equal(getattr(sub, name), full[rows]), name
     if conditions:  # the per-task draws follow their tasks
         torch.testing.assert_close(sub.true_focal_length, task.true_focal_length[rows], rtol=0, atol=0)
         assert torch.equal(sub.disturbances.gain, task.disturbances.gain[rows])
         for look in range(3):
             assert torch.equal(sub.disturbances.feature_noise(look), task.disturbances.feature_noise(look)[rows])
             assert torch.equal(sub.disturbances.move_noise(look), task.disturbances.move_noise(look)[rows])
+
+
+@pytest.mark.parametrize("dof,conditions", [(3, {}), (6, REAL)])
+def test_the_kernel_columns_of_a_subset_are_those_of_its_tasks(dof: int, conditions: dict) -> None:
+    task = ServoTask(dof=dof, split="test", compiled=False, **conditions)
+    rows = _indices(task, 100)
+    focal = None if task.true_focal_length is None else task.true_focal_length[rows]
+    built = MoveErrors(points=task.marker_points[rows], desired=task.desired_features[rows], focal=focal)
+    gathered = MoveErrors(points=task.marker_points, desired=task.desired_features,
+                          focal=task.true_focal_length).subset(rows)
+    for name in ("rows", "target", "focal"):
+        assert (getattr(built, name) is None and getattr(gathered, name) is None
+                or torch.equal(getattr(gathered, name), getattr(built, name))), name
+    assert gathered.shared_depth == built.shared_depth
 
 
 def test_subsets_compose_pickle_small_and_share_the_draws() -> None:

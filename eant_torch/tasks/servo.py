@@ -34,6 +34,28 @@ def _is_integer(tensor: Tensor) -> bool:
     return not (tensor.dtype == torch.bool or tensor.is_floating_point() or tensor.is_complex())
 
 
+class _PerMove:
+    """A per-move tensor of a :class:`ServoTask` (one row per task, or None). A full task holds it as
+    an attribute; a subset gathers its rows from the full task's on first use, since evaluating
+    candidates on a fresh subset every generation needs none of them (only inputs and kernel columns)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, task: ServoTask | None, owner: type | None = None) -> Any:
+        if task is None:
+            return self
+        full, rows = task._source
+        value = getattr(full, self.name)
+        value = None if value is None else value.index_select(0, rows)
+        task.__dict__[self.name] = value  # the next read finds it in the instance
+        return value
+
+
+PER_MOVE = ("teach_index", "start_rotation", "marker_points", "teach_points", "true_focal_length",
+            "start_features", "desired_features")
+
+
 def _subset_of(task: ServoTask, indices: list[int]) -> ServoTask:
     """Unpickle a :meth:`ServoTask.subset` (``task`` arrives rebuilt from its arguments, once per process)."""
     return task.subset(indices)
@@ -65,6 +87,9 @@ class ServoTask(BuiltFromArguments):
     :meth:`subset` gives the same task on a subsample of its moves (CMA-ES
     candidates scored on a fresh subsample each generation, issue #15).
     """
+
+    teach_index, start_rotation, marker_points, teach_points, true_focal_length, start_features, desired_features = (
+        _PerMove() for _ in PER_MOVE)
 
     def __init__(
         self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype | str = "float64",
@@ -133,8 +158,10 @@ class ServoTask(BuiltFromArguments):
         Every task keeps its own start and teach pose, true focal length,
         gains and per-look noise draws, so a subset's fitness is exactly the
         full set's per-task errors averaged over ``idx``. Cheap enough for
-        every generation: it indexes this task's tensors (nothing is
-        regenerated or redrawn) and builds no new kernel; compiled graphs are
+        every generation: it gathers the network inputs and the kernel's
+        columns of those tasks, and the other per-move tensors (poses,
+        features) only when they are read (nothing is regenerated or
+        redrawn); it builds no new kernel, and compiled graphs are
         per task count, so a fixed subsample size compiles once and every
         later subset of that size reuses the graph. A subset pickles as this
         task's arguments plus ``indices`` (workers build the full set once).
@@ -148,19 +175,14 @@ class ServoTask(BuiltFromArguments):
         if int(rows.min()) < 0 or int(rows.max()) >= self.n_tasks:
             raise ValueError(f"indices must lie in [0, {self.n_tasks}), got {int(rows.min())} to {int(rows.max())}")
         sub = object.__new__(type(self))
-        sub.__dict__.update(self.__dict__)
+        sub.__dict__.update((name, value) for name, value in self.__dict__.items() if name not in PER_MOVE)
         sub._source = (self, rows) if self._source is None else (self._source[0], self._source[1][rows])
         sub.n_tasks = len(rows)
-        # index_select: a third of the time of tensor[rows] for these row gathers
-        for name in ("teach_index", "start_rotation", "marker_points", "teach_points", "true_focal_length",
-                     "start_features", "desired_features"):
-            value = getattr(self, name)
-            setattr(sub, name, None if value is None else value.index_select(0, rows))
         sub.disturbances = self.disturbances.subset(rows)
+        # index_select: a third of the time of tensor[rows] for these row gathers
         sub._inputs = {dtype: inputs.index_select(0, rows) for dtype, inputs in self._inputs.items()}
         sub.inputs, sub._noise = sub._inputs[torch.float32], {}
-        sub._errors = MoveErrors(points=sub.marker_points, desired=sub.desired_features,
-                                 focal=sub.true_focal_length, compiled=self._errors.compiled)
+        sub._errors = self._errors.subset(rows)  # the per-move tensors (PER_MOVE) are gathered when read
         return sub
 
     def __reduce__(self):

@@ -243,12 +243,38 @@ class MoveErrors:
     """
 
     def __init__(self, *, points: Tensor, desired: Tensor, focal: Tensor | None = None, compiled: bool = True):
-        self.points, self.desired, self.compiled = points, desired, compiled
-        self.focal = None if focal is None else focal.to(points.dtype).contiguous()
-        self.rows = points.permute(1, 2, 0).reshape(-1, points.shape[0]).contiguous()  # [3M, s]
-        self.target = desired.t().contiguous()  # [2M, s]
-        depth = points[..., 2]
-        self.shared_depth = bool((depth == depth[..., :1]).all())
+        self.compiled = compiled
+        # one row per task: the points (x1, y1, z1, x2, ...), the desired features and the focal length,
+        # the order subsets gather in (whole rows of a task are a few cache lines, its columns one each)
+        parts = [points.reshape(len(points), -1), desired.to(points.dtype)]
+        if focal is not None:
+            parts.append(focal.to(points.dtype)[:, None])
+        self._columns(torch.cat(parts, dim=1), n_points=parts[0].shape[1], has_focal=focal is not None)
+        self.shared_depth = self._shared_depth()
+
+    def _columns(self, by_task: Tensor, *, n_points: int, has_focal: bool) -> None:
+        """The kernel's operands (``rows [3M, s]``, ``target [2M, s]``, ``focal [s]``): views of one
+        transposed copy of ``by_task [s, 3M + 2M (+ 1)]``."""
+        self._by_task, self._n_points, self._has_focal = by_task, n_points, has_focal
+        columns = by_task.t().contiguous()
+        n_features = columns.shape[0] - n_points - has_focal
+        self.rows = columns[:n_points]  # [3M, s]
+        self.target = columns[n_points: n_points + n_features]  # [2M, s]
+        self.focal = columns[-1] if has_focal else None
+
+    def _shared_depth(self) -> bool:
+        """Whether every pose has all its markers at one depth (the z rows of :attr:`rows` agree)."""
+        depth = self.rows[2::3]
+        return bool((depth == depth[:1]).all())
+
+    def subset(self, tasks: Tensor) -> MoveErrors:
+        """The same errors on the tasks ``tasks`` (1-D indices) only: their rows gathered once, bit for
+        bit what the constructor makes of those tasks' points."""
+        sub = object.__new__(MoveErrors)
+        sub.compiled = self.compiled
+        sub._columns(self._by_task.index_select(0, tasks), n_points=self._n_points, has_focal=self._has_focal)
+        sub.shared_depth = self.shared_depth or sub._shared_depth()
+        return sub
 
     def __call__(self, u: Tensor) -> Tensor:
         """Errors ``[..., s]`` for commands ``u [..., s, dof]`` (any float dtype)."""
