@@ -14,13 +14,15 @@ batch size the runs use (3 x popsize rows), timed at the start of every
 round (best of 3 blocks of 0.2 s), each network's fastest time over the
 rounds counting (6 DOF: timed before and after the runs, the faster
 counting): a burst ceiling, which one slow moment of a shared machine
-during a short kernel timing cannot lower. "sustained kernel" (3 DOF) is
-``task.evaluate`` called ``MAX_GENERATIONS`` times back to back per network
-in every round, each network's fastest round counting: the kernel over as
-long as a run takes, taken at its fastest as the runs are (per network, a
-little kinder to the kernel than the runs' fastest whole round), so that
-the slow spells of a shared machine, which a 0.2 s block can dodge and a
-run of seconds cannot, weigh on both sides alike.
+during a short kernel timing cannot lower. "of kernel, same window" (3
+DOF) compares like with like in time: right after each network's
+exploitation, ``task.evaluate`` is called back to back for as many
+evaluations as that exploitation made (at 3 x popsize rows), and a
+round's share is the kernel's seconds over the round's wall; the median
+round is reported. On a machine whose speed drifts by 20 % from one
+10-second window to the next, the burst figure is the fastest moment of
+the kernel against a whole run, this one the kernel and the run in
+adjacent windows.
 The 6 DOF rows exploit the minimal
 16 -> 6 network for ``GENERATIONS_6DOF`` generations on the full training
 set, and (torch backends) for ``GENERATIONS_SUBSAMPLE`` generations with
@@ -78,24 +80,26 @@ def kernel_seconds_per_feval(task: ServoTask, genome: Genome, rows: int) -> floa
         return timeit(lambda: task.evaluate(net, weights), min_time=0.2, repeats=3) / rows
 
 
-def sustained_seconds_per_feval(task: ServoTask, genome: Genome, rows: int, calls: int) -> float:
-    """``task.evaluate`` alone as a run calls it, ``calls`` times back to back on ``rows`` perturbed weight
-    rows of ``genome``: the kernel over as long as a run takes, machine noise included as a run meets it."""
+def back_to_back_seconds(task: ServoTask, genome: Genome, rows: int, fevals: int) -> float:
+    """``task.evaluate`` called back to back on ``rows`` perturbed weight rows of ``genome`` until it has
+    made about ``fevals`` evaluations: the kernel alone for the evaluations of a run, in the run's window."""
     net = compile_genome(genome)
     generator = torch.Generator().manual_seed(0)
     weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.05 * torch.randn(
         rows, len(genome), generator=generator)
+    calls = max(1, round(fevals / rows))
     with torch.inference_mode():
         task.evaluate(net, weights)
         start = time.perf_counter()
         for _ in range(calls):
             task.evaluate(net, weights)
-        return (time.perf_counter() - start) / (calls * rows)
+        return (time.perf_counter() - start) * fevals / (calls * rows)
 
 
-def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES) -> dict[str, Any]:
-    """Exploit every genome: wall, evaluation and optimiser seconds, and the evaluations per genome."""
-    wall = fevals = eval_s = cma_s = 0.0
+def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES, *, kernel_after: bool = False) -> dict[str, Any]:
+    """Exploit every genome: wall, evaluation and optimiser seconds, and the evaluations per genome;
+    ``kernel_after``: also ``window_kernel_s``, :func:`back_to_back_seconds` right after each exploitation."""
+    wall = fevals = eval_s = cma_s = window_kernel = 0.0
     best, per_network = [], []
     for index, genome in enumerate(genomes):
         seeds = np.random.SeedSequence(index).spawn(RUNS)
@@ -103,27 +107,31 @@ def exploit(genomes: list[Genome], task: ServoTask, cma: CMAES) -> dict[str, Any
         results = cma.run_batch(genome, task, seeds)
         wall += time.perf_counter() - start
         used = sum(r.fevals for r in results)
+        if kernel_after:
+            window_kernel += back_to_back_seconds(task, genome, RUNS * popsize(genome), used)
         fevals += used
         per_network.append(used)
         eval_s += results[0].stats["eval_seconds"]  # one Fitness per job: the same for every run
         cma_s += results[0].stats["cma_seconds"]
         best.append(max(r.fitness for r in results))
     return {"wall_s": wall, "fevals": fevals, "eval_s": eval_s, "cma_s": cma_s, "best": best,
-            "fevals_per_network": per_network}
+            "fevals_per_network": per_network, "window_kernel_s": window_kernel if kernel_after else None}
 
 
-def with_kernel(measured: dict[str, Any], seconds_per_feval: list[float],
-                sustained: list[float] | None = None) -> dict[str, Any]:
+def with_kernel(measured: dict[str, Any], seconds_per_feval: list[float]) -> dict[str, Any]:
     """``measured`` with ``kernel_s``: what its evaluations cost in the kernel alone (``seconds_per_feval[i]``
-    for genome ``i``), and with ``sustained``, ``sustained_kernel_s`` the same at those rates."""
-    def cost(rates: list[float]) -> float:
-        return sum(f * k for f, k in zip(measured["fevals_per_network"], rates))
-
-    return {**measured, "kernel_s": cost(seconds_per_feval),
-            "sustained_kernel_s": None if sustained is None else cost(sustained)}
+    for genome ``i``)."""
+    kernel = sum(f * k for f, k in zip(measured["fevals_per_network"], seconds_per_feval))
+    return {**measured, "kernel_s": kernel}
 
 
-def row(label: str, backend: str, measured: dict[str, float]) -> dict[str, Any]:
+def window_shares(rounds: list[dict[str, Any]]) -> list[float]:
+    """Each round's share of the kernel in its own window (kernel seconds over the round's wall)."""
+    return [m["window_kernel_s"] / m["wall_s"] for m in rounds]
+
+
+def row(label: str, backend: str, measured: dict[str, Any], window: list[float] | None = None) -> dict[str, Any]:
+    """The table row of ``measured``; ``window``: the rounds' shares of the kernel in their own windows."""
     e2e = measured["fevals"] / measured["wall_s"]
     kernel = measured["fevals"] / measured["kernel_s"]
     out = {"case": label, "backend": backend, "fevals": int(measured["fevals"]), "wall_s": measured["wall_s"],
@@ -133,15 +141,10 @@ def row(label: str, backend: str, measured: dict[str, float]) -> dict[str, Any]:
            "glue_share": 1 - (measured["eval_s"] + measured["cma_s"]) / measured["wall_s"],
            "ms_per_feval": 1e3 * measured["wall_s"] / measured["fevals"],
            "kernel_ms_per_feval": 1e3 * measured["kernel_s"] / measured["fevals"], "best": measured["best"],
-           "sustained_kernel_fevals_per_s": None, "share_of_sustained_kernel": None}
-    if measured.get("sustained_kernel_s") is not None:
-        sustained = measured["fevals"] / measured["sustained_kernel_s"]
-        out.update(sustained_kernel_fevals_per_s=sustained, share_of_sustained_kernel=e2e / sustained)
+           "window_shares": window, "share_of_kernel_same_window": None if window is None else float(np.median(window))}
+    same = "" if window is None else f", {100 * out['share_of_kernel_same_window']:.0f} % in its window (median round)"
     print(f"  {label} {backend}: {e2e:,.0f} fevals/s end to end ({100 * out['share_of_kernel']:.0f} % of the "
-          f"kernel's {kernel:,.0f}" + ("" if out["share_of_sustained_kernel"] is None else
-                                     f", {100 * out['share_of_sustained_kernel']:.0f} % of its sustained "
-                                     f"{out['sustained_kernel_fevals_per_s']:,.0f}")
-          + f"), eval {100 * out['eval_share']:.0f} %, optimiser "
+          f"kernel's {kernel:,.0f}{same}), eval {100 * out['eval_share']:.0f} %, optimiser "
           f"{100 * out['optimiser_share']:.0f} %, glue {100 * out['glue_share']:.0f} %", flush=True)
     return out
 
@@ -158,16 +161,14 @@ def main() -> None:
     # short kernel timing cannot raise a backend's share
     rounds: dict[str, list[dict[str, Any]]] = {backend: [] for backend in BACKENDS}
     kernel3 = [float("inf")] * len(genomes)
-    sustained3 = [float("inf")] * len(genomes)
     for _ in range(ROUNDS):
         kernel3 = [min(k, kernel_seconds_per_feval(task3, g, RUNS * popsize(g))) for k, g in zip(kernel3, genomes)]
-        sustained3 = [min(k, sustained_seconds_per_feval(task3, g, RUNS * popsize(g), MAX_GENERATIONS))
-                      for k, g in zip(sustained3, genomes)]
         for backend in BACKENDS:
-            rounds[backend].append(exploit(genomes, task3, CMAES(backend=backend, **cma_few)))
+            rounds[backend].append(exploit(genomes, task3, CMAES(backend=backend, **cma_few), kernel_after=True))
     for backend, measured in rounds.items():
         fastest = min(measured, key=lambda m: m["wall_s"])
-        rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, with_kernel(fastest, kernel3, sustained3)))
+        rows.append(row(f"3 DOF, {len(genomes)} grown networks", backend, with_kernel(fastest, kernel3),
+                        window_shares(measured)))
     task6 = ServoTask(dof=6, split="train", seed=0)
     genome6 = minimal(16, 6, weight=0.01)
 
@@ -199,12 +200,12 @@ def main() -> None:
     for r in rows:
         r["speedup_vs_pycma"] = r["fevals_per_s"] / pycma[r["case"]] if r["case"] in pycma else None
     table = markdown_table(
-        ["case", "backend", "fevals", "wall s", "fevals/s", "kernel fevals/s", "of kernel", "of sustained kernel",
+        ["case", "backend", "fevals", "wall s", "fevals/s", "kernel fevals/s", "of kernel", "of kernel, same window",
          "evaluation",
          "optimiser", "glue", "ms/feval", "kernel ms/feval", "vs pycma"],
         [[r["case"], r["backend"], r["fevals"], r["wall_s"], round(r["fevals_per_s"]), round(r["kernel_fevals_per_s"]),
           f"{100 * r['share_of_kernel']:.0f} %",
-          "" if r["share_of_sustained_kernel"] is None else f"{100 * r['share_of_sustained_kernel']:.0f} %",
+          "" if r["share_of_kernel_same_window"] is None else f"{100 * r['share_of_kernel_same_window']:.0f} %",
           f"{100 * r['eval_share']:.0f} %",
           f"{100 * r['optimiser_share']:.0f} %", f"{100 * r['glue_share']:.0f} %", r["ms_per_feval"],
           r["kernel_ms_per_feval"],
@@ -215,8 +216,9 @@ def main() -> None:
              f"{GENERATIONS_6DOF} (6 DOF; {GENERATIONS_SUBSAMPLE} with a subsample of "
              f"{SUBSAMPLE} of {task6.n_tasks} moves, each generation's best per run also on all of them); the kernel was compiled before the clock "
              f"(first evaluation); the kernel's figure is its fastest timing (3 DOF: over the rounds; 6 DOF: before or "
-             f"after the runs); its sustained figure (3 DOF) is {MAX_GENERATIONS} back-to-back calls per network, "
-             f"as long as a run's, each network's fastest over the rounds. Load average at the end: {load_average()}.")
+             f"after the runs); \"same window\" (3 DOF): the kernel called back to back right after each "
+             f"network's exploitation for as many evaluations, its seconds over the round's wall, the median of the "
+             f"{ROUNDS} rounds. Load average at the end: {load_average()}.")
     write_result("e2e", title="End to end: one cmaes_few exploitation per network, on each CMA-ES backend",
                  command="python -m bench e2e", rows=rows, markdown=table, notes=notes)
 

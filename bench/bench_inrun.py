@@ -1,7 +1,7 @@
 """Inside a run against a tight loop: what each part of a CMA-ES generation costs where it runs.
 
-``python -m bench inrun``. For each of ``bench e2e``'s 8 grown 3 DOF networks,
-3 lockstep ``torch_cholesky`` runs advance ``GENERATIONS`` generations as in
+``python -m bench inrun``. For each of ``bench e2e``'s 8 grown 3 DOF networks
+and each backend of ``BACKENDS``, 3 lockstep runs advance ``GENERATIONS`` generations as in
 ``CMAES._advance`` (ask, weight rows, evaluation, tell and the stop
 checks), each part timed on its own; every generation also evaluates the
 same weight rows a second time, at once (the evaluation with its code and
@@ -33,7 +33,7 @@ from eant_torch.exploitation.cma_backends import WORST, CMARuns  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 GENERATIONS = 300
-BACKEND = os.environ.get("EANT_BENCH_BACKEND", "torch_cholesky")
+BACKENDS = ("torch_cholesky", "native")
 PARTS = ("ask", "weight rows", "evaluation", "tell and stop checks")
 
 
@@ -70,48 +70,49 @@ def generators(index: int) -> list[np.random.Generator]:
 def main() -> None:
     torch.set_num_threads(1)
     task = ServoTask(dof=3, split="train", seed=0)
-    cma = CMAES(backend=BACKEND)
     genomes = population()
-    inside: dict[str, float] = defaultdict(float)
-    alone: dict[str, float] = defaultdict(float)
-    for index, genome in enumerate(genomes):
-        fitness = Fitness(genome, task, trainable_genes(genome, outputs=False))
-        x0 = genome.weights[fitness.genes]
-        fitness(np.repeat(x0[None], 2, axis=0))  # the kernel compiled before the clock
-        weights = in_run(fitness, cma.start(x0, generators(index)), task, inside)
-        strategy = cma.start(x0, generators(index))
-        values = np.random.default_rng(index).standard_normal((RUNS, strategy.popsize))
-        start = time.perf_counter()
-        for _ in range(GENERATIONS):
-            strategy.ask()
-            optimiser_step(strategy, values)
-        alone["optimiser"] += time.perf_counter() - start
-        with torch.inference_mode():
-            alone["evaluation"] += GENERATIONS * timeit(lambda: task.evaluate(fitness.net, weights), min_time=0.2,
-                                                        repeats=3)
-    generations = GENERATIONS * len(genomes)
-    per = {k: 1e6 * v / generations for k, v in inside.items()}
-    optimiser = per["ask"] + per["tell and stop checks"]
-    base = {k: 1e6 * v / generations for k, v in alone.items()}
-    rows = [
-        {"part": "optimiser (ask, tell, stop checks)", "in_run_us": optimiser, "tight_loop_us": base["optimiser"]},
-        {"part": "evaluation", "in_run_us": per["evaluation"], "tight_loop_us": base["evaluation"]},
-        {"part": "evaluation, again at once", "in_run_us": per["evaluation, again at once"],
-         "tight_loop_us": base["evaluation"]},
-        {"part": "weight rows", "in_run_us": per["weight rows"], "tight_loop_us": None},
-    ]
-    for r in rows:
-        r["ratio"] = None if r["tight_loop_us"] is None else r["in_run_us"] / r["tight_loop_us"]
-        print(f"  {r['part']}: {r['in_run_us']:.0f} us per generation in the run"
-              + ("" if r["ratio"] is None else f", {r['tight_loop_us']:.0f} in a tight loop ({r['ratio']:.2f}x)"),
-              flush=True)
-    table = markdown_table(["part of a generation", "in the run, us", "tight loop, us", "ratio"],
-                           [[r["part"], round(r["in_run_us"]), "" if r["tight_loop_us"] is None
+    rows = []
+    for backend in BACKENDS:
+        cma = CMAES(backend=backend)
+        inside: dict[str, float] = defaultdict(float)
+        alone: dict[str, float] = defaultdict(float)
+        for index, genome in enumerate(genomes):
+            fitness = Fitness(genome, task, trainable_genes(genome, outputs=False))
+            x0 = genome.weights[fitness.genes]
+            fitness(np.repeat(x0[None], 2, axis=0))  # the kernel compiled before the clock
+            weights = in_run(fitness, cma.start(x0, generators(index)), task, inside)
+            strategy = cma.start(x0, generators(index))
+            values = np.random.default_rng(index).standard_normal((RUNS, strategy.popsize))
+            start = time.perf_counter()
+            for _ in range(GENERATIONS):
+                strategy.ask()
+                optimiser_step(strategy, values)
+            alone["optimiser"] += time.perf_counter() - start
+            with torch.inference_mode():
+                alone["evaluation"] += GENERATIONS * timeit(lambda: task.evaluate(fitness.net, weights), min_time=0.2,
+                                                            repeats=3)
+        generations = GENERATIONS * len(genomes)
+        per = {k: 1e6 * v / generations for k, v in inside.items()}
+        base = {k: 1e6 * v / generations for k, v in alone.items()}
+        parts = [
+            ("optimiser (ask, tell, stop checks)", per["ask"] + per["tell and stop checks"], base["optimiser"]),
+            ("evaluation", per["evaluation"], base["evaluation"]),
+            ("evaluation, again at once", per["evaluation, again at once"], base["evaluation"]),
+            ("weight rows", per["weight rows"], None),
+        ]
+        for part, in_run_us, tight_us in parts:
+            r = {"backend": backend, "part": part, "in_run_us": in_run_us, "tight_loop_us": tight_us,
+                 "ratio": None if tight_us is None else in_run_us / tight_us}
+            print(f"  {backend} {part}: {in_run_us:.0f} us per generation in the run"
+                  + ("" if tight_us is None else f", {tight_us:.0f} in a tight loop ({r['ratio']:.2f}x)"), flush=True)
+            rows.append(r)
+    table = markdown_table(["backend", "part of a generation", "in the run, us", "tight loop, us", "ratio"],
+                           [[r["backend"], r["part"], round(r["in_run_us"]), "" if r["tight_loop_us"] is None
                              else round(r["tight_loop_us"]), "" if r["ratio"] is None else f"{r['ratio']:.2f}x"]
                             for r in rows])
-    notes = (f"`{BACKEND}` backend, {RUNS} lockstep runs per network, {GENERATIONS} generations on each of the "
-             f"{len(genomes)} networks of `bench e2e` (mean per generation over all of them); tight loops: the "
-             f"optimiser alone for as many generations, `task.evaluate` best of 3 blocks of 0.2 s on the last "
+    notes = (f"Backends {', '.join(BACKENDS)}, {RUNS} lockstep runs per network, {GENERATIONS} generations on each "
+             f"of the {len(genomes)} networks of `bench e2e` (mean per generation over all of them); tight loops: "
+             f"the optimiser alone for as many generations, `task.evaluate` best of 3 blocks of 0.2 s on the last "
              f"generation's rows; the kernel compiled before the clock. Load average at the end: {load_average()}.")
     write_result("inrun", title="Inside a run against a tight loop (3 DOF, one generation's parts)",
                  command="python -m bench inrun", rows=rows, markdown=table, notes=notes)
