@@ -15,7 +15,9 @@ and the other work is nothing, 0.5 ms of pure Python, one evaluation, the
 float32 GEMM of that evaluation's size alone (``torch.mm``, MKL), streaming
 as many bytes as that GEMM writes (``add_``), and one ``native`` generation.
 Conditions round robin, ``ROUNDS`` rounds, each condition's fastest round
-mean reported.
+mean reported. Then ``IN_A_ROW`` evaluations back to back after
+``OPTIMISER_BEFORE`` native generations, each position timed: how many
+calls the evaluation takes to reach its pace after the optimiser.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ N = 50  # weights of the optimiser's runs
 ROUNDS = 3
 CALLS = 300  # timed calls per condition and round
 SPIN_S = 0.0005
+IN_A_ROW, OPTIMISER_BEFORE, REPEATS = 12, 20, 60  # evaluations_in_a_row
 
 
 def evaluation(task: ServoTask) -> Callable[[], object]:
@@ -100,6 +103,22 @@ def timed_calls(task: ServoTask) -> dict[str, Callable[[], object]]:
             "one evaluation (task.evaluate)": evaluation(task)}
 
 
+def evaluations_in_a_row(task: ServoTask) -> list[float]:
+    """Seconds of the ``i``-th of ``IN_A_ROW`` evaluations back to back after ``OPTIMISER_BEFORE`` native
+    generations, the mean over ``REPEATS`` repetitions (how long the evaluation takes to warm up)."""
+    evaluate, step = evaluation(task), generation(NativeRuns)
+    seconds = np.zeros(IN_A_ROW)
+    for repeat in range(REPEATS + 1):  # the first repetition warms up, untimed
+        for _ in range(OPTIMISER_BEFORE):
+            step()
+        for i in range(IN_A_ROW):
+            start = time.perf_counter()
+            evaluate()
+            if repeat:
+                seconds[i] += time.perf_counter() - start
+    return (seconds / REPEATS).tolist()
+
+
 def main() -> None:
     torch.set_num_threads(1)
     task = ServoTask(dof=3, split="train", seed=0)
@@ -125,11 +144,20 @@ def main() -> None:
             seconds = fastest[call_name, other_name]
             rows.append({"call": call_name, "after": other_name, "us": 1e6 * seconds, "vs_alone": seconds / alone})
             print(f"  {call_name} after {other_name}: {1e6 * seconds:.0f} us ({seconds / alone:.2f}x)", flush=True)
+    row_seconds = evaluations_in_a_row(task)
+    steady = float(np.median(row_seconds[IN_A_ROW // 2:]))
+    for i, seconds in enumerate(row_seconds):
+        rows.append({"call": "one evaluation (task.evaluate)", "after": f"{OPTIMISER_BEFORE} native generations, "
+                     f"then {i} evaluations", "us": 1e6 * seconds, "vs_alone": seconds / steady})
+    print("  evaluations in a row after the optimiser, against the second half's median: "
+          + ", ".join(f"{s / steady:.2f}x" for s in row_seconds), flush=True)
     table = markdown_table(["call", "right after", "us", "vs after nothing"],
                            [[r["call"], r["after"], round(r["us"], 1), f"{r['vs_alone']:.2f}x"] for r in rows])
     notes = (f"{CALLS} timed calls per condition and round, each right after one piece of the other work; "
              f"{ROUNDS} rounds round robin, each condition's fastest mean. The evaluation is of the first of bench "
-             f"e2e's networks (3 DOF, {task.n_tasks} moves). Load average at the end: {load_average()}.")
+             f"e2e's networks (3 DOF, {task.n_tasks} moves). The last {IN_A_ROW} rows: {IN_A_ROW} evaluations back "
+             f"to back after {OPTIMISER_BEFORE} native generations, each position's mean over {REPEATS} repetitions, "
+             f"against the median of the second half of the row. Load average at the end: {load_average()}.")
     write_result("interference", title="What slows a run's parts (the optimiser's calls and the evaluation "
                  "right after other work)",
                  command="python -m bench interference", rows=rows, markdown=table, notes=notes)
