@@ -1,4 +1,4 @@
-"""One exploration generation of cmaes_few on the 3 DOF task: serial vs process pool vs Ray.
+"""One exploration generation of cmaes_few on the 3 DOF task: serial vs process pool vs Ray, per backend.
 
 A population of 8 is grown serially (generations 0-3), then the same next
 generation (8 exploitation jobs of 3 CMA-ES runs each, capped at
@@ -8,7 +8,8 @@ Workers are started, have built the task and compiled its fitness kernel
 (one evaluation) before the clock starts, as they have after the first
 generation of a run. ``ROUNDS`` rounds over the executors, round robin, each
 executor's fastest round reported (on a shared 2-core machine one timing of
-the same code can be 30 % off the next).
+the same code can be 30 % off the next). All of it for each CMA-ES backend
+of ``BACKENDS`` (the default, and the one whose optimiser costs least).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import time  # noqa: E402
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bench.common import load_average, markdown_table, write_result  # noqa: E402
@@ -33,6 +35,7 @@ from eant_torch.tasks.servo import ServoTask  # noqa: E402
 MAX_GENERATIONS = 300
 POPULATION = 8
 ROUNDS = 3
+BACKENDS = ("torch", "native")
 
 
 def _warm_up(task: ServoTask) -> int:
@@ -42,18 +45,18 @@ def _warm_up(task: ServoTask) -> int:
     return task.n_inputs
 
 
-def exploration(executor) -> Exploration:
+def exploration(executor, backend: str = "torch") -> Exploration:
     return Exploration(
         task=ServoTask(dof=3, split="train", seed=0), exploiter=CMAES(
-            window=5000, tol_improvement=1e-5, tol_std=5e-4, max_generations=MAX_GENERATIONS),
+            window=5000, tol_improvement=1e-5, tol_std=5e-4, max_generations=MAX_GENERATIONS, backend=backend),
         mutation=StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
                                     input_fraction=0.5),
         executor=executor, seed=0, population=POPULATION,
     )
 
 
-def time_generation(executor, state: ExplorationState) -> tuple[float, ExplorationState]:
-    run = exploration(executor)
+def time_generation(executor, state: ExplorationState, backend: str) -> tuple[float, ExplorationState]:
+    run = exploration(executor, backend)
     list(executor.run(_warm_up, [(run.task,)] * (2 * executor.workers)))  # start workers, compile the kernel
     start = time.perf_counter()
     new = run.next_generation(state)
@@ -70,27 +73,32 @@ def main() -> None:
         "ray, 1 worker": lambda: RayExecutor(workers=1),
         "ray, 2 workers": lambda: RayExecutor(workers=2),
     }
-    seconds: dict[str, list[float]] = {name: [] for name in executors}
-    same: dict[str, bool] = dict.fromkeys(executors, True)
-    reference = None
-    for round_ in range(ROUNDS):
-        for name, make in executors.items():
-            with make() as executor:
-                spent, new = time_generation(executor, state)
-            result = (new.history[-1]["best_train"], new.history[-1]["fevals"], new.best.genome.to_dict())
-            reference = reference or result
-            same[name] = same[name] and result == reference
-            seconds[name].append(spent)
-            print(f"round {round_ + 1}: {name:<20} {spent:8.2f} s", flush=True)
-    fevals = new.fevals - state.fevals
-    serial = min(seconds["serial"])
-    rows = [{"executor": name, "seconds": min(times), "rounds_s": times, "jobs": len(state.population),
-             "fevals": fevals, "speedup": serial / min(times), "same_result_as_serial": same[name]}
-            for name, times in seconds.items()]
+    rows = []
+    for backend in BACKENDS:
+        seconds: dict[str, list[float]] = {name: [] for name in executors}
+        same: dict[str, bool] = dict.fromkeys(executors, True)
+        reference = None
+        for round_ in range(ROUNDS):
+            for name, make in executors.items():
+                with make() as executor:
+                    spent, new = time_generation(executor, state, backend)
+                result = (new.history[-1]["best_train"], new.history[-1]["fevals"], new.best.genome.to_dict())
+                reference = reference or result
+                same[name] = same[name] and result == reference
+                seconds[name].append(spent)
+                print(f"{backend} round {round_ + 1}: {name:<20} {spent:8.2f} s", flush=True)
+        fevals = new.fevals - state.fevals
+        serial = min(seconds["serial"])
+        rows += [{"backend": backend, "executor": name, "seconds": min(times), "rounds_s": times,
+                  "jobs": len(state.population), "fevals": fevals, "speedup": serial / min(times),
+                  "median_speedup": float(np.median(seconds["serial"]) / np.median(times)),
+                  "same_result_as_serial": same[name]} for name, times in seconds.items()]
     table = markdown_table(
-        ["executor", "jobs", "fevals", "seconds (fastest)", "every round, s", "speedup vs serial", "same result"],
-        [[r["executor"], r["jobs"], r["fevals"], r["seconds"], " ".join(f"{t:.2f}" for t in r["rounds_s"]),
-          r["speedup"], r["same_result_as_serial"]] for r in rows])
+        ["backend", "executor", "jobs", "fevals", "seconds (fastest)", "every round, s", "speedup vs serial",
+         "median rounds' speedup", "same result"],
+        [[r["backend"], r["executor"], r["jobs"], r["fevals"], r["seconds"],
+          " ".join(f"{t:.2f}" for t in r["rounds_s"]), r["speedup"], r["median_speedup"], r["same_result_as_serial"]]
+         for r in rows])
     write_result("executor", title="One cmaes_few exploration generation (3 DOF): executors",
                  command="python -m bench executor", rows=rows, markdown=table,
                  notes=f"Population {POPULATION} grown serially first; CMA-ES capped at {MAX_GENERATIONS} "
