@@ -39,9 +39,12 @@ BACKENDS = ("torch", "native")
 
 
 def _warm_up(task: ServoTask) -> int:
-    """Build the task and compile its kernel in this worker: one evaluation of the minimal network."""
+    """Build the task and compile its kernel in this worker: one evaluation of the minimal network, under
+    inference mode as a run evaluates (a graph compiled in grad mode does not serve it: dynamo guards on
+    the mode and recompiles, 1.5-2.5 s that the first job in each worker would pay)."""
     genome = minimal(task.n_inputs, task.n_outputs)
-    task.evaluate(compile_genome(genome), torch.tensor(genome.weights, dtype=torch.float32).expand(2, -1))
+    with torch.inference_mode():
+        task.evaluate(compile_genome(genome), torch.tensor(genome.weights, dtype=torch.float32).expand(2, -1))
     return task.n_inputs
 
 
