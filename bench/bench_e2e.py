@@ -70,12 +70,15 @@ def popsize(genome: Genome) -> int:
     return CMAParameters.default(len(trainable_genes(genome, outputs=False))).popsize
 
 
+def perturbed_rows(genome: Genome, rows: int) -> torch.Tensor:
+    """``rows`` weight rows of ``genome`` (float32), each perturbed by N(0, 0.05^2) from a fixed seed."""
+    return torch.tensor(genome.weights, dtype=torch.float32) + 0.05 * torch.randn(
+        rows, len(genome), generator=torch.Generator().manual_seed(0))
+
+
 def kernel_seconds_per_feval(task: ServoTask, genome: Genome, rows: int) -> float:
     """``task.evaluate`` alone, ``rows`` perturbed weight rows of ``genome``."""
-    net = compile_genome(genome)
-    generator = torch.Generator().manual_seed(0)
-    weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.05 * torch.randn(
-        rows, len(genome), generator=generator)
+    net, weights = compile_genome(genome), perturbed_rows(genome, rows)
     with torch.inference_mode():
         return timeit(lambda: task.evaluate(net, weights), min_time=0.2, repeats=3) / rows
 
@@ -83,10 +86,7 @@ def kernel_seconds_per_feval(task: ServoTask, genome: Genome, rows: int) -> floa
 def back_to_back_seconds(task: ServoTask, genome: Genome, rows: int, fevals: int) -> float:
     """``task.evaluate`` called back to back on ``rows`` perturbed weight rows of ``genome`` until it has
     made about ``fevals`` evaluations: the kernel alone for the evaluations of a run, in the run's window."""
-    net = compile_genome(genome)
-    generator = torch.Generator().manual_seed(0)
-    weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.05 * torch.randn(
-        rows, len(genome), generator=generator)
+    net, weights = compile_genome(genome), perturbed_rows(genome, rows)
     calls = max(1, round(fevals / rows))
     with torch.inference_mode():
         task.evaluate(net, weights)

@@ -32,7 +32,7 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench.bench_e2e import RUNS, population, popsize  # noqa: E402
+from bench.bench_e2e import RUNS, perturbed_rows, population, popsize  # noqa: E402
 from bench.common import load_average, markdown_table, write_result  # noqa: E402
 from eant_torch.exploitation.cma_backends import NativeRuns, TorchCholeskyRuns  # noqa: E402
 from eant_torch.network import compile_genome  # noqa: E402
@@ -48,9 +48,7 @@ IN_A_ROW, OPTIMISER_BEFORE, REPEATS = 12, 20, 60  # evaluations_in_a_row
 def evaluation(task: ServoTask) -> Callable[[], object]:
     """One evaluation of the first of bench e2e's networks, at the batch size of its runs."""
     genome = population()[0]
-    net, rows = compile_genome(genome), RUNS * popsize(genome)
-    weights = torch.tensor(genome.weights, dtype=torch.float32) + 0.05 * torch.randn(
-        rows, len(genome), generator=torch.Generator().manual_seed(0))
+    net, weights = compile_genome(genome), perturbed_rows(genome, RUNS * popsize(genome))
 
     def evaluate() -> object:
         with torch.inference_mode():
@@ -74,8 +72,8 @@ def generation(backend: type) -> Callable[[], None]:
 
 def conditions(task: ServoTask) -> dict[str, Callable[[], object]]:
     """The other work, by name."""
-    net = compile_genome(population()[0])
-    rows = RUNS * popsize(population()[0])
+    genome = population()[0]
+    net, rows = compile_genome(genome), RUNS * popsize(genome)
     a, b = torch.randn(rows * net.n_neurons, task.n_inputs), torch.randn(task.n_inputs, task.n_tasks)
     out = torch.empty(a.shape[0], b.shape[1])
 
