@@ -29,7 +29,7 @@ import torch
 from bench.common import ROOT, genome_54, markdown_table, write_result
 from eant_torch.exploitation import CMAES
 from eant_torch.exploitation.cma_backends import pycma_strategy
-from eant_torch.genome import Genome
+from eant_torch.genome.linear import Genome
 from eant_torch.tasks.regression import RegressionTask
 
 GENERATIONS = 100

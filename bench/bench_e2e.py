@@ -47,8 +47,8 @@ import torch  # noqa: E402
 from bench.common import ROOT, load_average, markdown_table, timeit, write_result  # noqa: E402
 from eant_torch.exploitation import CMAES, trainable_genes  # noqa: E402
 from eant_torch.exploitation.batched_cma import CMAParameters  # noqa: E402
-from eant_torch.genome import Genome, minimal  # noqa: E402
-from eant_torch.network import compile_genome  # noqa: E402
+from eant_torch.genome.linear import Genome, minimal  # noqa: E402
+from eant_torch.genome.compiler import compile_genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 MAX_GENERATIONS = 1000

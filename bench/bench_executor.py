@@ -24,12 +24,12 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bench.common import load_average, markdown_table, write_result  # noqa: E402
-from eant_torch.executor import ProcessExecutor, RayExecutor, SerialExecutor  # noqa: E402
+from eant_torch.executors import ProcessExecutor, RayExecutor, SerialExecutor  # noqa: E402
 from eant_torch.exploitation.cmaes import CMAES  # noqa: E402
-from eant_torch.exploration import Exploration, ExplorationState  # noqa: E402
-from eant_torch.genome import minimal  # noqa: E402
-from eant_torch.mutation import StructuralMutation  # noqa: E402
-from eant_torch.network import compile_genome  # noqa: E402
+from eant_torch.search.exploration import Exploration, ExplorationState  # noqa: E402
+from eant_torch.genome.linear import minimal  # noqa: E402
+from eant_torch.genome.mutation import StructuralMutation  # noqa: E402
+from eant_torch.genome.compiler import compile_genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 MAX_GENERATIONS = 300

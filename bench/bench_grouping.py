@@ -37,7 +37,7 @@ from bench.bench_e2e import population  # noqa: E402
 from bench.common import load_average, markdown_table, write_result  # noqa: E402
 from eant_torch.exploitation import Fitness, trainable_genes  # noqa: E402
 from eant_torch.exploitation.batched_cma import BatchedCMA  # noqa: E402
-from eant_torch.genome import Genome  # noqa: E402
+from eant_torch.genome.linear import Genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 RUNS = 3

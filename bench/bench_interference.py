@@ -35,7 +35,7 @@ import torch  # noqa: E402
 from bench.bench_e2e import RUNS, perturbed_rows, population, popsize  # noqa: E402
 from bench.common import load_average, markdown_table, write_result  # noqa: E402
 from eant_torch.exploitation.cma_backends import NativeRuns, TorchCholeskyRuns  # noqa: E402
-from eant_torch.network import compile_genome  # noqa: E402
+from eant_torch.genome.compiler import compile_genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 N = 50  # weights of the optimiser's runs

@@ -11,7 +11,7 @@ neat-python's ``FeedForwardNetwork`` is given the same topology and weights
 (checked to give the same outputs) and timed per sample on a subset of the
 samples; its time per evaluation is that per-sample time times B.
 
-A second table compares the dense per-level kernel of ``eant_torch.network``
+A second table compares the dense per-level kernel of ``eant_torch.genome.compiler``
 with the per-edge gather kernel it replaced (``index_select`` of each edge's
 source row, scaled, ``index_add_`` into its neuron), and a third the tanh of
 the hidden neurons as the kernel computes it (``2 sigmoid(2 a) - 1``) with
@@ -28,8 +28,8 @@ import numpy as np
 import torch
 
 from bench.common import markdown_table, timeit, write_result
-from eant_torch.genome import INPUT, JUMPER_FORWARD, NEURON, Genome, GenomeError, minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import INPUT, JUMPER_FORWARD, NEURON, Genome, GenomeError, minimal
+from eant_torch.genome.compiler import compile_genome
 
 POPULATIONS = (1, 15, 45)
 BATCHES = (1023, 58677)

@@ -25,8 +25,8 @@ import numpy as np
 import torch
 
 from bench.common import markdown_table, write_result
-from eant_torch.genome import Genome
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import Genome
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.pole import PoleTask
 
 P = 20

@@ -27,8 +27,8 @@ from typing import Any
 import torch
 
 from bench.common import genome_54, load_average, markdown_table, timeit, write_result
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.servo import ServoTask, build_scene
 
 P = 15

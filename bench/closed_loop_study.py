@@ -4,10 +4,10 @@
 (objective, conditions, budget) on 3 DOF with ``train.py`` (the real entry point;
 ``outputs/closed_loop/<name>/``, resumed if already there), tunes the
 networks of :data:`TUNED` (the 6 DOF one-step champion, a 3 DOF network) for
-the closed loop with ``python -m eant_torch.reoptimise`` (skipped where its
+the closed loop with ``python -m eant_torch.cli.reoptimise`` (skipped where its
 ``best.json`` exists), copies each
 run's artefacts to ``docs/results/closed_loop/<name>/``, then runs every
-network and every baseline of :func:`eant_torch.baselines.controller_table`
+network and every baseline of :func:`eant_torch.tasks.baselines.controller_table`
 for 10 look-and-move steps on the test split, under ideal and under
 realistic conditions (``conf/task/servo3dof_real.yaml``), and writes
 ``results.json``, ``results.md`` and ``rms_per_step.png``. A network is
@@ -34,9 +34,9 @@ import torch
 
 from bench.common import ROOT, markdown_table
 from bench.search_study import METHODS
-from eant_torch.baselines import NetworkController, closed_loop, conditions_task, controller_table
-from eant_torch.genome import Genome
-from eant_torch.network import compile_genome
+from eant_torch.tasks.baselines import NetworkController, closed_loop, conditions_task, controller_table
+from eant_torch.genome.linear import Genome
+from eant_torch.genome.compiler import compile_genome
 
 OUT = ROOT / "docs" / "results" / "closed_loop"
 RUNS = ROOT / "outputs" / "closed_loop"
@@ -98,10 +98,10 @@ def train(name: str, overrides: list[str], workers: int) -> Path:
 
 
 def tune(name: str, source: Path, arguments: list[str]) -> Path:
-    """``eant_torch.reoptimise`` of ``source`` into ``outputs/closed_loop/<name>`` unless done; results to the docs."""
+    """``eant_torch.cli.reoptimise`` of ``source`` into ``outputs/closed_loop/<name>`` unless done; results to the docs."""
     run_dir = RUNS / name
     if not (run_dir / "best.json").exists():
-        command = [sys.executable, "-m", "eant_torch.reoptimise", str(source), *arguments, "--out", str(run_dir)]
+        command = [sys.executable, "-m", "eant_torch.cli.reoptimise", str(source), *arguments, "--out", str(run_dir)]
         print(" ".join(command[1:]), flush=True)
         subprocess.run(command, cwd=ROOT, check=True)
     target = OUT / name
@@ -203,7 +203,7 @@ def main() -> None:
             f"`{' '.join(SMALL)}`, `_longer` networks had `{' '.join(LONGER)}` (the README one-step run's); the "
             "closed-loop objective is eq. (1) averaged over 5 look-and-move steps (`_weighted`: with the first step "
             "weighted in at one half, `task.one_step_weight=0.5`). The tuned networks (`tuned` in `results.json`: "
-            "`python -m eant_torch.reoptimise` arguments, each network's `curves.json` beside its `best.json`) "
+            "`python -m eant_torch.cli.reoptimise` arguments, each network's `curves.json` beside its `best.json`) "
             "keep their source's structure and re-optimise its weights for the closed loop; `_k10`: eq. (1) "
             "averaged over 10 steps. Success: final RMS marker error below 0.02 mm after at most "
             f"{STEPS} steps and no badness on the way.", "", table(rows), "",

@@ -165,7 +165,7 @@ def servo_study(n_seeds: int, max_generations: int) -> list[dict[str, Any]]:
     (51 weights, 2 hidden tanh neurons: several optima).
     """
     from eant_torch.exploitation import CMAES
-    from eant_torch.genome import Genome, minimal
+    from eant_torch.genome.linear import Genome, minimal
     from eant_torch.tasks.servo import ServoTask
 
     task = ServoTask(dof=3, split="train", seed=0)

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from eant_torch.genome import Genome
+from eant_torch.genome.linear import Genome
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"

@@ -12,8 +12,8 @@ from __future__ import annotations
 import torch
 
 from bench.common import ROOT
-from eant_torch.genome import Genome
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import Genome
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.servo import ServoTask
 
 NETWORKS = ((6, "docs/results/servo6dof/best.json"), (6, "docs/results/servo6dof/fig7/best.json"),

@@ -28,9 +28,9 @@ sys.path.insert(0, str(ROOT))
 
 from bench.common import markdown_table  # noqa: E402
 from bench.search_study import seed_list  # noqa: E402
-from eant_torch.checkpoint import load_checkpoint  # noqa: E402
-from eant_torch.genome import Genome  # noqa: E402
-from eant_torch.network import CompiledNetwork, compile_genome  # noqa: E402
+from eant_torch.run.checkpoint import load_checkpoint  # noqa: E402
+from eant_torch.genome.linear import Genome  # noqa: E402
+from eant_torch.genome.compiler import CompiledNetwork, compile_genome  # noqa: E402
 from eant_torch.tasks.servo import ServoTask  # noqa: E402
 
 

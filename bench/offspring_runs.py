@@ -29,8 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from eant_torch.exploitation.cmaes import CMAES  # noqa: E402
-from eant_torch.exploration import ExplorationState  # noqa: E402
-from eant_torch.mutation import StructuralMutation  # noqa: E402
+from eant_torch.search.exploration import ExplorationState  # noqa: E402
+from eant_torch.genome.mutation import StructuralMutation  # noqa: E402
 from eant_torch.tasks.registry import make_task  # noqa: E402
 
 CHECKPOINTS = (100, 200, 500, 1000, 2000, 4000)

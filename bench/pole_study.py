@@ -30,8 +30,8 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from eant_torch.exploration import Member  # noqa: E402
-from eant_torch.network import compile_genome  # noqa: E402
+from eant_torch.search.exploration import Member  # noqa: E402
+from eant_torch.genome.compiler import compile_genome  # noqa: E402
 from eant_torch.tasks.pole import PoleTask  # noqa: E402
 
 

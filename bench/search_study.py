@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import ROOT, markdown_table
-from eant_torch.genome import Genome
+from eant_torch.genome.linear import Genome
 
 OUT = ROOT / "docs" / "results" / "search"
 RUNS = ROOT / "outputs" / "search"

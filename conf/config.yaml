@@ -13,7 +13,7 @@ defaults:
 seed: 0                       # determines the whole run (with the config)
 generations: 11               # exploration generations after the initial exploitation
 max_fevals: null              # a budget: the run ends once this many fitness evaluations are spent (resumable)
-halving: null                 # {rung: R, eta: E, rank: own|overall}: successive halving of each generation's CMA-ES runs (eant_torch/halving.py)
+halving: null                 # {rung: R, eta: E, rank: own|overall}: successive halving of each generation's CMA-ES runs (eant_torch/search/halving.py)
 population: 20                # up to this many individuals in the exploration
 offspring: null               # offspring per generation, the members in rank order as parents, cycled (null: one per member, the paper's)
 structural_mutation_probability: 0.5
@@ -34,7 +34,7 @@ hydra:
   output_subdir: null         # the run writes its own config.yaml and run.json, after every check
   callbacks:
     run_dir:                  # refuses a bad run directory or resume= path before Hydra creates it
-      _target_: eant_torch.run_dir.RunDirCheck
+      _target_: eant_torch.run.directory.RunDirCheck
   run:
     dir: ${first_set:${resume},outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}
   sweep:

@@ -1,7 +1,7 @@
 """Reference interpreter: the paper's right-to-left stack machine, in float64 numpy.
 
 Written from the gene table in docs/design.md alone, independently of
-``eant_torch.network``, so the compiler can be checked against it. It is
+``eant_torch.genome.compiler``, so the compiler can be checked against it. It is
 vectorised over samples only (every value is a ``[B]`` array) and is slow by
 design: one Python step per gene.
 
@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
+from eant_torch.genome.linear import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
 
 _ACTIVATIONS = (
     lambda s: s,

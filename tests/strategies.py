@@ -5,7 +5,7 @@ including neurons with no inputs, input genes and jumper slots), give the
 neurons distinct random ids, then turn each jumper slot into a forward jumper
 to a neuron that does not depend on the slot's neuron (so the graph stays
 acyclic), or into a recurrent jumper to any neuron (self-loops included).
-Every genome is valid by construction; :class:`~eant_torch.genome.Genome`
+Every genome is valid by construction; :class:`~eant_torch.genome.linear.Genome`
 validates it once more.
 
 ``genomes()`` draws every choice from hypothesis, so failures shrink to small
@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from hypothesis import strategies as st
 
-from eant_torch.genome import ACTIVATIONS, INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
+from eant_torch.genome.linear import ACTIVATIONS, INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
 
 FIGURE4 = {
     "format": "eant-genome/1",

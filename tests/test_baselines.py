@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from eant_torch.baselines import (
+from eant_torch.tasks.baselines import (
     COARSE_DEPTH,
     DEPTH_MODES,
     ImageJacobianController,
@@ -24,8 +24,8 @@ from eant_torch.baselines import (
     damped_alpha,
     image_jacobian_motion,
 )
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks import camera
 from eant_torch.tasks.servo import ServoTask
 
@@ -153,7 +153,7 @@ def test_desired_depth_jacobian_levels_on_the_3dof_test_split() -> None:
 
 def _cli(*args: str) -> list[dict]:
     completed = subprocess.run(
-        [sys.executable, "-m", "eant_torch.baselines", *args, "--json"],
+        [sys.executable, "-m", "eant_torch.cli.baselines", *args, "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=120, check=True,
     )
     return [json.loads(line) for line in completed.stdout.splitlines()]

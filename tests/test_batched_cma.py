@@ -10,7 +10,7 @@ from eant_torch.exploitation import CMAES
 from eant_torch.exploitation.batched_cma import BatchedCMA, CMAParameters
 from eant_torch.exploitation.cma_backends import pycma_strategy
 from eant_torch.exploitation.native_cma import NativeCholeskyCMA
-from eant_torch.genome import minimal
+from eant_torch.genome.linear import minimal
 from eant_torch.tasks.regression import RegressionTask
 
 

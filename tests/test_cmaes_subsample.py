@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from eant_torch.exploitation import CMAES
-from eant_torch.exploration import evaluate_genome
-from eant_torch.genome import minimal
+from eant_torch.search.exploration import evaluate_genome
+from eant_torch.genome.linear import minimal
 from eant_torch.tasks.servo import ServoTask
 
 TASK = ServoTask(dof=3, split="train", seed=0, compiled=False)

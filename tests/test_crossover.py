@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import random_genome
 
-from eant_torch.crossover import crossover
-from eant_torch.genome import JUMPER_FORWARD, NEURON, Genome, minimal
-from eant_torch.mutation import (
+from eant_torch.genome.crossover import crossover
+from eant_torch.genome.linear import JUMPER_FORWARD, NEURON, Genome, minimal
+from eant_torch.genome.mutation import (
     StructuralMutation,
     add_forward_jumper,
     add_recurrent_jumper,

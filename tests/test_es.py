@@ -11,7 +11,7 @@ import torch
 
 from eant_torch.exploitation import EvolutionStrategy, Exploiter, trainable_genes
 from eant_torch.exploitation.base import relative_improvement
-from eant_torch.genome import Genome, minimal
+from eant_torch.genome.linear import Genome, minimal
 from eant_torch.tasks.base import Task
 from eant_torch.tasks.regression import RegressionTask
 
@@ -170,7 +170,7 @@ def test_config_errors_name_the_key(key, value):
 def test_regression_task_fitness_is_minus_rmse(genome):
     task = RegressionTask.tanh_target(n_samples=10, n_inputs=3, n_outputs=2, seed=3)
     assert isinstance(task, Task) and (task.n_inputs, task.n_outputs) == (3, 2)
-    from eant_torch.network import compile_genome
+    from eant_torch.genome.compiler import compile_genome
 
     net = compile_genome(genome)
     w = torch.zeros(2, len(genome))  # zero input weights: the tanh network outputs 0

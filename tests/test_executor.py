@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from eant_torch.executor import JobError, ProcessExecutor, RayExecutor, SerialExecutor
+from eant_torch.executors import JobError, ProcessExecutor, RayExecutor, SerialExecutor
 from eant_torch.exploitation.cmaes import CMAES
-from eant_torch.exploration import Exploration
-from eant_torch.mutation import StructuralMutation
+from eant_torch.search.exploration import Exploration
+from eant_torch.genome.mutation import StructuralMutation
 from eant_torch.tasks.regression import RegressionTask
 
 ray = pytest.importorskip("ray")

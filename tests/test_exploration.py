@@ -6,13 +6,13 @@ import json
 
 import pytest
 
-from eant_torch.checkpoint import CheckpointError, check_fingerprint, load_checkpoint, save_checkpoint
-from eant_torch.crossover import crossover
-from eant_torch.executor import SerialExecutor
+from eant_torch.run.checkpoint import CheckpointError, check_fingerprint, load_checkpoint, save_checkpoint
+from eant_torch.genome.crossover import crossover
+from eant_torch.executors import SerialExecutor
 from eant_torch.exploitation.cmaes import CMAES
 from eant_torch.exploitation.es import EvolutionStrategy
-from eant_torch.exploration import Exploration, ExplorationError, ExplorationState, evaluate_genome
-from eant_torch.mutation import StructuralMutation
+from eant_torch.search.exploration import Exploration, ExplorationError, ExplorationState, evaluate_genome
+from eant_torch.genome.mutation import StructuralMutation
 from eant_torch.tasks.regression import RegressionTask
 
 TASK = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)

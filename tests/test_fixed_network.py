@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from eant_torch.genome import Genome
+from eant_torch.genome.linear import Genome
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -21,10 +21,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 from strategies import FIGURE4, genomes
 
-from eant_torch.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from eant_torch.exploration import ExplorationState, Member
-from eant_torch.genome import Genome, GenomeError, minimal
-from eant_torch.network import compile_genome
+from eant_torch.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from eant_torch.search.exploration import ExplorationState, Member
+from eant_torch.genome.linear import Genome, GenomeError, minimal
+from eant_torch.genome.compiler import compile_genome
 
 HOSTILE = st.one_of(
     st.integers(min_value=-(2**70), max_value=2**70),

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given
 from strategies import FIGURE4, FIGURE4_RENDER, genomes, random_genome
 
-from eant_torch.genome import (
+from eant_torch.genome.linear import (
     INPUT,
     JUMPER_FORWARD,
     JUMPER_RECURRENT,

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
 
 gymnasium = pytest.importorskip("gymnasium")
 

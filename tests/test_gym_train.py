@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from eant_torch.exploration import Member
-from eant_torch.network import compile_genome
+from eant_torch.search.exploration import Member
+from eant_torch.genome.compiler import compile_genome
 
 gym_task = pytest.importorskip("eant_torch.tasks.gym")
 pytest.importorskip("gymnasium")

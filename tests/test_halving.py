@@ -8,14 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from eant_torch.executor import ProcessExecutor, SerialExecutor
+from eant_torch.executors import ProcessExecutor, SerialExecutor
 from eant_torch.exploitation.cmaes import CMAES
 from eant_torch.exploitation.es import EvolutionStrategy
-from eant_torch.exploration import Exploration
-from eant_torch.genome import minimal
-from eant_torch.halving import HALVED, Halving, Pausable
-from eant_torch.mutation import StructuralMutation
-from eant_torch.run_result import RunResult
+from eant_torch.search.exploration import Exploration
+from eant_torch.genome.linear import minimal
+from eant_torch.search.halving import HALVED, Halving, Pausable
+from eant_torch.genome.mutation import StructuralMutation
+from eant_torch.exploitation.result import RunResult
 from eant_torch.tasks.regression import RegressionTask
 
 TASK = RegressionTask.tanh_target(n_samples=64, n_inputs=3, n_outputs=2, seed=1)

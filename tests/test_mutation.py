@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from reference import rollout
 from strategies import genomes
 
-from eant_torch.genome import (
+from eant_torch.genome.linear import (
     ACTIVATION_CODES,
     INPUT,
     JUMPER_FORWARD,
@@ -22,7 +22,7 @@ from eant_torch.genome import (
     Genome,
     minimal,
 )
-from eant_torch.mutation import (
+from eant_torch.genome.mutation import (
     OPERATORS,
     StructuralMutation,
     add_forward_jumper,
@@ -38,7 +38,7 @@ from eant_torch.mutation import (
     remove_jumper,
     removable_inputs,
 )
-from eant_torch.network import compile_genome
+from eant_torch.genome.compiler import compile_genome
 
 ALL = dict(
     p_add_subnetwork=0.4, p_add_forward=0.2, p_remove_forward=0.2, p_add_recurrent=0.1, p_remove_recurrent=0.1

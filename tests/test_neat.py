@@ -14,11 +14,11 @@ import pytest
 import torch
 from reference import step
 
-from eant_torch.exploration import evaluate_genome
-from eant_torch.genome import Genome
-from eant_torch.neat_control import NeatSettings
-from eant_torch.neat_genome import ConversionError, LinearOutputGenome, to_genome
-from eant_torch.network import compile_genome
+from eant_torch.search.exploration import evaluate_genome
+from eant_torch.genome.linear import Genome
+from eant_torch.controls.neat_search import NeatSettings
+from eant_torch.controls.neat_genome import ConversionError, LinearOutputGenome, to_genome
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.servo import ServoTask
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -122,7 +122,7 @@ def test_conversion_refuses_a_bias_and_foreign_activations(tmp_path: Path) -> No
 def composed(*overrides: str):
     from hydra import compose, initialize_config_dir
 
-    from eant_torch.config import register_resolvers, register_schema
+    from eant_torch.run.config import register_resolvers, register_schema
 
     register_schema()
     register_resolvers()
@@ -131,7 +131,7 @@ def composed(*overrides: str):
 
 
 def run(run_dir: Path, *overrides: str) -> None:
-    from eant_torch.training import train
+    from eant_torch.run.training import train
 
     train(composed(*FAST, *overrides), run_dir, task_name="servo3dof")
 
@@ -182,7 +182,7 @@ def test_the_same_seed_gives_the_same_run(tmp_path: Path) -> None:
 
 
 def test_a_crashed_run_resumes_to_the_same_result(tmp_path: Path, monkeypatch) -> None:
-    from eant_torch.neat_control import NeatArtefacts
+    from eant_torch.controls.neat_search import NeatArtefacts
 
     run(tmp_path / "reference", "neat.checkpoint_every=100")
     write = NeatArtefacts.__call__
@@ -207,7 +207,7 @@ def test_a_crashed_run_resumes_to_the_same_result(tmp_path: Path, monkeypatch) -
 
 
 def test_resume_refuses_another_seed_and_a_larger_budget_continues(tmp_path: Path, capsys) -> None:
-    from eant_torch.training import main
+    from eant_torch.run.training import main
 
     run(tmp_path, "max_fevals=100")
     capsys.readouterr()
@@ -223,7 +223,7 @@ def test_resume_refuses_another_seed_and_a_larger_budget_continues(tmp_path: Pat
     ("damaged blob", "corrupt checkpoint: state.neat: cannot restore neat-python's state"),
 ])
 def test_a_checkpoint_the_neat_control_cannot_use_is_one_line(tmp_path: Path, checkpoint, words, capsys) -> None:
-    from eant_torch.training import main
+    from eant_torch.run.training import main
 
     if checkpoint == "damaged blob":
         run(tmp_path, "max_fevals=40")
@@ -262,7 +262,7 @@ BAD_INI = {
 
 @pytest.mark.parametrize("override", sorted(BAD))
 def test_a_bad_config_is_one_line_before_any_file(tmp_path: Path, override: str, capsys) -> None:
-    from eant_torch.training import main
+    from eant_torch.run.training import main
 
     assert main(composed(*FAST, override), tmp_path / "run") == 2
     err = capsys.readouterr().err.strip()
@@ -272,7 +272,7 @@ def test_a_bad_config_is_one_line_before_any_file(tmp_path: Path, override: str,
 
 @pytest.mark.parametrize("line", sorted(BAD_INI))
 def test_a_bad_neat_config_file_is_one_line_before_any_file(tmp_path: Path, line: str, capsys) -> None:
-    from eant_torch.training import main
+    from eant_torch.run.training import main
 
     text = (ROOT / "conf" / "neat" / "default.ini").read_text()
     key = line.split(" =")[0]
@@ -301,7 +301,7 @@ def test_train_py_runs_the_neat_experiment_and_evaluate_reads_its_champion(tmp_p
     assert "NEAT run summary" in result.stderr
     last = rows(tmp_path / "history.jsonl")[-1]
     assert (last["generation"], last["fevals"]) == (9, 1500)
-    command = [sys.executable, "-m", "eant_torch.evaluate", str(tmp_path / "best.json"), "--task", "servo3dof",
+    command = [sys.executable, "-m", "eant_torch.cli.evaluate", str(tmp_path / "best.json"), "--task", "servo3dof",
                "--split", "test", "--json"]
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
@@ -310,7 +310,7 @@ def test_train_py_runs_the_neat_experiment_and_evaluate_reads_its_champion(tmp_p
 
 def test_a_neat_python_error_names_the_generation_and_the_checkpoint_kept(tmp_path: Path, monkeypatch,
                                                                          capsys) -> None:
-    from eant_torch.training import main
+    from eant_torch.run.training import main
 
     evolve = neat.Population.run
 

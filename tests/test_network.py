@@ -16,8 +16,8 @@ from reference import rollout, step
 from strategies import FIGURE4, genomes, random_genome
 from torch.overrides import TorchFunctionMode
 
-from eant_torch.genome import Genome, minimal
-from eant_torch.network import CompiledNetwork, compile_genome, export_network
+from eant_torch.genome.linear import Genome, minimal
+from eant_torch.genome.compiler import CompiledNetwork, compile_genome, export_network
 
 F64 = torch.float64
 
@@ -247,7 +247,7 @@ def test_shape_and_dtype_errors_name_the_expected_shape(figure4: Genome) -> None
         (lambda: net.step(x, torch.zeros(1, 4), W), r"state must have shape \[P, n_state, B\] = \[3, 1, 4\]"),
         (lambda: net.step(x, torch.zeros(1, 4, dtype=F64)), "state must have dtype torch.float32"),
         (lambda: compile_genome(figure4, dtype=torch.int32), "dtype must be a floating torch dtype"),
-        (lambda: compile_genome(FIGURE4), "genome must be an eant_torch.genome.Genome"),
+        (lambda: compile_genome(FIGURE4), "genome must be an eant_torch.genome.linear.Genome"),
     ]
     for call, message in cases:
         with pytest.raises(ValueError, match=message):

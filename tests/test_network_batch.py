@@ -7,10 +7,11 @@ import pytest
 import torch
 from strategies import random_genome
 
-from eant_torch.exploration import evaluate_genome
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
-from eant_torch.network_batch import NetworkBatch, evaluate_genomes, structure_key
+from eant_torch.search.exploration import evaluate_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
+from eant_torch.controls.neat_search import evaluate_genomes
+from eant_torch.genome.mixed import NetworkBatch, structure_key
 from eant_torch.tasks.servo import ServoTask
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from eant_torch.genome import Genome, minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import Genome, minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks import cartpole_physics as cp
 from eant_torch.tasks import pole
 from eant_torch.tasks.pole import PoleTask, generalisation_starts, gruau_fitness, jiggle

@@ -13,9 +13,9 @@ import pytest
 import torch
 
 from eant_torch.exploitation.cmaes import CMAES
-from eant_torch.exploration import Member
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
+from eant_torch.search.exploration import Member
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks import pole
 from eant_torch.tasks.pole import PoleTask
 

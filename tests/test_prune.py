@@ -16,9 +16,10 @@ from reference import rollout
 from strategies import genomes
 
 from eant_torch.exploitation.cmaes import CMAES
-from eant_torch.genome import NEURON, Genome, minimal
-from eant_torch.mutation import add_forward_jumper, add_subnetwork
-from eant_torch.prune import Pruner, fitness_of, main, remove, removals
+from eant_torch.genome.linear import NEURON, Genome, minimal
+from eant_torch.genome.mutation import add_forward_jumper, add_subnetwork
+from eant_torch.cli.prune import main
+from eant_torch.search.pruning import Pruner, fitness_of, remove, removals
 from eant_torch.tasks.regression import RegressionTask
 
 

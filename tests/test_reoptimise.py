@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eant_torch.exploration import evaluate_genome
-from eant_torch.genome import Genome, minimal
-from eant_torch.reoptimise import grow, main
+from eant_torch.search.exploration import evaluate_genome
+from eant_torch.genome.linear import Genome, minimal
+from eant_torch.cli.reoptimise import grow, main
 from eant_torch.tasks import servo_kernel
 from eant_torch.tasks.registry import make_task
 

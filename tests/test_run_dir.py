@@ -119,7 +119,7 @@ def test_bad_values_stop_before_any_file_is_written(tmp_path: Path, overrides: l
 def test_unwritable_parent_is_refused_without_root_privileges(tmp_path: Path, monkeypatch) -> None:
     """The same check as above where the tests run as root (for whom every directory is writable)."""
     from eant_torch import run_dir
-    from eant_torch.run_dir import RunDirError, check_run_dir
+    from eant_torch.run.directory import RunDirError, check_run_dir
 
     locked = tmp_path / "locked"
     locked.mkdir()

@@ -6,12 +6,12 @@ from collections import Counter
 
 import pytest
 
-from eant_torch.executor import SerialExecutor
+from eant_torch.executors import SerialExecutor
 from eant_torch.exploitation.cmaes import CMAES
-from eant_torch.exploration import Reporter, Exploration
-from eant_torch.genome import minimal
-from eant_torch.mutation import StructuralMutation, add_forward_jumper
-from eant_torch.selection import near_clones, select, structure_key
+from eant_torch.search.exploration import Reporter, Exploration
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.mutation import StructuralMutation, add_forward_jumper
+from eant_torch.search.selection import near_clones, select, structure_key
 from eant_torch.tasks.regression import RegressionTask
 
 TASK = RegressionTask.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, seed=3)

@@ -11,8 +11,8 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks import camera, servo
 from eant_torch.tasks.servo import ServoTask, build_scene, make_servo_splits, make_servo_task
 

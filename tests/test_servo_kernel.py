@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks import servo_kernel
 from eant_torch.tasks.servo import ServoTask
 

@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from eant_torch.genome import INPUT, Genome, minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import INPUT, Genome, minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks import camera
 from eant_torch.tasks.sensing import PIXEL
 from eant_torch.tasks.servo import ServoTask

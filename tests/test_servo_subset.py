@@ -7,8 +7,8 @@ import pickle
 import pytest
 import torch
 
-from eant_torch.genome import minimal
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.servo import PER_MOVE, ServoTask
 from eant_torch.tasks.servo_kernel import MoveErrors
 

@@ -10,9 +10,9 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome, minimal
-from eant_torch.network import compile_genome
-from eant_torch.structures import Full, Grow, Layered, Minimal
+from eant_torch.genome.linear import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome, minimal
+from eant_torch.genome.compiler import compile_genome
+from eant_torch.genome.initial import Full, Grow, Layered, Minimal
 
 
 def depths(genome: Genome) -> list[int]:
@@ -109,10 +109,10 @@ def test_bad_parameters_are_refused(build, message) -> None:
 
 
 def test_the_exploration_starts_from_the_configured_structure() -> None:
-    from eant_torch.executor import SerialExecutor
+    from eant_torch.executors import SerialExecutor
     from eant_torch.exploitation.cmaes import CMAES
-    from eant_torch.exploration import Exploration
-    from eant_torch.mutation import StructuralMutation
+    from eant_torch.search.exploration import Exploration
+    from eant_torch.genome.mutation import StructuralMutation
     from eant_torch.tasks.regression import RegressionTask
 
     task = RegressionTask.tanh_target(n_samples=32, n_inputs=3, n_outputs=2, seed=0)

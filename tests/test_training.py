@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from eant_torch.genome import Genome
+from eant_torch.genome.linear import Genome
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["generations=2", "population=4", "exploitation.max_generations=30"]
@@ -160,7 +160,7 @@ FAST = ["+experiment=cmaes_few", "population=2", "exploitation.max_generations=5
 def composed(*overrides: str):
     from hydra import compose, initialize_config_dir
 
-    from eant_torch.config import register_resolvers, register_schema
+    from eant_torch.run.config import register_resolvers, register_schema
 
     register_schema()
     register_resolvers()
@@ -169,8 +169,8 @@ def composed(*overrides: str):
 
 
 def valid_state(generation: int = 1):
-    from eant_torch.exploration import ExplorationState, Member
-    from eant_torch.genome import minimal
+    from eant_torch.search.exploration import ExplorationState, Member
+    from eant_torch.genome.linear import minimal
 
     member = Member(id=0, genome=minimal(10, 3), fitness=-0.5, test_fitness=-0.6, parent=None, born=0,
                     origin="minimal", fevals=10)
@@ -212,8 +212,8 @@ def _snapshot(path: Path) -> dict[str, bytes]:
 
 @pytest.mark.parametrize("name", sorted(DAMAGED))
 def test_damaged_checkpoint_fields_are_one_line_naming_the_field(tmp_path: Path, name: str, capsys) -> None:
-    from eant_torch.checkpoint import save_checkpoint
-    from eant_torch.training import fingerprint, main
+    from eant_torch.run.checkpoint import save_checkpoint
+    from eant_torch.run.training import fingerprint, main
 
     cfg = composed(*FAST, "generations=2")
     run_dir = tmp_path / "run"
@@ -232,8 +232,8 @@ def test_damaged_checkpoint_fields_are_one_line_naming_the_field(tmp_path: Path,
 
 
 def test_checkpoint_beyond_the_configured_generations_is_refused(tmp_path: Path, capsys) -> None:
-    from eant_torch.checkpoint import save_checkpoint
-    from eant_torch.training import fingerprint, main
+    from eant_torch.run.checkpoint import save_checkpoint
+    from eant_torch.run.training import fingerprint, main
 
     cfg = composed(*FAST, "generations=2")
     save_checkpoint(tmp_path, valid_state(generation=5), fingerprint=fingerprint(cfg))

@@ -1,2 +1,2 @@
 # In-process, one job after another (the default).
-_target_: eant_torch.executor.SerialExecutor
+_target_: eant_torch.executors.SerialExecutor

@@ -11,7 +11,7 @@
 #   near-clones: docs/results/search/budget.md);
 # - successive halving of each generation's runs: every offspring gets 200 CMA-ES
 #   generations, the better half of those still going 400, and so on; the last one left
-#   runs to its stop (eant_torch/halving.py);
+#   runs to its stop (eant_torch/search/halving.py);
 # - a run stops when its own candidates improved by less than 1e-5 over 1,000 generations
 #   (the start point not counted: a grown network starts at its parent's optimum), with no
 #   cap on its generations, so that the run that survives halving converges;

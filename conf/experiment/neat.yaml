@@ -16,6 +16,6 @@ population: 150               # neat-python's pop_size (its standard 150)
 generations: 1000000          # NEAT generations after the first: a cap, the budget ends the run
 max_fevals: 3000000           # the budget: about the README's cmaes_few run (2,981,216 fevals)
 neat:
-  _target_: eant_torch.neat_control.NeatSettings
+  _target_: eant_torch.controls.neat_search.NeatSettings
   config_file: null           # a neat-python config (null: conf/neat/default.ini)
   checkpoint_every: 10        # generations between checkpoints (the result does not depend on it)

@@ -1,6 +1,6 @@
 # Genetic programming's grow method (paper 3.2): like full, but every neuron above
 # depth `depth` (outputs included) is a leaf, fed by inputs, with probability p_leaf.
-_target_: eant_torch.structures.Grow
+_target_: eant_torch.genome.initial.Grow
 depth: 2
 width: 2
 p_leaf: 0.5

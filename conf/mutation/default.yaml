@@ -1,7 +1,7 @@
 # Structural mutation (paper 3.3, 5.2): add sub-networks and forward jumpers;
 # recurrent jumpers off for visual servoing. input_fraction: share of the
 # inputs a new hidden neuron is connected to (1.0 original EANT, 0.5 CMA-ES EANT).
-_target_: eant_torch.mutation.StructuralMutation
+_target_: eant_torch.genome.mutation.StructuralMutation
 p_add_subnetwork: 1.0
 p_add_forward: 1.0
 p_remove_forward: 0.5

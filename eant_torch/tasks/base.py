@@ -13,7 +13,7 @@ from torch import nn
 class Task(Protocol):
     """A fitness function over a population of weight vectors for one structure.
 
-    ``evaluate(net, W)`` takes a compiled network (``eant_torch.network``) and
+    ``evaluate(net, W)`` takes a compiled network (``eant_torch.genome.compiler``) and
     weights ``W [P, len(genome)]`` and returns fitness ``[P]`` (higher is
     better; float64 or float32), evaluating all P candidates on all of the
     task's cases in batched tensor passes.

@@ -8,10 +8,10 @@ output_activation: linear
 selection: paper
 clone_tolerance: 1.0e-06
 initial_structure:
-  _target_: eant_torch.structures.Minimal
+  _target_: eant_torch.genome.initial.Minimal
 pruning: null
 mutation:
-  _target_: eant_torch.mutation.StructuralMutation
+  _target_: eant_torch.genome.mutation.StructuralMutation
   p_add_subnetwork: 1.0
   p_add_forward: 1.0
   p_remove_forward: 0.5
@@ -51,7 +51,7 @@ exploitation:
   backend: torch
   subsample: null
 executor:
-  _target_: eant_torch.executor.ProcessExecutor
+  _target_: eant_torch.executors.ProcessExecutor
   workers: 2
   max_restarts: 3
 neat: null

@@ -11,10 +11,10 @@ output_activation: linear
 selection: paper
 clone_tolerance: 1.0e-06
 initial_structure:
-  _target_: eant_torch.structures.Minimal
+  _target_: eant_torch.genome.initial.Minimal
 pruning: null
 mutation:
-  _target_: eant_torch.mutation.StructuralMutation
+  _target_: eant_torch.genome.mutation.StructuralMutation
   p_add_subnetwork: 1.0
   p_add_forward: 1.0
   p_remove_forward: 0.5
@@ -59,7 +59,7 @@ exploitation:
   backend: torch
   subsample: null
 executor:
-  _target_: eant_torch.executor.SerialExecutor
+  _target_: eant_torch.executors.SerialExecutor
 neat: null
 resume: /work/main/outputs/search/eant_plus_8n_seed0
 overwrite: false

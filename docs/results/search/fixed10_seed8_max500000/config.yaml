@@ -11,14 +11,14 @@ selection: paper
 clone_tolerance: 1.0e-06
 champion: null
 initial_structure:
-  _target_: eant_torch.structures.Layered
+  _target_: eant_torch.genome.initial.Layered
   hidden: 10
   hidden_activation: tanh
   direct: true
   recurrent: false
 pruning: null
 mutation:
-  _target_: eant_torch.mutation.StructuralMutation
+  _target_: eant_torch.genome.mutation.StructuralMutation
   p_add_subnetwork: 1.0
   p_add_forward: 1.0
   p_remove_forward: 0.5
@@ -65,7 +65,7 @@ exploitation:
   backend: torch
   subsample: null
 executor:
-  _target_: eant_torch.executor.SerialExecutor
+  _target_: eant_torch.executors.SerialExecutor
 neat: null
 resume: null
 overwrite: false

@@ -27,7 +27,7 @@ task:
 exploitation: null
 executor: null
 neat:
-  _target_: eant_torch.neat_control.NeatSettings
+  _target_: eant_torch.controls.neat_search.NeatSettings
   config_file: null
   checkpoint_every: 10
 resume: null

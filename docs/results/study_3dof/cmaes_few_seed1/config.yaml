@@ -5,7 +5,7 @@ structural_mutation_probability: 0.5
 crossover_probability: 0.0
 output_activation: linear
 mutation:
-  _target_: eant_torch.mutation.StructuralMutation
+  _target_: eant_torch.genome.mutation.StructuralMutation
   p_add_subnetwork: 1.0
   p_add_forward: 1.0
   p_remove_forward: 0.5
@@ -30,7 +30,7 @@ exploitation:
   keep: 2
   outputs: false
 executor:
-  _target_: eant_torch.executor.SerialExecutor
+  _target_: eant_torch.executors.SerialExecutor
 resume: null
 progress: false
 torch_threads: 1

@@ -4,9 +4,9 @@
 docs/neat.md). neat-python runs its own algorithm (``neat.Population``:
 speciation, reproduction, stagnation, its standard settings in
 ``conf/neat/default.ini``); what is ours is the fitness: every genome of a
-generation is converted into an EANT genome (:mod:`eant_torch.neat_genome`)
+generation is converted into an EANT genome (:mod:`eant_torch.controls.neat_genome`)
 and the whole generation is scored by the run's task in one call
-(:mod:`eant_torch.network_batch`), the same fitness an EANT run optimises.
+(:mod:`eant_torch.genome.mixed`), the same fitness an EANT run optimises.
 Each genome evaluation is one fitness evaluation; the run ends before a
 generation that would take it past ``max_fevals``, or after ``generations``
 generations after the first (generation 0 is the initial population). The
@@ -48,7 +48,7 @@ import random
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import count
@@ -60,18 +60,18 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from eant_torch.checkpoint import CHECKPOINT, CheckpointError, atomic_write_text, check_fingerprint
+from eant_torch.run.checkpoint import CHECKPOINT, CheckpointError, atomic_write_text, check_fingerprint
 from eant_torch.checks import check_int, is_int, is_real
-from eant_torch.config import ConfigError, check_run_config, instantiate
-from eant_torch.exploration import ExplorationError, Member, evaluate_genome
-from eant_torch.genome import GenomeError
-from eant_torch.neat_genome import NEAT_ACTIVATIONS, LinearOutputGenome, to_genome
-from eant_torch.network import CompiledNetwork
-from eant_torch.network_batch import evaluate_genomes
-from eant_torch.run_dir import check_generation_resumable, check_run_dir, start_run_dir
+from eant_torch.run.config import ConfigError, check_run_config, instantiate
+from eant_torch.search.exploration import ExplorationError, Member, evaluate_genome
+from eant_torch.genome.linear import Genome, GenomeError
+from eant_torch.controls.neat_genome import NEAT_ACTIVATIONS, LinearOutputGenome, to_genome
+from eant_torch.genome.compiler import CompiledNetwork
+from eant_torch.genome.mixed import NetworkBatch
+from eant_torch.run.directory import check_generation_resumable, check_run_dir, start_run_dir
 from eant_torch.tasks.base import Task
 
-DEFAULT_CONFIG_FILE = Path(__file__).resolve().parents[1] / "conf" / "neat" / "default.ini"
+DEFAULT_CONFIG_FILE = Path(__file__).resolve().parents[2] / "conf" / "neat" / "default.ini"
 GENOME_SECTION = LinearOutputGenome.__name__
 FORMAT = "neat-checkpoint/1"
 NEAT_INI = "neat.ini"
@@ -159,6 +159,17 @@ def _first_line(error: BaseException) -> str:
 
 
 # ------------------------------------------------------------------- state
+
+def evaluate_genomes(task: Task, genomes: Sequence[Genome], *,
+                     compiled: MutableMapping[bytes, CompiledNetwork] | None = None) -> np.ndarray:
+    """Fitness ``[len(genomes)]`` (float64) of each genome's own weights on ``task``, in one ``task.evaluate`` call.
+
+    ``compiled``: as for :meth:`NetworkBatch.of`.
+    """
+    batch = NetworkBatch.of(genomes, compiled=compiled)
+    with torch.inference_mode():
+        return task.evaluate(batch, batch.weights).to(torch.float64).numpy().copy()
+
 @dataclass
 class NeatState:
     """A NEAT run after its last complete generation (``generation``; -1 before the first)."""
@@ -496,7 +507,7 @@ class NeatArtefacts:
             if self.saved != state.generation:
                 self.checkpoint(state)
             if self.export:
-                from eant_torch.network import compile_genome, export_network
+                from eant_torch.genome.compiler import compile_genome, export_network
 
                 export_network(compile_genome(state.champion.genome), self.run_dir / "best_network.pt2")
             figure = _topology_figure(state.champion)
@@ -540,7 +551,7 @@ class NeatArtefacts:
 
 def _topology_figure(member: Member) -> Any:
     try:
-        from eant_torch.plotting import draw_network
+        from eant_torch.genome.drawing import draw_network
     except ImportError:  # matplotlib (the `plot` extra) not installed: no pictures
         return None
     return draw_network(member.genome, title=f"NEAT genome {member.id}: train {member.fitness:.4f}")
@@ -549,7 +560,7 @@ def _topology_figure(member: Member) -> Any:
 # --------------------------------------------------------------- the run
 def fingerprint(cfg: DictConfig, config_text: str) -> dict[str, Any]:
     """What determines a NEAT run's result: the run's keys (as EANT's), the neat-python config's text."""
-    from eant_torch.training import fingerprint as run_fingerprint
+    from eant_torch.run.training import fingerprint as run_fingerprint
 
     items = run_fingerprint(cfg)
     items["neat"] = {"_target_": cfg.neat._target_}  # the file's path and the checkpoint interval do not count
@@ -559,7 +570,7 @@ def fingerprint(cfg: DictConfig, config_text: str) -> dict[str, Any]:
 
 def train_neat(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> NeatState:
     """Run (or resume) the NEAT control described by ``cfg`` in ``run_dir`` (every check before any write)."""
-    from eant_torch.training import summary
+    from eant_torch.run.training import summary
 
     run_dir = Path(run_dir)
     overwrite = bool(cfg.get("overwrite", False))
@@ -606,7 +617,7 @@ def train_neat(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = 
     finally:
         artefacts.close()
     if cfg.pruning is not None:
-        from eant_torch.prune import Pruner, prune_and_save
+        from eant_torch.search.pruning import Pruner, prune_and_save
 
         prune_and_save(state.champion.genome, task, test_task, run_dir / "best_pruned.json",
                        pruner=Pruner(tolerance=float(cfg.pruning), seed=cfg.seed))

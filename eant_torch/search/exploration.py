@@ -1,7 +1,7 @@
 """EANT's outer loop, structural exploration: population, offspring, selection.
 
 Generation 0 exploits the initial structure (``initial_structure``, by default
-the minimal one; see :mod:`eant_torch.structures`). Every later generation, each
+the minimal one; see :mod:`eant_torch.genome.initial`). Every later generation, each
 member of the population makes one offspring (or, with ``offspring``, that many
 offspring are made, the members in rank order as parents, cycled): a structural mutation with
 probability ``structural_mutation_probability`` (otherwise an unchanged copy,
@@ -9,7 +9,7 @@ whose weights the exploitation then refines further), optionally a crossover
 with another member first. Every offspring is exploited (``n_runs``
 independent optimisations, of which the best ``keep`` survive), and parents and
 offspring compete for the next generation's ``population`` places under the
-``selection`` rule (:mod:`eant_torch.selection`: by default the best first,
+``selection`` rule (:mod:`eant_torch.search.selection`: by default the best first,
 with a structure's number of members at most doubling per generation and
 near-clones kept once; ``"legacy"``: simply the best). Parents are kept with
 their fitness, so the best train fitness never gets worse. For tasks that can be
@@ -33,14 +33,14 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from eant_torch.executor import Executor, JobError
+from eant_torch.executors import Executor, JobError
 from eant_torch.exploitation.base import Exploiter, best_first
-from eant_torch.genome import Genome
-from eant_torch.halving import HALVED, Halving, Pausable, PausedBatch
-from eant_torch.run_result import RunResult
-from eant_torch.network import compile_genome
-from eant_torch.selection import CLONE_TOLERANCE, check_rule, select, top
-from eant_torch.structures import Minimal
+from eant_torch.genome.linear import Genome
+from eant_torch.search.halving import HALVED, Halving, Pausable, PausedBatch
+from eant_torch.exploitation.result import RunResult
+from eant_torch.genome.compiler import compile_genome
+from eant_torch.search.selection import CLONE_TOLERANCE, check_rule, select, top
+from eant_torch.genome.initial import Minimal
 from eant_torch.tasks.base import Task
 
 MUTATION, EXPLOITATION, STRUCTURE = 0, 1, 2
@@ -417,7 +417,7 @@ class Exploration:
         return [replace(r, solve_offset=int(offset)) for r, offset in zip(results, offsets)]
 
     def _run_halved(self, generation: int, jobs: list[Offspring], spent: int) -> list[JobResult]:
-        """Every job's result under successive halving (:mod:`eant_torch.halving`), rung by rung."""
+        """Every job's result under successive halving (:mod:`eant_torch.search.halving`), rung by rung."""
         halving, exploiter = self.halving, self.exploiter
         batches: dict[int, PausedBatch] = {}
         offsets = [0] * len(jobs)  # solve offsets: see JobResult

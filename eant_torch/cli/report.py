@@ -1,4 +1,4 @@
-"""Reports of runs: ``python -m eant_torch.report <run dir or sweep dir>``.
+"""Reports of runs: ``python -m eant_torch.cli.report <run dir or sweep dir>``.
 
 Finds every run (a directory with ``history.jsonl``) under the given path,
 groups them by experiment and writes into that path:
@@ -70,7 +70,7 @@ def reference_levels(task: str | None) -> dict[str, float]:
     """No-move and Image Jacobian fitness of the task's training set, when known."""
     if task is None or not task.startswith("servo"):
         return {}
-    from eant_torch.baselines import baseline_levels
+    from eant_torch.tasks.baselines import baseline_levels
 
     return baseline_levels(task, split="train")
 
@@ -170,7 +170,7 @@ def _train_test_figure(members: list[dict[str, Any]], max_dev: float, mean_dev: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m eant_torch.report", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.report", description=__doc__.splitlines()[0])
     parser.add_argument("path", type=Path, help="a run directory or a directory of runs (Hydra multirun)")
     args = parser.parse_args(argv)
     try:

@@ -2,7 +2,7 @@
 
 A run writes its artefacts (:data:`ARTEFACTS`) into one directory. A
 directory that holds a checkpoint is resumed (the configuration must match,
-see :mod:`eant_torch.checkpoint`); a directory that holds another run's
+see :mod:`eant_torch.run.checkpoint`); a directory that holds another run's
 results (:data:`RESULTS`, not empty) but no checkpoint is refused, because
 starting afresh would overwrite them, unless the run says ``overwrite=true``,
 which clears every artefact first. ``resume=<dir>`` must name an existing run directory with a
@@ -24,8 +24,8 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from eant_torch.checkpoint import CHECKPOINT, CheckpointError
-from eant_torch.config import ConfigError
+from eant_torch.run.checkpoint import CHECKPOINT, CheckpointError
+from eant_torch.run.config import ConfigError
 
 # The results of a run: written once its first generation is complete, never written over by another run.
 RESULTS = ("history.jsonl", "members.jsonl", "best.json", "best_network.pt2", "best_topology.png")

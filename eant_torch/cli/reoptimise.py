@@ -1,6 +1,6 @@
 """Re-optimising the weights of a saved network with CMA-ES (the paper's Fig. 7 experiment).
 
-``python -m eant_torch.reoptimise best.json --task servo6dof --seeds 3 --max-fevals 60000 --out DIR``
+``python -m eant_torch.cli.reoptimise best.json --task servo6dof --seeds 3 --max-fevals 60000 --out DIR``
 keeps the structure and runs one CMA-ES run per seed on its non-output
 weights, from its own weights (the paper: networks of 175-200 weights grown
 by EANT, re-optimised for up to 456,000 evaluations in 41 days). It writes
@@ -35,9 +35,9 @@ import torch
 import yaml
 
 from eant_torch.exploitation import CMAES
-from eant_torch.exploration import evaluate_genome
-from eant_torch.genome import Genome, GenomeError
-from eant_torch.mutation import StructuralMutation
+from eant_torch.search.exploration import evaluate_genome
+from eant_torch.genome.linear import Genome, GenomeError
+from eant_torch.genome.mutation import StructuralMutation
 from eant_torch.tasks.base import Subsampled
 
 PAPER_MUTATION = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
@@ -98,7 +98,7 @@ def plot(curves: list[dict], start: float, path: Path, title: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     from eant_torch.tasks.registry import make_task, task_names, task_options
 
-    parser = argparse.ArgumentParser(prog="python -m eant_torch.reoptimise", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.reoptimise", description=__doc__.splitlines()[0])
     parser.add_argument("genome", type=Path, help="an eant-genome/1 JSON file, e.g. a run's best.json")
     parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--seeds", type=int, default=3)

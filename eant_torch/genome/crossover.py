@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from eant_torch.checks import check_rng
-from eant_torch.genome import JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
+from eant_torch.genome.linear import JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
 
 Key = tuple[int, int, int]  # (kind, ref, occurrence among the siblings)
 Child = tuple[Key, tuple[int, int], bool]  # (key, (parent, gene) to copy, present in the first parent)

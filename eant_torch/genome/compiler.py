@@ -55,7 +55,7 @@ import torch
 from torch import nn
 
 from eant_torch.checks import check_instance
-from eant_torch.genome import INPUT, JUMPER_RECURRENT, NEURON, Genome
+from eant_torch.genome.linear import INPUT, JUMPER_RECURRENT, NEURON, Genome
 
 __all__ = ["CompiledNetwork", "compile_genome", "export_network"]
 
@@ -200,7 +200,7 @@ class CompiledNetwork(nn.Module):
 
     def __init__(self, *, genome: Genome, dtype: torch.dtype = torch.float32):
         super().__init__()
-        check_instance("genome", genome, Genome, "an eant_torch.genome.Genome")
+        check_instance("genome", genome, Genome, "an eant_torch.genome.linear.Genome")
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
             raise ValueError(f"dtype must be a floating torch dtype, got {dtype!r}")
         plan = _plan(genome)

@@ -1,7 +1,7 @@
 """Checkpoints: the exploration state after each complete generation, written atomically.
 
 The file is JSON (``checkpoint.json`` in the run directory): the state of
-:class:`~eant_torch.exploration.ExplorationState` plus a fingerprint of the
+:class:`~eant_torch.search.exploration.ExplorationState` plus a fingerprint of the
 configuration that determines the run's result, so a resume with another seed
 or task is refused instead of silently mixing two runs. It is written to a
 temporary file, flushed to disk and renamed into place, so a run killed at any
@@ -20,8 +20,8 @@ from typing import Any
 from hydra.utils import get_class
 
 from eant_torch.checks import is_int, is_real, short_repr
-from eant_torch.exploration import ExplorationState
-from eant_torch.genome import Genome, GenomeError
+from eant_torch.search.exploration import ExplorationState
+from eant_torch.genome.linear import Genome, GenomeError
 
 CHECKPOINT = "checkpoint.json"
 FORMAT = "eant-checkpoint/1"

@@ -49,7 +49,7 @@ from typing import Protocol, TypeVar
 import numpy as np
 
 from eant_torch.checks import check_choice
-from eant_torch.genome import Genome
+from eant_torch.genome.linear import Genome
 
 T = TypeVar("T")
 

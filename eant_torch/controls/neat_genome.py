@@ -3,7 +3,7 @@
 :func:`to_genome` converts a feed-forward ``neat.DefaultGenome`` (its enabled
 connections only, and only the nodes that reach an output, exactly the
 network ``neat.nn.FeedForwardNetwork.create`` builds) into a
-:class:`~eant_torch.genome.Genome`:
+:class:`~eant_torch.genome.linear.Genome`:
 
 - each output node is a top-level neuron (id = its key, gene weight 1);
 - each hidden node is a neuron whose sub-network sits under the first node
@@ -28,7 +28,7 @@ from typing import Any
 import neat
 from neat.graphs import required_for_output
 
-from eant_torch.genome import ACTIVATION_CODES, INPUT, JUMPER_FORWARD, NEURON, Genome
+from eant_torch.genome.linear import ACTIVATION_CODES, INPUT, JUMPER_FORWARD, NEURON, Genome
 
 # neat-python activation -> (our activation, the factor neat applies to the sum before it)
 NEAT_ACTIVATIONS = {"identity": ("linear", 1.0), "tanh": ("tanh", 2.5), "sigmoid": ("sigmoid", 5.0)}

@@ -8,7 +8,7 @@ the simulation kernel's launch: most of a small network's evaluation).
 :class:`NetworkBatch` is one module over several compiled networks: row
 ``r`` of ``W`` holds the weights of genome ``r``, padded to the longest, and
 each structure's compiled network runs on its own rows. Genomes that share
-a structure share one compiled network. :func:`evaluate_genomes` scores a
+a structure share one compiled network. :func:`eant_torch.controls.neat_search.evaluate_genomes` scores a
 list of genomes with their own weights in one ``task.evaluate`` call.
 Feed-forward networks only (no recurrent state).
 """
@@ -21,9 +21,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from eant_torch.genome import Genome
-from eant_torch.network import CompiledNetwork, compile_genome
-from eant_torch.tasks.base import Task
+from eant_torch.genome.linear import Genome
+from eant_torch.genome.compiler import CompiledNetwork, compile_genome
 
 
 def structure_key(genome: Genome) -> bytes:
@@ -36,7 +35,7 @@ class NetworkBatch(nn.Module):
     """Genomes of any structures as one population ``W [P, n_weights]``, P the genomes (build it with :meth:`of`).
 
     ``forward(x, weights=W)`` and ``step(x, None, W)`` give ``[P, B, n_outputs]``
-    as a :class:`~eant_torch.network.CompiledNetwork` does for one structure:
+    as a :class:`~eant_torch.genome.compiler.CompiledNetwork` does for one structure:
     row ``r`` of ``W`` is genome ``r``'s weights (its first ``len(genome)``
     entries; :attr:`weights` holds the genomes' own, zero-padded). ``x`` is
     ``[B, n_inputs]`` (shared) or ``[P, B, n_inputs]``.
@@ -103,14 +102,3 @@ class NetworkBatch(nn.Module):
             w = weights.index_select(0, rows).narrow(1, 0, net.n_weights)
             y[rows] = net(x if x.dim() == 2 else x.index_select(0, rows), weights=w)
         return y, None
-
-
-def evaluate_genomes(task: Task, genomes: Sequence[Genome], *,
-                     compiled: MutableMapping[bytes, CompiledNetwork] | None = None) -> np.ndarray:
-    """Fitness ``[len(genomes)]`` (float64) of each genome's own weights on ``task``, in one ``task.evaluate`` call.
-
-    ``compiled``: as for :meth:`NetworkBatch.of`.
-    """
-    batch = NetworkBatch.of(genomes, compiled=compiled)
-    with torch.inference_mode():
-        return task.evaluate(batch, batch.weights).to(torch.float64).numpy().copy()

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
+from eant_torch.genome.linear import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
 
 
 def neuron_levels(genome: Genome) -> dict[int, int]:

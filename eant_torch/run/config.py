@@ -18,7 +18,7 @@ from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 
 from eant_torch.checks import check_choice, check_in_range, check_int, check_probability
-from eant_torch.genome import ACTIVATIONS
+from eant_torch.genome.linear import ACTIVATIONS
 
 
 class ConfigError(ValueError):
@@ -73,7 +73,7 @@ def register_resolvers() -> None:
 
 def check_run_config(cfg: DictConfig) -> None:
     """Validate the top-level values (sizes, probabilities, choices)."""
-    from eant_torch.selection import SELECTION_RULES
+    from eant_torch.search.selection import SELECTION_RULES
 
     known = {f.name for f in fields(RunConfig)}
     for key in cfg:

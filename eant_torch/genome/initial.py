@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from eant_torch.checks import check_choice, check_in_range, check_int, check_rng
-from eant_torch.genome import (
+from eant_torch.genome.linear import (
     ACTIVATION_CODES,
     ACTIVATIONS,
     INPUT,
@@ -49,7 +49,7 @@ from eant_torch.genome import (
     GenomeError,
     minimal,
 )
-from eant_torch.mutation import new_input_count
+from eant_torch.genome.mutation import new_input_count
 
 Gene = tuple[int, int, int, int, float]  # kind, ref, arity, activation code, weight
 

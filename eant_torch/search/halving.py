@@ -33,8 +33,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from eant_torch.exploitation.base import Progress
-from eant_torch.genome import Genome
-from eant_torch.run_result import RunResult
+from eant_torch.genome.linear import Genome
+from eant_torch.exploitation.result import RunResult
 from eant_torch.tasks.base import Task
 
 HALVED = "halved"  # the stop of a run whose offspring was not promoted

@@ -9,11 +9,11 @@ input connection is one the neuron does not have yet. Sub-networks are never
 removed. Every new gene gets weight 0, so the network computes exactly what it
 computed before the mutation; new genes get step size NaN ("not set yet")
 while copied genes keep theirs. Every operator returns a validated
-:class:`~eant_torch.genome.Genome`.
+:class:`~eant_torch.genome.linear.Genome`.
 
 New neuron ids come from a caller-supplied ``next_id`` (one counter for the
 whole population, so that an id means the same neuron in every lineage, which
-:func:`eant_torch.crossover.crossover` relies on).
+:func:`eant_torch.genome.crossover.crossover` relies on).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from eant_torch.connections import (  # noqa: F401 (re-exported: part of this module's interface)
+from eant_torch.genome.connections import (  # noqa: F401 (re-exported: part of this module's interface)
     candidate_matrix,
     dependency_matrix,
     forward_jumper_candidates,
@@ -35,7 +35,7 @@ from eant_torch.connections import (  # noqa: F401 (re-exported: part of this mo
     removable_inputs,
 )
 from eant_torch.checks import check, check_choice, check_in_range, check_probability, check_rng, is_int
-from eant_torch.genome import (
+from eant_torch.genome.linear import (
     ACTIVATION_CODES,
     ACTIVATIONS,
     INPUT,

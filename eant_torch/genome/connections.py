@@ -1,6 +1,6 @@
 """Where structure may change: neuron dependencies and the allowed new or removable connections.
 
-The queries :class:`~eant_torch.mutation.StructuralMutation` draws from:
+The queries :class:`~eant_torch.genome.mutation.StructuralMutation` draws from:
 which forward jumpers keep the network acyclic, which recurrent jumpers and
 input connections are new, which input genes may go (never a neuron's last
 child). Candidate sets come as ``(genes, columns, allowed)`` arrays so an
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eant_torch.genome import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
+from eant_torch.genome.linear import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
 
 
 def dependency_matrix(genome: Genome) -> tuple[np.ndarray, np.ndarray]:

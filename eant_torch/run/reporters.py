@@ -1,6 +1,6 @@
 """Reporters: loop events -> history.jsonl, TensorBoard, artefacts, checkpoints, progress.
 
-Each is a :class:`~eant_torch.exploration.Reporter` (neat-python style: the
+Each is a :class:`~eant_torch.search.exploration.Reporter` (neat-python style: the
 loop calls its hooks ``on_start``, ``on_generation_start``,
 ``on_exploitation_progress``, ``on_job_done``, ``on_generation_end`` and
 ``on_end``; a reporter overrides the ones it needs). Logging, progress and
@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from eant_torch.checkpoint import atomic_write_text, save_checkpoint
-from eant_torch.exploration import ExplorationState, Member, Reporter
+from eant_torch.run.checkpoint import atomic_write_text, save_checkpoint
+from eant_torch.search.exploration import ExplorationState, Member, Reporter
 
 HISTORY = "history.jsonl"
 MEMBERS = "members.jsonl"
@@ -79,7 +79,7 @@ class BestWriter(Reporter):
         self._best_id = best.id
         best.genome.save(self.run_dir / BEST, record=best.record(), generation=state.generation)
         if self.export:
-            from eant_torch.network import compile_genome, export_network
+            from eant_torch.genome.compiler import compile_genome, export_network
 
             export_network(compile_genome(best.genome), self.run_dir / "best_network.pt2")
         figure = _topology_figure(best)
@@ -209,7 +209,7 @@ class ProgressBars(Reporter):
 
 def _topology_figure(member: Member):
     try:
-        from eant_torch.plotting import draw_network
+        from eant_torch.genome.drawing import draw_network
     except ImportError:  # matplotlib (the `plot` extra) not installed: no pictures
         return None
     return draw_network(member.genome, title=f"member {member.id}: train {member.fitness:.4f}")

@@ -1,4 +1,4 @@
-"""Evaluate a saved network: ``python -m eant_torch.evaluate best.json --task servo3dof --split test``.
+"""Evaluate a saved network: ``python -m eant_torch.cli.evaluate best.json --task servo3dof --split test``.
 
 Prints the fitness of the genome's own weights on a task (and, for the
 visual-servoing tasks, ``--closed-loop K`` results; for the pole tasks the
@@ -15,8 +15,8 @@ from typing import Any
 
 import torch
 
-from eant_torch.genome import Genome, GenomeError
-from eant_torch.network import compile_genome
+from eant_torch.genome.linear import Genome, GenomeError
+from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.registry import make_task, task_names
 from eant_torch.tasks.servo import ServoTask
 
@@ -44,14 +44,14 @@ def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed
         if report is not None:
             result.update(report(net, weights))
         if closed_loop:
-            from eant_torch.baselines import closed_loop_report
+            from eant_torch.tasks.baselines import closed_loop_report
 
             result["closed_loop"] = closed_loop_report(task, net, weights, steps=closed_loop)
     return result
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m eant_torch.evaluate", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("genome", help="an eant-genome/1 JSON file, e.g. a run's best.json")
     parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--split", default=None, help="train or test (tasks that have splits)")

@@ -1,10 +1,10 @@
 """One training run from a composed Hydra config: build, resume, explore, summarise.
 
 ``train.py`` is a thin Hydra entry point around :func:`train`. The run
-directory (:mod:`eant_torch.run_dir`), every config value and the checkpoint
+directory (:mod:`eant_torch.run.directory`), every config value and the checkpoint
 to resume are checked before the first file is written, so a bad value stops
-the run at once with one :class:`~eant_torch.config.ConfigError` or
-:class:`~eant_torch.checkpoint.CheckpointError` line.
+the run at once with one :class:`~eant_torch.run.config.ConfigError` or
+:class:`~eant_torch.run.checkpoint.CheckpointError` line.
 """
 
 from __future__ import annotations
@@ -19,15 +19,15 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from eant_torch.checkpoint import CHECKPOINT, CheckpointError, check_fingerprint, load_checkpoint
-from eant_torch.config import ConfigError, check_run_config, instantiate
-from eant_torch.executor import Executor
+from eant_torch.run.checkpoint import CHECKPOINT, CheckpointError, check_fingerprint, load_checkpoint
+from eant_torch.run.config import ConfigError, check_run_config, instantiate
+from eant_torch.executors import Executor
 from eant_torch.exploitation.base import Exploiter
-from eant_torch.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
-from eant_torch.halving import Halving, Pausable
-from eant_torch.reporters import BestWriter, CheckpointWriter, HistoryWriter, ProgressBars, TensorBoardReporter
+from eant_torch.search.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
+from eant_torch.search.halving import Halving, Pausable
+from eant_torch.run.reporters import BestWriter, CheckpointWriter, HistoryWriter, ProgressBars, TensorBoardReporter
 from eant_torch.tasks.base import Task
-from eant_torch.run_dir import check_generation_resumable, check_run_dir, start_run_dir
+from eant_torch.run.directory import check_generation_resumable, check_run_dir, start_run_dir
 
 # Keys that do not change a run's result; all others must match to resume.
 NOT_IN_FINGERPRINT = ("generations", "max_fevals", "resume", "overwrite", "progress", "executor", "export", "pruning")
@@ -90,7 +90,7 @@ def build_halving(node: Any, exploiter: Exploiter) -> Halving | None:
 
 
 def crossover_operator():
-    from eant_torch.crossover import crossover
+    from eant_torch.genome.crossover import crossover
 
     return crossover
 
@@ -99,13 +99,13 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     """Run (or resume) the exploration described by ``cfg`` in ``run_dir``.
 
     A config with a ``neat`` node runs the NEAT control instead
-    (:func:`eant_torch.neat_control.train_neat`, which returns its own state).
+    (:func:`eant_torch.controls.neat_search.train_neat`, which returns its own state).
 
     ``task_name`` (the Hydra choice of the task group, e.g. ``servo3dof``) is
     recorded in ``run.json`` for reports.
     """
     if cfg.get("neat") is not None:  # the NEAT control (conf/experiment/neat.yaml)
-        from eant_torch.neat_control import train_neat
+        from eant_torch.controls.neat_search import train_neat
 
         return train_neat(cfg, run_dir, task_name=task_name)
     run_dir = Path(run_dir)
@@ -149,7 +149,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     try:
         state = exploration.run(cfg.generations, state)
         if cfg.pruning is not None:
-            from eant_torch.prune import Pruner, prune_and_save
+            from eant_torch.search.pruning import Pruner, prune_and_save
 
             prune_and_save(state.champion.genome, built.task, built.test_task, run_dir / "best_pruned.json",
                            pruner=Pruner(tolerance=float(cfg.pruning), seed=cfg.seed))
@@ -194,7 +194,7 @@ def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) 
         return 2
     except ExplorationError as error:
         if cfg.get("neat") is not None:
-            from eant_torch.neat_control import saved_generation
+            from eant_torch.controls.neat_search import saved_generation
 
             generation = saved_generation(run_dir)
         else:
