@@ -1,12 +1,15 @@
 seed: 2
 generations: 11
 max_fevals: null
+halving: null
 population: 20
+offspring: null
 structural_mutation_probability: 0.5
 crossover_probability: 0.0
 output_activation: linear
 selection: paper
 clone_tolerance: 1.0e-06
+champion: null
 initial_structure:
   _target_: eant_torch.genome.initial.Minimal
 pruning: null
@@ -23,6 +26,7 @@ mutation:
   hidden_activation: tanh
   feed_all_outputs: false
   new_neurons: 1
+  into_outputs: false
   self_recurrent: false
 task:
   _target_: eant_torch.tasks.servo.ServoTask
@@ -45,6 +49,9 @@ exploitation:
   window: 5000
   window_counts_start: true
   inherited_sigma: null
+  inherit_stds: false
+  new_outgoing_sigma: null
+  min_inherited_sigma: null
   tol_improvement: 1.0e-05
   tol_std: 0.0005
   max_generations: 10000
