@@ -58,7 +58,7 @@ def reference_us() -> float:
 
 
 CLOSED_LOOP_STEPS = (5, 10)
-SUBSET_6DOF = 5_000  # training moves per evaluation on a subsample (issue #15)
+SUBSET_6DOF = 5_000  # training moves per evaluation on a subsample (exploitation.subsample)
 
 
 def measure(dof: int, dtype: torch.dtype, compiled: bool, steps: int = 0, subset: int = 0) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Where a run's fitness evaluations go, from its own records (issue #13, item 1).
+"""Where a run's fitness evaluations go, from its own records.
 
 ``python -m bench.budget_analysis RUN_DIR [RUN_DIR ...] [--out docs/results/search/budget.md]``
 reads each run's ``members.jsonl`` (one line per kept CMA-ES result) and

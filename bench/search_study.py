@@ -46,7 +46,7 @@ SLACK = 1.01  # a generation that ends within 1 % past a budget counts for it (t
 FIXED = ["population=1", "generations=100000", "exploitation.runs=1", "exploitation.keep=1",
          "exploitation.max_generations=100000000"]
 # the earlier eant_plus settings, each champion the train-best member
-# eant_plus of sessions 11-12: eight new neurons per step
+# eight new neurons per step (eant_plus before it grew ten at a time)
 EIGHT = ["+experiment=eant_plus", "mutation.new_neurons=8", "champion=null"]
 # ... the paper's parents for a new neuron (any neuron) and its jumper operators
 PAPER_PARENTS = ["+experiment=eant_plus", "champion=null", "mutation.into_outputs=false", "mutation.p_add_forward=1.0",
@@ -60,7 +60,7 @@ METHODS = {
     "eant_plus_pop1": [*EIGHT, "population=1"],  # one member: each generation grows the best
     "eant_plus_fill": [*EIGHT, "offspring=6"],  # six offspring from the first generation on
     "eant_plus_8n": [*PAPER_PARENTS, "mutation.new_neurons=8"],  # eight per step, into any neuron, and jumpers
-    "eant_plus_4n": [*PAPER_PARENTS, "mutation.new_neurons=4"],  # ... four (eant_plus of session 10)
+    "eant_plus_4n": [*PAPER_PARENTS, "mutation.new_neurons=4"],  # ... four (an earlier eant_plus setting)
     "eant_plus_2n": TWO_NEURONS,
     # ... and a run stops after 100 generations without a gain, at most 10,000
     "eant_plus_2n_w100": [*TWO_NEURONS, *WINDOW_100],

@@ -87,9 +87,8 @@ class NeatSettings:
     ``config_file``: a neat-python 2.0 config (``None``: ``conf/neat/default.ini``,
     its standard settings with bias fixed at 0); ``pop_size``, ``num_inputs``
     and ``num_outputs`` come from the run (``population``, the task), the seed
-    from ``seed``. ``checkpoint_every``: generations between checkpoints (one
-    takes about 15 ms, a quarter of a servo3dof generation of 150); the result
-    does not depend on it.
+    from ``seed``. ``checkpoint_every``: generations between checkpoints (what one costs:
+    docs/measurements.md); the result does not depend on it.
     """
 
     def __init__(self, *, config_file: str | None = None, checkpoint_every: int = 10):

@@ -70,8 +70,8 @@ class ServoTask(BuiltFromArguments):
     :data:`INPUT_SCALE`. A network output ``u [..., s, dof]`` is a relative
     camera movement in units of ``output_scale`` (mm, rad per unit).
     Simulation tensors (``marker_points`` etc.) use ``dtype`` (``task.dtype``
-    in the config, ``float64`` by default; ``float32`` is 2-4x faster on 6 DOF
-    with fitness within 3e-7 relative, docs/servo.md). The fitness
+    in the config, ``float64`` by default; ``float32`` is faster on 6 DOF with fitness
+    within 3e-7 relative, measured in docs/servo.md). The fitness
     runs through the fused kernel of ``servo_kernel.py``, compiled with
     ``torch.compile`` at the first evaluation in each process (some seconds;
     ``compiled=False`` runs it eagerly, slower but with no start-up cost).
@@ -85,7 +85,7 @@ class ServoTask(BuiltFromArguments):
     (``sensing.py``; all 0, the default, is the paper's ideal setup).
     ``split="hard"`` (6 DOF): large rotations and depth changes (``servo_scene.py``).
     :meth:`subset` gives the same task on a subsample of its moves (CMA-ES
-    candidates scored on a fresh subsample each generation, issue #15).
+    candidates scored on a fresh subsample each generation: ``exploitation.subsample``).
     """
 
     teach_index, start_rotation, marker_points, teach_points, true_focal_length, start_features, desired_features = (
@@ -152,7 +152,7 @@ class ServoTask(BuiltFromArguments):
         """The same task on the tasks ``indices`` of this one only: eq. (1) averages over those tasks.
 
         For evaluating CMA-ES candidates on a subsample of the training moves
-        (issue #15): ``task.subset(idx).evaluate(net, W)`` is eq. (1) (one step
+        (``exploitation.subsample``): ``task.subset(idx).evaluate(net, W)`` is eq. (1) (one step
         or closed loop) over tasks ``idx`` (1-D integers in ``[0, n_tasks)``,
         any order; in order and complete it is bit for bit the full fitness).
         Every task keeps its own start and teach pose, true focal length,

@@ -205,7 +205,7 @@ def _run(kind: str, commands: Tensor, points: Tensor, target: Tensor, shared_dep
     Compiled graphs are static in everything but the population size: the
     task count and the dtypes get a graph each (a static inner loop is
     fastest, and dynamic=True would also turn the module's float constants
-    into graph inputs, about 100 us a call).
+    into graph inputs, which costs time at every call: docs/measurements.md).
     """
     global _compile_failed
     key = (commands.shape[1], kind)
