@@ -173,17 +173,17 @@ class Genome:
             raise GenomeError("'genes' must be a list")
         for key, value, high in (("n_inputs", n_inputs, MAX_INPUTS), ("n_outputs", n_outputs, max(1, len(genes)))):
             if not is_int(value):
-                raise GenomeError(f"{key} must be an integer, got {short_repr(value)}")
+                raise GenomeError(f"{key} must be an integer, got {safe_repr(value)}")
             if not 0 <= value <= high:
                 raise GenomeError(f"{key} must be between 0 and {high:,} (the genome has {len(genes)} genes), "
-                                  f"got {short_repr(value)}")
+                                  f"got {safe_repr(value)}")
         return cls.from_genes(genes, n_inputs=n_inputs, n_outputs=n_outputs)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Genome:
         """Load a genome from a JSON file; a damaged file raises :class:`GenomeError`."""
         try:
-            data = json.loads(Path(path).read_text())
+            data = load_json(Path(path).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise GenomeError(f"{path}: not valid JSON ({error})") from None
         except RecursionError:
@@ -217,8 +217,12 @@ class Genome:
         """Write the JSON form atomically (a temporary file renamed into place)."""
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(**extra), indent=1) + "\n")
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps(self.to_dict(**extra), indent=1) + "\n")
+            os.replace(tmp, path)
+        except BaseException:  # a full disk, an interrupt: no partial temporary file stays behind
+            tmp.unlink(missing_ok=True)
+            raise
 
     def replace(self, **changes: Any) -> Genome:
         """A copy with some arrays replaced (e.g. ``weights=``), validated."""
@@ -401,6 +405,9 @@ def minimal(
     """
     if not isinstance(activation, str) or activation not in ACTIVATION_CODES:
         raise GenomeError(f"unknown activation {activation!r}; choose one of {ACTIVATIONS}")
+    for key, value, low in (("n_inputs", n_inputs, 0), ("n_outputs", n_outputs, 1)):  # before building lists
+        if not (is_int(value) and low <= value <= MAX_INPUTS):
+            raise GenomeError(f"{key} must be an integer between {low} and {MAX_INPUTS:,}, got {safe_repr(value)}")
     kind, ref, arity, act, weights = [], [], [], [], []
     for j in range(n_outputs):
         kind.append(NEURON); ref.append(j); arity.append(n_inputs)
@@ -416,9 +423,9 @@ def minimal(
 def validate(genome: Genome) -> None:
     """Raise :class:`GenomeError` naming the first invalid gene, or return None."""
     if not 0 <= genome.n_inputs <= MAX_INPUTS:
-        raise GenomeError(f"n_inputs must be between 0 and {MAX_INPUTS:,}, got {genome.n_inputs}")
+        raise GenomeError(f"n_inputs must be between 0 and {MAX_INPUTS:,}, got {safe_repr(genome.n_inputs)}")
     if genome.n_outputs < 1:
-        raise GenomeError(f"n_outputs must be >= 1, got {genome.n_outputs}")
+        raise GenomeError(f"n_outputs must be >= 1, got {safe_repr(genome.n_outputs)}")
     kind, ref, arity = genome.kind, genome.ref, genome.arity
     n = len(kind)
     if n == 0:
@@ -510,13 +517,50 @@ def _validate_acyclic(genome: Genome) -> None:
 
 
 # -------------------------------------------------------------- JSON parsing
+INT_DIGITS = 4300  # Python's default limit for int <-> str; a longer literal is a HugeInt, never an int
+
+
+class HugeInt:
+    """An integer literal of a JSON file too long to convert (more than :data:`INT_DIGITS` digits).
+
+    :func:`load_json` keeps it as its length, so the readers' field checks name
+    the field (``is_int`` and ``is_real`` refuse it) instead of Python raising a
+    ``ValueError`` in the parser.
+    """
+
+    __slots__ = ("digits",)
+
+    def __init__(self, digits: int):
+        self.digits = digits
+
+    def __repr__(self) -> str:
+        return f"<an integer of {self.digits:,} digits>"
+
+
+def _parse_int(text: str) -> int | HugeInt:
+    digits = len(text) - text.startswith("-")
+    return HugeInt(digits) if digits > INT_DIGITS else int(text)
+
+
+def load_json(text: str) -> Any:
+    """``json.loads`` where an integer literal of more than :data:`INT_DIGITS` digits is a :class:`HugeInt`."""
+    return json.loads(text, parse_int=_parse_int)
+
+
+def safe_repr(value: Any) -> str:
+    """:func:`~eant_torch.checks.short_repr`, also of an integer too long for ``repr``."""
+    if is_int(value) and abs(value).bit_length() > 128:
+        return f"<an integer of about {int(abs(value).bit_length() * math.log10(2)) + 1:,} digits>"
+    return short_repr(value)
+
+
 def _number(value: Any, index: int, key: str) -> float:
     if not is_real(value):
-        raise GenomeError(f"{key!r} must be a number, got {short_repr(value)}", gene=index)
+        raise GenomeError(f"{key!r} must be a number, got {safe_repr(value)}", gene=index)
     try:
         return float(value)
     except OverflowError:
-        raise GenomeError(f"{key!r} is too large for a float64, got {short_repr(value)}", gene=index) from None
+        raise GenomeError(f"{key!r} is too large for a float64, got {safe_repr(value)}", gene=index) from None
 
 
 def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int, float]:
@@ -524,7 +568,7 @@ def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int
         raise GenomeError(f"a gene must be an object, got {type(gene).__name__}", gene=index)
     name = gene.get("kind")
     if not isinstance(name, str) or name not in KIND_CODES:
-        raise GenomeError(f"unknown gene kind {short_repr(name)}; expected one of {KIND_NAMES}", gene=index)
+        raise GenomeError(f"unknown gene kind {safe_repr(name)}; expected one of {KIND_NAMES}", gene=index)
     kind = KIND_CODES[name]
     for key in GENE_KEYS[name]:
         if key not in gene:
@@ -536,13 +580,13 @@ def _parse_gene(gene: Mapping[str, Any], index: int) -> tuple[int, int, int, int
         if key in integers:
             value = gene[key]
             if not is_int(value):
-                raise GenomeError(f"{key!r} must be an integer, got {short_repr(value)}", gene=index)
+                raise GenomeError(f"{key!r} must be an integer, got {safe_repr(value)}", gene=index)
             if not -integers[key] <= value <= integers[key]:
-                raise GenomeError(f"{key!r} is out of range, got {short_repr(value)}", gene=index)
+                raise GenomeError(f"{key!r} is out of range, got {safe_repr(value)}", gene=index)
     weight = _number(gene["weight"], index, "weight")
     if kind == NEURON:
         act_name = gene["activation"]
         if not isinstance(act_name, str) or act_name not in ACTIVATION_CODES:
-            raise GenomeError(f"unknown activation {short_repr(act_name)}; expected one of {ACTIVATIONS}", gene=index)
+            raise GenomeError(f"unknown activation {safe_repr(act_name)}; expected one of {ACTIVATIONS}", gene=index)
         return kind, int(gene["id"]), int(gene["inputs"]), ACTIVATION_CODES[act_name], weight
     return kind, int(gene[GENE_KEYS[name][0]]), 0, 0, weight

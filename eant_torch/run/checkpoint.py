@@ -10,18 +10,20 @@ moment leaves either the previous or the new checkpoint, never half of one.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import math
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
 from hydra.utils import get_class
 
-from eant_torch.checks import is_int, is_real, short_repr
-from eant_torch.search.exploration import ExplorationState
-from eant_torch.genome.linear import Genome, GenomeError
+from eant_torch.checks import is_int, is_real
+from eant_torch.search.exploration import ExplorationError, ExplorationState
+from eant_torch.genome.linear import Genome, GenomeError, HugeInt, load_json, safe_repr
 
 CHECKPOINT = "checkpoint.json"
 FORMAT = "eant-checkpoint/1"
@@ -31,20 +33,82 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file and the field."""
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that readers see the old or the new file, whole."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+class RunWriteError(ExplorationError):
+    """A file could not be written (a full disk, a lost permission); the message names it and the free space.
+
+    An :class:`~eant_torch.search.exploration.ExplorationError`, so a run stops
+    with one line saying which checkpoint is intact (exit code 1). ``cause`` is
+    the ``OSError``; no partial file is left behind.
+    """
+
+    def __init__(self, path: str | os.PathLike, cause: OSError):
+        self.path, self.cause = Path(path), cause
+        reason = cause.strerror or str(cause)
+        super().__init__(f"cannot write {self.path}: {reason} ({free_space(self.path.parent)})")
+
+
+def free_space(directory: str | os.PathLike) -> str:
+    """``'12 KB free'``: the space left on the file system that holds ``directory`` (or its nearest ancestor)."""
+    directory = Path(directory)
+    while not directory.exists() and directory != directory.parent:
+        directory = directory.parent
     try:
-        fd = os.open(path.parent, os.O_RDONLY)
+        free = shutil.disk_usage(directory).free
+    except OSError:
+        return "free space unknown"
+    for unit in ("bytes", "KB", "MB", "GB"):
+        if free < 1024 or unit == "GB":
+            return f"{free:,} bytes free" if unit == "bytes" else f"{free:,.0f} {unit} free"
+        free /= 1024
+    raise AssertionError("unreachable")
+
+
+def write_all(fd: int, data: bytes) -> None:
+    """Write all of ``data`` to the file descriptor ``fd`` (``os.write`` may write part of it)."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old or the new file, whole.
+
+    The bytes go to ``<path>.tmp``, are flushed to disk and renamed into place
+    (then the directory is synced). A failed write (``ENOSPC``, ...) removes the
+    temporary file, leaves ``path`` as it was and raises :class:`RunWriteError`.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        try:
+            write_all(fd, data)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except OSError as error:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise RunWriteError(path, error) from None
+    sync_directory(path.parent)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def sync_directory(directory: str | os.PathLike) -> None:
+    """Flush a directory's entries (a rename, a new or removed file) to disk, where the system allows it."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
     except OSError:
         return
     try:
         os.fsync(fd)
+    except OSError:
+        pass
     finally:
         os.close(fd)
 
@@ -67,13 +131,14 @@ def load_checkpoint(run_dir: str | os.PathLike) -> tuple[ExplorationState, dict[
         return None
     advice = "restore it from a backup, or start afresh in another directory (or with overwrite=true)"
     try:
-        payload = json.loads(path.read_text())
+        payload = load_json(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
         reason = "nested too deeply" if isinstance(error, RecursionError) else str(error)
         raise CheckpointError(f"{path}: corrupt checkpoint, not readable JSON ({reason}); {advice}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an {FORMAT} checkpoint")
     try:
+        _check_huge(payload)
         _check_payload(payload)
         state = ExplorationState.from_dict(payload["state"])
     except _FieldError as error:
@@ -99,12 +164,23 @@ def _get(data: dict[str, Any], key: str, where: str, check: str, *, optional: bo
         return None
     test, wanted = _CHECKS[check]
     if not test(value):
-        raise _FieldError(f"{name} must be {wanted}, got {short_repr(value)}")
+        raise _FieldError(f"{name} must be {wanted}, got {safe_repr(value)}")
+    if check == "count" and value >= COUNT_LIMIT:
+        raise _FieldError(f"{name} must be below 2**63, got {safe_repr(value)}")
     return value
 
 
 def _is_number(value: Any) -> bool:
-    return is_real(value) and not math.isnan(value)
+    """A real number that a float64 holds (an integer of 400 digits is none), not NaN."""
+    if not is_real(value):
+        return False
+    try:
+        return not math.isnan(float(value))
+    except OverflowError:
+        return False
+
+
+COUNT_LIMIT = 2**63  # counts and ids are int64 where the run keeps them in arrays
 
 
 _CHECKS = {
@@ -116,6 +192,19 @@ _CHECKS = {
     "list": (lambda v: isinstance(v, list), "a list"),
     "rows": (lambda v: isinstance(v, list) and all(isinstance(row, dict) for row in v), "a list of objects"),
 }
+
+
+def _check_huge(payload: dict[str, Any]) -> None:
+    """Refuse an integer literal too long to read (:class:`~eant_torch.genome.linear.HugeInt`) anywhere."""
+    stack: list[tuple[str, Any]] = [(str(key), value) for key, value in payload.items()]
+    while stack:
+        where, value = stack.pop()
+        if isinstance(value, HugeInt):
+            raise _FieldError(f"{where} must be a number of 64 bits at most, got {value!r}")
+        if isinstance(value, dict):
+            stack.extend((f"{where}.{key}", child) for key, child in value.items())
+        elif isinstance(value, list):
+            stack.extend((f"{where}[{index}]", child) for index, child in enumerate(value))
 
 
 def _check_payload(payload: dict[str, Any]) -> None:
@@ -130,7 +219,7 @@ def _check_payload(payload: dict[str, Any]) -> None:
     for index, member in enumerate(population):
         where = f"state.population[{index}]"
         if not isinstance(member, dict):
-            raise _FieldError(f"{where} must be an object, got {short_repr(member)}")
+            raise _FieldError(f"{where} must be an object, got {safe_repr(member)}")
         member_id = _get(member, "id", where, "count")
         if member_id in ids:
             raise _FieldError(f"{where}.id {member_id} is used twice")
