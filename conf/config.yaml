@@ -13,7 +13,7 @@ defaults:
 seed: 0                       # determines the whole run (with the config)
 generations: 11               # exploration generations after the initial exploitation
 max_fevals: null              # a budget: the run ends once this many fitness evaluations are spent (resumable)
-halving: null                 # {rung: R, eta: E, rank: own|overall}: successive halving of each generation's CMA-ES runs (eant_torch/search/halving.py)
+halving: null                 # {rung: R, eta: E}: successive halving of each generation's CMA-ES runs (eant_torch/search/halving.py)
 population: 20                # up to this many individuals in the exploration
 offspring: null               # offspring per generation, the members in rank order as parents, cycled (null: one per member, the paper's)
 structural_mutation_probability: 0.5

@@ -84,78 +84,17 @@ def test_stop_improvement_window(task, genome):
 
 
 @pytest.mark.float_bits
-def test_window_counts_start_or_only_the_runs_own_candidates(task, genome):
+def test_count_start_or_only_the_runs_own_candidates(task, genome):
     # started at an optimum no candidate beats: counting the start, the run stops when the window first fills;
     # following its own candidates, it goes on while they still improve (here: until the generation cap)
     (optimum,) = CMAES(runs=1, sigma0=0.5, max_generations=400).run_batch(genome, task, seeds(1))
     start = optimum.genome
     kwargs = dict(runs=1, sigma0=2.0, window=5, tol_improvement=1e-9, max_generations=40)
     (counting,) = CMAES(**kwargs).run_batch(start, task, seeds(1, 3))
-    (own,) = CMAES(window_counts_start=False, **kwargs).run_batch(start, task, seeds(1, 3))
+    (own,) = CMAES(count_start=False, **kwargs).run_batch(start, task, seeds(1, 3))
     assert counting.stats["stop"] == "tol_improvement" and counting.stats["generations"] == 5
     assert own.stats["generations"] > 5
     assert counting.fitness == own.fitness == optimum.fitness  # neither beat the start: the start is the result
-
-
-def test_inherited_sigma_scales_the_first_candidates_per_weight(task, genome):
-    grown = genome.with_weights(np.where(np.arange(len(genome)) % 2 == 0, 0.3, 0.0))
-    genes = trainable_genes(grown, outputs=False)
-    x0 = grown.weights[genes]
-    cma = CMAES(runs=1, sigma0=0.5, inherited_sigma=0.01)
-    np.testing.assert_array_equal(cma.coordinate_scale(x0), np.where(x0 == 0.0, 1.0, 0.02))
-    seen = []
-    class Recording(RegressionTask):
-        def evaluate(self, net, weights):
-            seen.append(weights.double().numpy()[:, genes])
-            return super().evaluate(net, weights)
-    recording = Recording.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, scale=2.0, seed=1)
-    CMAES(runs=1, sigma0=0.5, inherited_sigma=0.01, max_generations=1).run_batch(grown, recording, seeds(1))
-    spread = np.abs(seen[1] - x0)  # seen[0] is the start point
-    assert spread[:, x0 != 0].max() < 0.1 < spread[:, x0 == 0].max()
-    assert CMAES(inherited_sigma=None).coordinate_scale(x0) is None
-    (result,) = cma.run_batch(grown, task, seeds(1))
-    (again,) = cma.run_batch(grown, task, seeds(1))
-    assert same(result, again) and result.fitness >= result.stats["start_fitness"]
-
-
-@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "native", "pycma"])
-def test_inherit_stds_stores_the_final_stds_and_starts_the_next_run_there(task, genome, backend):
-    cma = CMAES(runs=1, inherit_stds=True, max_generations=60, tol_std=1e-6, backend=backend)
-    (parent,) = cma.run_batch(genome, task, seeds(1))
-    genes = trainable_genes(genome, outputs=False)
-    stored = parent.genome.step_sizes
-    assert parent.stats["best_generation"] > 0
-    assert np.isnan(stored[genome.output_genes()]).all()  # not optimised: nothing stored
-    assert np.all(np.isfinite(stored[genes])) and np.all(stored[genes] > 0)
-    assert stored[genes].max() == pytest.approx(parent.stats["max_std"])
-    grown = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=0.0, p_remove_forward=0.0).mutate(
-        parent.genome, np.random.default_rng(0), next_id=10).genome
-    grown_genes = trainable_genes(grown, outputs=False)
-    steps = grown.step_sizes[grown_genes]
-    kinds = grown.kind[grown_genes]
-    scale = cma.coordinate_scale(grown.weights[grown_genes], steps, kinds)
-    known, inputs = np.isfinite(steps), kinds == INPUT
-    assert (~known & inputs).any() and (~known & ~inputs).any() and known.sum() == len(genes)
-    np.testing.assert_allclose(scale[known] * cma.sigma0, np.maximum(steps[known], 2 * cma.tol_std))
-    np.testing.assert_allclose(scale[~known & inputs], 1.0)  # the new neuron's inputs: at sigma0
-    np.testing.assert_allclose(scale[~known & ~inputs] * cma.sigma0, min(cma.sigma0, (scale[known] * cma.sigma0).max()))
-    assert CMAES(runs=1).coordinate_scale(grown.weights[grown_genes], steps) is None  # off: sigma0 for all
-    (child,) = cma.run_batch(grown, task, seeds(1, entropy=8))
-    assert child.fitness >= parent.fitness  # it starts at the parent's optimum and searches near it
-    floored = CMAES(runs=1, inherit_stds=True, tol_std=1e-6, new_outgoing_sigma=0.1)
-    fixed = floored.coordinate_scale(grown.weights[grown_genes], steps, kinds)
-    np.testing.assert_allclose(fixed[~known & ~inputs] * 0.5, 0.1)  # the new neuron's outputs at the set std
-    np.testing.assert_array_equal(fixed[known | inputs], scale[known | inputs])  # the rest as without it
-    floor = 2 * np.median(steps[known])
-    raised = CMAES(runs=1, inherit_stds=True, tol_std=1e-6, min_inherited_sigma=floor).coordinate_scale(
-        grown.weights[grown_genes], steps, kinds)
-    np.testing.assert_allclose(raised[known] * 0.5, np.maximum(steps[known], floor))  # no inherited std below it
-    with pytest.raises(ValueError, match="two warm starts"):
-        CMAES(inherit_stds=True, inherited_sigma=0.1)
-    with pytest.raises(ValueError, match="setting of inherit_stds"):
-        CMAES(new_outgoing_sigma=0.1)
-    with pytest.raises(ValueError, match="min_inherited_sigma is a setting of inherit_stds"):
-        CMAES(min_inherited_sigma=0.1)
 
 
 def test_optimises_output_weights_only_when_asked(task, genome):
@@ -244,7 +183,7 @@ def test_genome_task_mismatch(task):
 @pytest.mark.parametrize("key, value", [
     ("sigma0", 0.0), ("sigma0", float("nan")), ("popsize", 1), ("window", 0), ("tol_improvement", -1.0),
     ("tol_std", -1e-3), ("max_generations", 0), ("runs", 0), ("keep", 0), ("keep", 1.5), ("outputs", "yes"),
-    ("window_counts_start", 1), ("inherited_sigma", 0.0),
+    ("count_start", 1), ("keep", 4), ("backend", "native"),
     ("progress_every", 0),
 ])
 def test_config_errors_name_the_key(key, value):

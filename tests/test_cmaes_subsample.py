@@ -22,7 +22,7 @@ def same(a, b) -> bool:
     return np.array_equal(a.genome.weights, b.genome.weights) and a.fitness == b.fitness
 
 
-@pytest.mark.parametrize("backend", ["torch", "pycma"])
+@pytest.mark.parametrize("backend", ["cholesky", "pycma"])
 def test_a_subsample_of_the_whole_set_is_the_full_fitness(backend):
     full = CMAES(max_generations=6, backend=backend).run_batch(GENOME, TASK, seeds(2))
     whole = CMAES(max_generations=6, backend=backend, subsample=TASK.n_tasks).run_batch(GENOME, TASK, seeds(2))

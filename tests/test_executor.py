@@ -28,7 +28,7 @@ def local_ray():
     ray.shutdown()
 
 
-def run_exploration(executor, generations: int = 2, backend: str = "torch"):
+def run_exploration(executor, generations: int = 2, backend: str = "cholesky"):
     exploration = Exploration(
         task=TASK, test_task=TASK, exploiter=CMAES(max_generations=40, backend=backend), executor=executor, seed=11,
         population=4,
@@ -54,7 +54,7 @@ def test_process_pool_gives_the_serial_result(serial_result) -> None:
         assert stable(run_exploration(executor)) == serial_result
 
 
-@pytest.mark.parametrize("backend", ["pycma", "torch_cholesky", "native"])
+@pytest.mark.parametrize("backend", ["pycma", "eigen"])
 def test_every_backend_gives_the_same_result_on_every_executor(local_ray, serial_result, backend) -> None:
     reference = stable(run_exploration(SerialExecutor(), backend=backend))
     assert reference != serial_result  # another backend, another float trail

@@ -96,10 +96,10 @@ def test_an_option_added_after_the_run_started_is_no_change_at_its_default(tmp_p
     target = "eant_torch.exploitation.cmaes.CMAES"
     saved = {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.5}}
     check_fingerprint(tmp_path, saved, {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.5,
-                                                                     "window_counts_start": True}})
-    with pytest.raises(CheckpointError, match="window_counts_start"):  # the new option set otherwise: a change
+                                                                     "count_start": True}})
+    with pytest.raises(CheckpointError, match="count_start"):  # the new option set otherwise: a change
         check_fingerprint(tmp_path, saved, {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.5,
-                                                                         "window_counts_start": False}})
+                                                                         "count_start": False}})
     with pytest.raises(CheckpointError, match="sigma0"):  # an old key that changed is still refused
         check_fingerprint(tmp_path, saved, {"seed": 0, "exploitation": {"_target_": target, "sigma0": 0.3}})
     check_fingerprint(tmp_path, saved, {**saved, "halving": None})  # a new top-level key at null: no change
@@ -147,7 +147,7 @@ def test_bad_arguments_are_refused() -> None:
 
 
 def test_offspring_fills_a_generation_from_the_members_in_rank_order() -> None:
-    state = exploration(offspring=3, exploiter=CMAES(max_generations=15, runs=1, keep=1)).run(2)
+    state = exploration(offspring=3, exploiter=CMAES(max_generations=15, runs=1, keep=1, backend="eigen")).run(2)
     first = [r for r in state.lineage if r["born"] == 1]
     assert [r["parent"] for r in first] == [0, 0, 0]  # the minimal network is the only member
     assert len({r["fitness"] for r in first}) == 3  # each with its own mutation and seeds

@@ -30,7 +30,7 @@ def summary(results):
             for r in results]
 
 
-@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "native", "pycma"])
+@pytest.mark.parametrize("backend", ["cholesky", "eigen", "pycma"])
 def test_a_paused_batch_continues_as_if_it_never_paused(backend: str) -> None:
     cma = CMAES(backend=backend, max_generations=40, window=8, tol_improvement=1e-3, runs=3)
     genome = minimal(3, 2, activation="tanh")
@@ -61,6 +61,11 @@ class Paused:
     best: float = -1.0
     solved: bool = False
     fevals: int = 0
+    count_start: bool = False
+
+    @property
+    def progress(self) -> float:
+        return self.best if self.count_start else self.own_best
 
 
 def test_a_rung_promotes_the_offspring_whose_own_candidates_did_best() -> None:
@@ -73,13 +78,12 @@ def test_a_rung_promotes_the_offspring_whose_own_candidates_did_best() -> None:
     assert Halving(rung=30, eta=1.5).pause_at(2) == 68
 
 
-def test_rank_overall_counts_the_start_point() -> None:
+def test_counting_the_start_point_ranks_by_the_best_so_far() -> None:
     # slot 0: a good parent's offspring whose own candidates are still far off; slot 1: a poor parent's, improving
-    batches = {0: Paused(False, own_best=-0.3, best=-0.064), 1: Paused(False, own_best=-0.1, best=-0.1)}
-    assert Halving(rung=10, eta=2).promote(batches) == [1]
-    assert Halving(rung=10, eta=2, rank="overall").promote(batches) == [0]
-    with pytest.raises(ValueError, match="halving.rank"):
-        Halving(rung=10, rank="start")
+    own = {0: Paused(False, own_best=-0.3, best=-0.064), 1: Paused(False, own_best=-0.1, best=-0.1)}
+    counted = {slot: Paused(False, own_best=b.own_best, best=b.best, count_start=True) for slot, b in own.items()}
+    assert Halving(rung=10, eta=2).promote(own) == [1]
+    assert Halving(rung=10, eta=2).promote(counted) == [0]
 
 
 @pytest.mark.parametrize(("rung", "eta", "message"), [(0, 2, "rung"), (2.5, 2, "rung"), (True, 2, "rung"),
@@ -171,6 +175,10 @@ class Scripted:
     def best(self) -> float:
         return self.own_best
 
+    @property
+    def progress(self) -> float:
+        return self.own_best
+
 
 class ScriptedExploiter:
     """An exploiter whose runs follow a script keyed by (generation, slot): the counts are known."""
@@ -185,6 +193,9 @@ class ScriptedExploiter:
 
     def planned_generations(self) -> None:
         return None
+
+    def check_task(self, task) -> None:
+        pass
 
     def run_batch(self, genome, task, seeds, *, boost=False, progress=None, max_fevals=None):
         raise AssertionError("halving runs the exploitation through begin/advance/results")

@@ -122,9 +122,9 @@ def test_conversion_refuses_a_bias_and_foreign_activations(tmp_path: Path) -> No
 def composed(*overrides: str):
     from hydra import compose, initialize_config_dir
 
-    from eant_torch.run.config import register_resolvers, register_schema
+    from eant_torch.run.config import register_resolvers, register_schemas
 
-    register_schema()
+    register_schemas()
     register_resolvers()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         return compose("config", overrides=list(overrides))

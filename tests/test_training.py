@@ -69,7 +69,7 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backend", ["torch", "torch_cholesky", "native", "pycma"])
+@pytest.mark.parametrize("backend", ["cholesky", "eigen", "pycma"])
 def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> None:
     overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=30",
                  f"exploitation.backend={backend}", "export=false"]
@@ -131,8 +131,10 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
         ("+task.colour=red", "task.colour: unknown key"),
         ("exploitation.runs=0", "runs"),
         ("halving={rung:0}", "halving.rung must be an integer >= 1"),
-        ("halving={rung:5,eta:2,cap:3}", "halving must be null or {rung: R, eta: E, rank: K}"),
-        ("halving={rung:5,rank:start}", "halving.rank must be one of"),
+        ("exploitation.keep=5", "exploitation.keep must be an integer in [1, runs=3]"),
+        ("exploitation.subsample=100000000", "exploitation.subsample must be an integer in [1, 1023]"),
+        ("population=abc", "population: Value 'abc'"),
+        ("exploitation.window=x", "exploitation.window: Value 'x'"),
         ("exploitation=es halving={rung:5}", "halving needs an exploitation whose runs can pause"),
     ],
 )
@@ -144,7 +146,7 @@ def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, mes
     assert not (tmp_path / "run" / "history.jsonl").exists()
 
 
-@pytest.mark.parametrize(("override", "message"), [("+colour=red", "colour: unknown top-level key"),
+@pytest.mark.parametrize(("override", "message"), [("+colour=red", "colour"),
                                                    ("colour=red", "colour")])
 def test_unknown_top_level_key_is_refused(tmp_path: Path, override: str, message: str) -> None:
     result = train(tmp_path / "run", override, check=False, timeout=120)
@@ -160,9 +162,9 @@ FAST = ["+experiment=cmaes_few", "population=2", "exploitation.max_generations=5
 def composed(*overrides: str):
     from hydra import compose, initialize_config_dir
 
-    from eant_torch.run.config import register_resolvers, register_schema
+    from eant_torch.run.config import register_resolvers, register_schemas
 
-    register_schema()
+    register_schemas()
     register_resolvers()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         return compose("config", overrides=list(overrides))
@@ -266,7 +268,7 @@ def test_every_experiment_composes_and_builds_its_operators(experiment: str) -> 
     assert cfg.experiment == experiment  # run.json names it
     mutation, exploitation = instantiate(cfg.mutation), instantiate(cfg.exploitation)
     if experiment == "eant_plus_pole":
-        assert mutation.self_recurrent and exploitation.runs == 1 and not exploitation.window_counts_start
+        assert mutation.self_recurrent and exploitation.runs == 1 and not exploitation.count_start
     if experiment == "eant_plus":  # the settings docs/results/search/ measured as eant_plus
         assert (mutation.new_neurons, mutation.into_outputs, exploitation.window, cfg.halving.rung) == (10, True, 1000, 200)
         assert cfg.champion == "validation"

@@ -1,4 +1,6 @@
+defaults:
+  - process_schema
+  - _self_
 # A local process pool; torch uses one thread per worker. workers null: one per core.
-_target_: eant_torch.executors.ProcessExecutor
 workers: null
 max_restarts: 3

@@ -1,2 +1,4 @@
+defaults:
+  - serial_schema
+  - _self_
 # In-process, one job after another (the default).
-_target_: eant_torch.executors.SerialExecutor

@@ -20,17 +20,17 @@
 #   start poses, not the test split), not the best on train fitness: a larger layer can fit
 #   the training poses closer and generalise worse (champion=validation; the search itself
 #   is the same).
-# Measured and left off: eight new neurons per step (sessions 11-12: 4e-4 better at 3 M,
-# 7e-4 worse at 0.5 M and 3e-4 at 1 M), twelve (its first layer converges only after about
-# 950,000 evaluations), exploitation.inherit_stds=true with its options (later layers grow
-# from the parent's optimum on a worse first layer: worse on test), exploitation.inherited_sigma,
-# offspring=6 and population=1; two or four neurons per step with the paper's parents and
+# Measured and left off: eight new neurons per step (4e-4 better at 3 M, 7e-4 worse at 0.5 M
+# and 3e-4 at 1 M), twelve (its first layer converges only after about
+# 950,000 evaluations), a warm start of the step sizes from the parent's run (later layers grow
+# from the parent's optimum on a worse first layer: worse on test), offspring=6 and population=1; two or four neurons per step with the paper's parents and
 # jumper operators, a window of 100 and the 10,000-generation cap (the search study's
 # eant_plus_4n and eant_plus_2n* rows: worse at every budget); eight per step with the
 # paper's parents and jumpers (eant_plus_8n: deeper networks, one of three seeds fails on a
 # few unseen poses).
 defaults:
-  - override /exploitation: cmaes_few
+  - override /exploitation: cmaes_grown
+  - override /mutation: one_layer
 experiment: eant_plus
 population: 6
 generations: 100              # a cap: bound the run with max_fevals
@@ -39,16 +39,3 @@ champion: validation
 halving:
   rung: 200
   eta: 2
-mutation:
-  p_add_forward: 0.0
-  p_remove_forward: 0.0
-  input_fraction: 1.0
-  feed_all_outputs: true
-  new_neurons: 10
-  into_outputs: true
-exploitation:
-  runs: 1
-  keep: 1
-  window: 1000
-  window_counts_start: false
-  max_generations: 100000000  # no cap: the window and tol_std end a run

@@ -7,14 +7,15 @@
 #   one structural step; recurrent jumpers elsewhere are drawn 5x less often, so that the
 #   output's own recurrence (which balances but does not generalise) takes over less;
 # - one CMA-ES run per offspring, its one result kept, and a run judged on its own
-#   candidates (exploitation.window_counts_start: false), as in eant_plus;
+#   candidates (exploitation.count_start: false), as in eant_plus;
 # - population 5: the budget buys generations of growth rather than width;
 # - successive halving of each generation's runs (halving): every offspring gets 20 CMA-ES
 #   generations, the better half of those still going 40, and so on; the last one runs to
 #   its stop (10 seeds: mean 5,212 evaluations to solve against 6,261 without it; 3,966 when
 #   rerun with the network's sigmoid-form tanh, docs/results/pole.md).
 defaults:
-  - override /exploitation: cmaes_few
+  - override /exploitation: cmaes_pole
+  - override /mutation: recurrent
 experiment: eant_plus_pole
 population: 5
 generations: 30               # a cap; runs that solve stop long before
@@ -22,19 +23,7 @@ structural_mutation_probability: 1.0
 halving:
   rung: 20
   eta: 2
-mutation:
-  p_add_forward: 0.5
-  p_remove_forward: 0.2
-  p_add_recurrent: 0.2
-  p_remove_recurrent: 0.2
-  input_fraction: 1.0
-  self_recurrent: true
 exploitation:
-  sigma0: 1.0
-  window: 20
-  tol_improvement: 1.0e-04
-  tol_std: 1.0e-03
-  max_generations: 100
   runs: 1
   keep: 1
-  window_counts_start: false
+  count_start: false

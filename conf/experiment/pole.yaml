@@ -6,7 +6,7 @@
 # starts); the summary and history.jsonl give the fitness evaluations it took.
 # The settings below are the tuned ones (what was tried: docs/results/pole.md).
 defaults:
-  - override /exploitation: cmaes_few
+  - override /exploitation: cmaes_pole
 experiment: pole
 population: 10                # enough diversity that no one non-generalising structure takes over
 generations: 30               # a cap; runs that solve stop long before
@@ -17,9 +17,3 @@ mutation:
   p_add_recurrent: 1.0        # DPNV needs memory to estimate the velocities
   p_remove_recurrent: 0.2
   input_fraction: 1.0
-exploitation:
-  sigma0: 1.0                 # scaled inputs are O(0.1-1), useful gains are O(1-10)
-  window: 20                  # stop a run whose best fitness gained < tol_improvement in 20 generations:
-  tol_improvement: 1.0e-04    # a structure that cannot balance stops after ~20 x popsize fevals
-  tol_std: 1.0e-03
-  max_generations: 100        # per run: ~9-15 candidates x 100 generations at most

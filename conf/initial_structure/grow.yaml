@@ -1,6 +1,8 @@
+defaults:
+  - grow_schema
+  - _self_
 # Genetic programming's grow method (paper 3.2): like full, but every neuron above
 # depth `depth` (outputs included) is a leaf, fed by inputs, with probability p_leaf.
-_target_: eant_torch.genome.initial.Grow
 depth: 2
 width: 2
 p_leaf: 0.5

@@ -1,6 +1,8 @@
+defaults:
+  - layered_schema
+  - _self_
 # A fixed fully connected network: all inputs -> `hidden` tanh neurons -> every
 # (linear) output, plus direct input -> output connections (the cmaes_fixed* controls).
-_target_: eant_torch.genome.initial.Layered
 hidden: 5
 hidden_activation: tanh
 direct: true

@@ -1,64 +1,140 @@
-"""The run's configuration: a typed schema for Hydra and validation before any work.
+"""The run's typed configuration: structured configs for Hydra, checked once, at the edge.
 
-The top level is a structured config (:class:`RunConfig`), so Hydra itself
-refuses an unknown top-level key. The ``task``, ``exploitation``,
-``mutation`` and ``executor`` nodes are ``_target_`` nodes naming a class with a typed,
-keyword-only constructor; :func:`build` instantiates them and turns an
-unknown key or a bad value into one :class:`ConfigError` naming the key.
+Each configurable component is a class with a typed, keyword-only constructor; that constructor
+is the one place its defaults, types and ranges are written. :func:`schema_of` derives a
+structured config (a dataclass) from it, and :func:`register_schemas` stores one per component
+in Hydra's ConfigStore (``conf/<group>/*.yaml`` extend them, so a preset lists only what it
+changes). Hydra then refuses an unknown key or a value of the wrong type when it composes the
+config; :func:`check` turns that refusal into one :class:`ConfigError` line naming the key, and
+:func:`build_component` turns a range error of the constructor into one as well. The top level is
+:class:`RunConfig`. Components receive plain typed values, never a DictConfig.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import inspect
-from dataclasses import dataclass, fields
-from typing import Any
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from eant_torch.checks import check_choice, check_in_range, check_int, check_probability
 from eant_torch.genome.linear import ACTIVATIONS
+from eant_torch.search.selection import SELECTION_RULES
 
 
 class ConfigError(ValueError):
     """A bad configuration value; the message starts with the key's full name."""
 
 
+CHAMPION_RULES = ("validation",)  # champion: how the run's result is chosen (null: best train fitness)
+
+
+@dataclass
+class HalvingConfig:
+    """Successive halving of each generation's CMA-ES runs (:mod:`eant_torch.search.halving`)."""
+
+    rung: int = 200  # CMA-ES generations of the first rung
+    eta: float = 2.0  # each rung keeps 1/eta of the runs still going, for eta times the generations
+
+
 @dataclass
 class RunConfig:
-    """Top-level keys of ``conf/config.yaml`` (see README for each)."""
+    """The top-level keys of ``conf/config.yaml``; the groups are typed by their own schemas."""
 
-    seed: int = 0
-    generations: int = 11
-    max_fevals: Any = None
-    halving: Any = None
-    population: int = 20
-    offspring: Any = None
+    seed: int = 0  # determines the whole run (with the config)
+    generations: int = 11  # exploration generations after the initial exploitation
+    max_fevals: Optional[int] = None  # a budget: the run ends once this many fitness evaluations are spent
+    halving: Any = None  # {rung: R, eta: E} (HalvingConfig): successive halving of each generation's CMA-ES runs
+    population: int = 20  # up to this many individuals in the exploration
+    offspring: Optional[int] = None  # offspring per generation (null: one per member, the paper's)
     structural_mutation_probability: float = 0.5
-    crossover_probability: float = 0.0
-    output_activation: str = "linear"
-    selection: str = "paper"
-    clone_tolerance: float = 1e-6
-    champion: Any = None
-    initial_structure: Any = None
-    pruning: Any = None
-    mutation: Any = None
+    crossover_probability: float = 0.0  # off in the paper's experiments
+    output_activation: str = "linear"  # activation of the output neurons of the initial network
+    selection: str = "paper"  # paper: a structure at most doubles per generation, near-clones kept once
+    clone_tolerance: float = 1e-6  # near-clones: same structure, train fitness equal within this (relative)
+    champion: Optional[str] = None  # the run's result: null, the best on train fitness; validation: on that split
+    pruning: Optional[float] = None  # a tolerance (e.g. 0.005): prune the final champion into best_pruned.json
+    resume: Optional[str] = None  # a run directory to continue from its last complete generation
+    overwrite: bool = False  # clear a previous run's results from the run directory and start afresh
+    progress: bool = True  # progress bars on a terminal
+    torch_threads: Optional[int] = 1  # torch threads in this process (1: as in pool workers, same floats)
+    export: bool = True  # also save the best network as a torch.export program
+    experiment: str = "custom"
     task: Any = None
     exploitation: Any = None
+    mutation: Any = None
+    initial_structure: Any = None
     executor: Any = None
     neat: Any = None
-    resume: Any = None
-    overwrite: bool = False
-    progress: bool = True
-    torch_threads: Any = 1
-    export: bool = True
-    experiment: str = "custom"
 
 
-def register_schema() -> None:
-    """Register :class:`RunConfig` as ``run_schema`` for ``conf/config.yaml``'s defaults."""
-    ConfigStore.instance().store(name="run_schema", node=RunConfig)
+GROUPS = ("task", "exploitation", "mutation", "initial_structure", "executor")
+"""The ``_target_`` groups of an EANT run, each typed by the schema of the class it names."""
+
+COMPONENTS: dict[str, dict[str, str]] = {
+    "task": {"servo": "eant_torch.tasks.servo.ServoTask", "pole": "eant_torch.tasks.pole.PoleTask",
+             "gym": "eant_torch.tasks.gym.GymTask"},
+    "exploitation": {"cmaes": "eant_torch.exploitation.cmaes.CMAES", "es": "eant_torch.exploitation.es.EvolutionStrategy"},
+    "mutation": {"structural": "eant_torch.genome.mutation.StructuralMutation"},
+    "initial_structure": {"minimal": "eant_torch.genome.initial.Minimal", "full": "eant_torch.genome.initial.Full",
+                          "grow": "eant_torch.genome.initial.Grow", "layered": "eant_torch.genome.initial.Layered"},
+    "executor": {"serial": "eant_torch.executors.SerialExecutor", "process": "eant_torch.executors.ProcessExecutor",
+                 "ray": "eant_torch.executors.RayExecutor"},
+}
+"""The components each group may name, stored as ``<group>/<name>_schema`` (e.g. ``exploitation/cmaes_schema``)."""
+
+_PLAIN = (int, float, bool, str)
+
+
+def _field_type(annotation: Any) -> Any:
+    """The OmegaConf type of a constructor annotation: plain scalars and their Optional, else Any."""
+    if annotation in _PLAIN:
+        return annotation
+    args = typing.get_args(annotation)
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1 and rest[0] in _PLAIN and len(args) == 2:
+            return Optional[rest[0]]
+    return Any
+
+
+@functools.cache
+def schema_of(cls: type) -> type:
+    """A structured config (dataclass) of ``cls``'s keyword-only constructor: its keys, types and defaults.
+
+    A parameter without a default becomes a required key (``???``); a type OmegaConf cannot check
+    (a tensor, a tuple) is ``Any`` and left to the constructor; a parameter whose default is an
+    object (not a scalar or None) is for code, not for config files, and is left out.
+    """
+    try:
+        hints = typing.get_type_hints(cls.__init__)
+    except NameError:  # an annotation only a type checker can resolve: the constructor checks those values
+        hints = {}
+    fields: list[tuple[str, Any, Any]] = [("_target_", str, field(default=f"{cls.__module__}.{cls.__qualname__}"))]
+    for name, parameter in inspect.signature(cls).parameters.items():
+        if parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL):
+            continue
+        default = "???" if parameter.default is parameter.empty else parameter.default
+        if default is None or isinstance(default, _PLAIN):
+            fields.append((name, _field_type(hints.get(name, Any)), field(default=default)))
+    return dataclasses.make_dataclass(f"{cls.__name__}Config", fields)
+
+
+def register_schemas() -> None:
+    """Store :class:`RunConfig` as ``run_schema`` and every component's schema in its group (idempotent)."""
+    store = ConfigStore.instance()
+    store.store(name="run_schema", node=RunConfig)
+    for group, names in COMPONENTS.items():
+        for name, target in names.items():
+            store.store(group=group, name=f"{name}_schema", node=schema_of(get_class(target)))
 
 
 def _first_set(*values: Any) -> Any:
@@ -71,14 +147,22 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("first_set", _first_set)
 
 
-def check_run_config(cfg: DictConfig) -> None:
-    """Validate the top-level values (sizes, probabilities, choices)."""
-    from eant_torch.search.selection import SELECTION_RULES
+def composition_error(error: BaseException) -> ConfigError:
+    """Hydra's or OmegaConf's refusal of an override or a key, as one line naming the key."""
+    cause = error
+    while not isinstance(cause, OmegaConfBaseException) and cause.__cause__ is not None:
+        cause = cause.__cause__
+    message = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
+    key = getattr(cause, "full_key", None)
+    if key and isinstance(cause, OmegaConfBaseException):
+        if message.startswith("Key '") and " not in " in message:
+            message = "unknown key"
+        return ConfigError(f"{key}: {message}")
+    return ConfigError(message)
 
-    known = {f.name for f in fields(RunConfig)}
-    for key in cfg:
-        if key not in known:
-            raise ConfigError(f"{key}: unknown top-level key (known: {', '.join(sorted(known))})")
+
+def check(cfg: DictConfig) -> None:
+    """Check the top-level values of a composed run config (the groups are checked as they are built)."""
     try:
         check_int("population", cfg.population, 1)
         check_int("offspring", cfg.offspring, 1, none_ok=True)
@@ -96,50 +180,76 @@ def check_run_config(cfg: DictConfig) -> None:
         check_in_range("pruning", cfg.pruning, 0.0, 1.0, high_open=True, none_ok=True)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    neat = cfg.get("neat") is not None
-    for key in ("task", "neat") if neat else ("task", *EANT_GROUPS):
+    groups = ("task", "neat") if cfg.get("neat") is not None else GROUPS
+    for key in groups:
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:
             where = "conf/experiment/neat.yaml" if key == "neat" else f"conf/{key}/"
             raise ConfigError(f"{key} must be a config group with a _target_ (choose one in {where})")
-    if neat:
-        _check_neat_run(cfg)
 
 
-# The parts of an EANT run; a NEAT run (a `neat` node, conf/experiment/neat.yaml) has none of them.
-EANT_GROUPS = ("exploitation", "executor", "mutation", "initial_structure")
-EANT_KEYS = ("offspring", "structural_mutation_probability", "crossover_probability", "output_activation",
-             "selection", "clone_tolerance", "champion")
-CHAMPION_RULES = ("validation",)  # champion: how the run's result is chosen (null: best train fitness)
+def halving_config(node: Any) -> HalvingConfig:
+    """``halving`` as a :class:`HalvingConfig` (raises :class:`ConfigError` naming a bad key)."""
+    if not isinstance(node, DictConfig):
+        raise ConfigError(f"halving must be null or {{rung: R, eta: E}}, got {node!r}")
+    try:
+        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(HalvingConfig), node))
+    except OmegaConfBaseException as error:
+        raise ConfigError(f"halving.{composition_error(error)}") from None
 
 
-def _check_neat_run(cfg: DictConfig) -> None:
-    """A NEAT run refuses EANT's groups and any EANT-only key set away from its default."""
-    for key in EANT_GROUPS:
-        if cfg.get(key) is not None:
-            raise ConfigError(f"{key}: EANT's, not used by the NEAT control (neat: is set); drop the override")
-    defaults = RunConfig()
-    for key in EANT_KEYS:
-        if cfg[key] != getattr(defaults, key):
-            raise ConfigError(f"{key}={cfg[key]}: EANT's, not used by the NEAT control (neat: is set); drop it")
-
-
-def instantiate(cfg: DictConfig, key: str, **extra: Any) -> Any:
-    """Build ``cfg[key]`` (a ``_target_`` node), naming the key in every error."""
+def typed(cfg: DictConfig, key: str) -> dict[str, Any]:
+    """``cfg[key]`` as plain typed keyword arguments, checked against its class's schema (unknown keys, types)."""
     node = cfg[key]
     try:
         cls = get_class(node._target_)
     except Exception as error:  # hydra raises a generic error for a bad path
         raise ConfigError(f"{key}._target_: cannot import {node._target_!r} ({error})") from None
-    kwargs = {k: v for k, v in OmegaConf.to_container(node, resolve=True).items() if k != "_target_"}
-    kwargs.update(extra)
-    params = inspect.signature(cls).parameters
-    if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        for name in kwargs:
-            if name not in params:
-                known = ", ".join(sorted(p for p in params if p not in extra)) or "none"
-                raise ConfigError(f"{key}.{name}: unknown key for {cls.__name__} (known: {known})")
     try:
-        return cls(**kwargs)
+        merged = OmegaConf.merge(OmegaConf.structured(schema_of(cls)), node)
+        values = OmegaConf.to_container(merged, resolve=True, throw_on_missing=True)
+    except OmegaConfBaseException as error:
+        problem = composition_error(error)
+        name = str(problem)
+        raise ConfigError(name if name.startswith(f"{key}.") else f"{key}.{name}") from None
+    values.pop("_target_")
+    return values
+
+
+def build_component(cfg: DictConfig, key: str, **extra: Any) -> Any:
+    """Build ``cfg[key]`` (a ``_target_`` node) from typed values, naming the key in every error."""
+    values = {**typed(cfg, key), **extra}
+    cls = get_class(cfg[key]._target_)
+    try:
+        return cls(**values)
     except (ValueError, TypeError) as error:
-        raise ConfigError(f"{key}: {error}") from None
+        message = str(error)
+        first = message.split(" ", 1)[0]
+        raise ConfigError(f"{key}.{message}" if first in values else f"{key}: {message}") from None
+
+
+def precheck(config_dir: str, overrides: list[str]) -> None:
+    """Compose ``config.yaml`` with the command line's ``overrides`` (Hydra's own flags left out) and
+    raise one :class:`ConfigError` line for a key or value Hydra refuses, before Hydra reports it at length."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+
+    if any(arg in ("-m", "--multirun") for arg in overrides):
+        return  # a sweep's values are lists of choices: Hydra checks each job as it composes it
+    own = [arg for arg in overrides if not arg.startswith(("-", "hydra.", "hydra/", "+hydra.", "~hydra"))]
+    register_schemas()
+    register_resolvers()
+    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+        try:
+            compose(config_name="config", overrides=own)
+        except (HydraException, OmegaConfBaseException, ValueError) as error:
+            raise composition_error(error) from None
+        except Exception as error:  # e.g. an override into a key that is null: name the override
+            for end in range(1, len(own) + 1):
+                try:
+                    compose(config_name="config", overrides=own[:end])
+                except Exception:
+                    raise ConfigError(f"{own[end - 1]}: cannot be applied ({type(error).__name__}: "
+                                      f"{str(error).splitlines()[0] if str(error) else ''}); "
+                                      "to set a key of a null group write key={...}") from None
+            raise ConfigError(f"the overrides cannot be applied: {error}") from None

@@ -10,8 +10,11 @@ the run at once with one :class:`~eant_torch.run.config.ConfigError` or
 from __future__ import annotations
 
 import inspect
+import shlex
+import signal
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,14 +23,15 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from eant_torch.run.checkpoint import CHECKPOINT, CheckpointError, check_fingerprint, load_checkpoint
-from eant_torch.run.config import ConfigError, check_run_config, instantiate
+from eant_torch.run.config import ConfigError, build_component, check, halving_config
 from eant_torch.executors import Executor
 from eant_torch.exploitation.base import Exploiter
 from eant_torch.search.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
 from eant_torch.search.halving import Halving, Pausable
-from eant_torch.run.reporters import BestWriter, CheckpointWriter, HistoryWriter, ProgressBars, TensorBoardReporter
+from eant_torch.run.reporters import (BestWriter, CheckpointWriter, HistoryWriter, ProgressBars,
+                                     TensorBoardReporter, close_bars)
 from eant_torch.tasks.base import Task
-from eant_torch.run.directory import check_generation_resumable, check_run_dir, start_run_dir
+from eant_torch.run.directory import check_generation_resumable, check_run_dir, claim_run_dir, start_run_dir
 
 # Keys that do not change a run's result; all others must match to resume.
 NOT_IN_FINGERPRINT = ("generations", "max_fevals", "resume", "overwrite", "progress", "executor", "export", "pruning")
@@ -54,37 +58,39 @@ def fingerprint(cfg: DictConfig) -> dict[str, Any]:
 
 
 def build(cfg: DictConfig) -> Built:
-    """Validate ``cfg`` and build every component (raises :class:`ConfigError`)."""
-    check_run_config(cfg)
-    exploiter = instantiate(cfg, "exploitation")
-    mutation = instantiate(cfg, "mutation")
-    task = instantiate(cfg, "task")
+    """Build every component from the checked ``cfg`` (raises :class:`ConfigError`)."""
+    exploiter = build_component(cfg, "exploitation")
+    mutation = build_component(cfg, "mutation")
+    task = build_component(cfg, "task")
     test_task = validation_task = None
     task_class = type(task)
     has_splits = "split" in inspect.signature(task_class).parameters
     if has_splits:
-        test_task = instantiate(cfg, "task", split="test")
+        test_task = build_component(cfg, "task", split="test")
     if cfg.champion == "validation":
         if not has_splits:
             raise ConfigError(f"champion=validation: the task {task_class.__name__} has no validation split")
-        validation_task = instantiate(cfg, "task", split="validation")
+        validation_task = build_component(cfg, "task", split="validation")
+    try:
+        exploiter.check_task(task)
+    except ValueError as error:
+        raise ConfigError(f"exploitation.{error}") from None
     halving = build_halving(cfg.halving, exploiter)
-    executor = instantiate(cfg, "executor")
-    initial_structure = instantiate(cfg, "initial_structure")
+    executor = build_component(cfg, "executor")
+    initial_structure = build_component(cfg, "initial_structure")
     return Built(task=task, test_task=test_task, validation_task=validation_task, exploiter=exploiter,
                  mutation=mutation, executor=executor, initial_structure=initial_structure, halving=halving)
 
 
-def build_halving(node: Any, exploiter: Exploiter) -> Halving | None:
-    """``halving`` (null, or ``{rung: R, eta: E, rank: K}``) for ``exploiter`` (raises :class:`ConfigError`)."""
+def build_halving(node: DictConfig | None, exploiter: Exploiter) -> Halving | None:
+    """``halving`` (null, or ``{rung: R, eta: E}``) for ``exploiter`` (raises :class:`ConfigError`)."""
     if node is None:
         return None
-    if not isinstance(node, DictConfig) or set(node) - {"rung", "eta", "rank"} or "rung" not in node:
-        raise ConfigError(f"halving must be null or {{rung: R, eta: E, rank: K}} (eta and rank optional), got {node!r}")
     if not isinstance(exploiter, Pausable):
         raise ConfigError(f"halving needs an exploitation whose runs can pause (CMA-ES), not {type(exploiter).__name__}")
+    halving = halving_config(node)
     try:
-        return Halving(**OmegaConf.to_container(node, resolve=True))
+        return Halving(rung=halving.rung, eta=float(halving.eta))
     except ValueError as error:
         raise ConfigError(str(error)) from None
 
@@ -104,14 +110,21 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
     ``task_name`` (the Hydra choice of the task group, e.g. ``servo3dof``) is
     recorded in ``run.json`` for reports.
     """
-    if cfg.get("neat") is not None:  # the NEAT control (conf/experiment/neat.yaml)
-        from eant_torch.controls.neat_search import train_neat
-
-        return train_neat(cfg, run_dir, task_name=task_name)
     run_dir = Path(run_dir)
+    # the directory is this run's alone (a lock file) from before its checkpoint is read to the end
+    with claim_run_dir(run_dir, resume=cfg.get("resume"), overwrite=bool(cfg.get("overwrite", False))):
+        if cfg.get("neat") is not None:  # the NEAT control (conf/experiment/neat.yaml)
+            from eant_torch.controls.neat_search import train_neat
+
+            return train_neat(cfg, run_dir, task_name=task_name)
+        return _train_eant(cfg, run_dir, task_name=task_name)
+
+
+def _train_eant(cfg: DictConfig, run_dir: Path, *, task_name: str | None) -> ExplorationState:
+    """:func:`train` of an EANT run, in a run directory this process holds (:func:`claim_run_dir`)."""
     overwrite = bool(cfg.get("overwrite", False))
     resuming = check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=overwrite)
-    check_run_config(cfg)
+    check(cfg)
     state = None
     if resuming:
         saved = load_checkpoint(run_dir)
@@ -126,12 +139,13 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None)
         torch.set_num_threads(cfg.torch_threads)
     config_text = start_run_dir(run_dir, cfg, task_name=task_name, overwrite=overwrite)
     optimiser = built.exploiter.name
-    reporters = [
-        HistoryWriter(run_dir=run_dir),
+    reporters = [  # in this order: TensorBoard (a resume purges its steps past the checkpoint), the checkpoint,
+        # then the files made from it (a resume rewrites them from the checkpoint): never ahead of it
         TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=optimiser),
-        BestWriter(run_dir=run_dir, export=cfg.export),
         CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
-        ProgressBars(generations=cfg.generations, enabled=cfg.progress,
+        HistoryWriter(run_dir=run_dir),
+        BestWriter(run_dir=run_dir, export=cfg.export),
+        ProgressBars(generations=cfg.generations, enabled=cfg.progress, max_fevals=cfg.max_fevals,
                      exploitation_budget=built.exploiter.planned_generations()),
     ]
     exploration = Exploration(
@@ -185,25 +199,57 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: 
     return "\n".join(["", title, "-" * (width + 40)] + [f"{k:<{width}}  {v}" for k, v in rows])
 
 
-def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> int:
-    """Run and turn configuration/checkpoint errors into one line on stderr (exit code 2)."""
+def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None,
+         overrides: Sequence[str] = ()) -> int:
+    """Run and turn errors into one line on stderr: configuration/checkpoint errors exit 2, a failed job 1,
+    Ctrl-C 130 (with the command that continues the run; ``overrides``: the command line's)."""
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt_once)
     try:
         train(cfg, run_dir, task_name=task_name)
+    except KeyboardInterrupt:
+        close_bars()
+        kept = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in ("resume", "overwrite")]
+        command = shlex.join(["python", "train.py", *kept, f"resume={run_dir}"])
+        print(interrupted_line(Path(run_dir), command, generation=saved_generation(cfg, run_dir)),
+              file=sys.stderr, flush=True)
+        return 130
     except (ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     except ExplorationError as error:
-        if cfg.get("neat") is not None:
-            from eant_torch.controls.neat_search import saved_generation
-
-            generation = saved_generation(run_dir)
-        else:
-            try:
-                saved = load_checkpoint(run_dir)
-            except CheckpointError:
-                saved = None
-            generation = saved[0].generation if saved else None
+        generation = saved_generation(cfg, run_dir)
         kept = "no checkpoint yet" if generation is None else f"the checkpoint of generation {generation} is intact"
         print(f"error: {error} ({kept} in {run_dir})", file=sys.stderr)
         return 1
     return 0
+
+
+def _interrupt_once(signum: int, frame: Any) -> None:
+    """Ctrl-C: stop the run; a second Ctrl-C while it stops is ignored, so the saved generation stays as it is."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def saved_generation(cfg: DictConfig | None, run_dir: str | Path | None) -> int | None:
+    """The last complete generation saved in ``run_dir`` (a NEAT run's where ``cfg`` has a ``neat`` node)."""
+    if run_dir is None:
+        return None
+    if cfg is not None and cfg.get("neat") is not None:
+        from eant_torch.controls.neat_search import saved_generation as neat_generation
+
+        return neat_generation(run_dir)
+    try:
+        saved = load_checkpoint(run_dir)
+    except CheckpointError:
+        saved = None
+    return saved[0].generation if saved else None
+
+
+def interrupted_line(run_dir: Path | None, resume_with: str, *, generation: int | None = None) -> str:
+    """The one line an interrupted run prints: what is saved where, and how to continue it."""
+    if run_dir is None:
+        return "interrupted: nothing is saved (the run has no run directory)"
+    if generation is None:
+        return f"interrupted: no generation saved yet in {run_dir}"
+    return f"interrupted: generation {generation} is saved in {run_dir}; continue with: {resume_with}"

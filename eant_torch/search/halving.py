@@ -12,13 +12,11 @@ members like any other result. A rung in which a run solved the task, or
 after which the run's budget is spent, is the last (the exploitations still
 going end with ``"solved_by_other_job"`` or ``"max_fevals"``).
 
-Ranking at a rung (``rank``): ``"own"``, by the best fitness of the
-exploitation's own candidates (its start point, for a grown network the
-parent's optimum, not counted: an offspring that merely kept its parent's
-weights has shown nothing yet); ``"overall"``, by its best so far with the
-start point counted, so that the offspring of a good parent, whose candidates
-at a large step size are still far off, are not passed over for those of a
-poor one that improve from a low start; ties by slot. A paused exploitation
+A rung ranks the exploitations by what they have shown (``PausedBatch.progress``): with
+the exploiter's ``count_start=False``, the best fitness of their own candidates (the start
+point, for a grown network the parent's optimum, not counted: an offspring that merely kept
+its parent's weights has shown nothing yet); otherwise the best so far, start point counted.
+Ties go by slot. A paused exploitation
 continues exactly where it paused, so an offspring promoted at every rung gets
 the result it would have got without halving.
 """
@@ -38,7 +36,6 @@ from eant_torch.exploitation.result import RunResult
 from eant_torch.tasks.base import Task
 
 HALVED = "halved"  # the stop of a run whose offspring was not promoted
-RANKS = ("own", "overall")
 
 
 class PausedBatch(Protocol):
@@ -62,6 +59,11 @@ class PausedBatch(Protocol):
     @property
     def best(self) -> float:
         """The best fitness so far, the start point counted."""
+        ...
+
+    @property
+    def progress(self) -> float:
+        """What a rung ranks the batch by: :attr:`best` or :attr:`own_best`, as its exploiter counts the start."""
         ...
 
     fevals: int  # evaluations so far, the start point included
@@ -91,11 +93,8 @@ class Halving:
 
     rung: int  # CMA-ES generations of the first rung
     eta: float = 2.0  # each rung keeps 1/eta of the offspring still going, for eta times the generations
-    rank: str = "own"  # "own": by the best of the runs' own candidates; "overall": the start point counted
 
     def __post_init__(self) -> None:
-        if self.rank not in RANKS:
-            raise ValueError(f"halving.rank must be one of {RANKS}, got {self.rank!r}")
         if isinstance(self.rung, bool) or not isinstance(self.rung, int) or self.rung < 1:
             raise ValueError(f"halving.rung must be an integer >= 1, got {self.rung!r}")
         if isinstance(self.eta, bool) or not isinstance(self.eta, (int, float)) or not self.eta > 1:
@@ -105,12 +104,8 @@ class Halving:
         """The generation at which the exploitations of rung ``rung`` (0 first) pause."""
         return int(round(self.rung * self.eta ** rung))
 
-    def score(self, batch: PausedBatch) -> float:
-        """What a rung ranks ``batch`` by (:attr:`rank`)."""
-        return batch.own_best if self.rank == "own" else batch.best
-
     def promote(self, batches: Mapping[int, PausedBatch]) -> list[int]:
         """The slots, of those whose exploitation is still going, that continue: the best ``ceil(k / eta)``."""
         going = [slot for slot, batch in batches.items() if not batch.done]
-        ranked = sorted(going, key=lambda s: (-self.score(batches[s]), s))
+        ranked = sorted(going, key=lambda s: (-batches[s].progress, s))
         return sorted(ranked[:math.ceil(len(ranked) / self.eta)])
