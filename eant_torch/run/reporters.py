@@ -9,7 +9,9 @@ checkpoints live here, not in the algorithm.
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -18,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from eant_torch.run.checkpoint import atomic_write_text, save_checkpoint
+from eant_torch.run.checkpoint import (RunWriteError, atomic_write_bytes, atomic_write_text, save_checkpoint,
+                                      sync_directory)
 from eant_torch.search.exploration import ExplorationState, Member, Reporter
 
 HISTORY = "history.jsonl"
@@ -65,26 +68,66 @@ class BestWriter(Reporter):
     """``best.json`` (``eant-genome/1`` with its record), the exported module, a topology picture.
 
     "Best" is the champion: the member that solved the task, if one did
-    (pole balancing), otherwise the one with the best train fitness.
+    (pole balancing), otherwise the one with the best train fitness. Each file
+    is written whole or not at all, ``best.json`` last, so a ``best.json`` that
+    names the champion means the other two are its own; a resumed run rewrites
+    all three if ``best.json`` does not name the checkpoint's champion.
     """
 
     def __init__(self, *, run_dir: Path, export: bool = True):
         self.run_dir, self.export = Path(run_dir), export
         self._best_id: int | None = None
 
+    def on_start(self, state: ExplorationState | None) -> None:
+        if state is None:
+            return
+        if self._saved_id() == state.champion.id:
+            self._best_id = state.champion.id
+        else:  # killed between the checkpoint and best.json: bring them in line
+            self._write(state.champion, state.generation)
+
     def on_generation_end(self, state: ExplorationState, newborn: Sequence[Member]) -> None:
         best = state.champion
         if best.id == self._best_id and (self.run_dir / BEST).exists():
             return
-        self._best_id = best.id
-        best.genome.save(self.run_dir / BEST, record=best.record(), generation=state.generation)
-        if self.export:
-            from eant_torch.genome.compiler import compile_genome, export_network
+        self._write(best, state.generation)
 
-            export_network(compile_genome(best.genome), self.run_dir / "best_network.pt2")
+    def _saved_id(self) -> int | None:
+        try:
+            record = json.loads((self.run_dir / BEST).read_text()).get("record", {})
+        except (OSError, ValueError, AttributeError):
+            return None
+        return record.get("id") if isinstance(record, dict) else None
+
+    def _write(self, best: Member, generation: int) -> None:
+        if self.export:
+            _export(best, self.run_dir / "best_network.pt2")
         figure = _topology_figure(best)
         if figure is not None:
-            figure.savefig(self.run_dir / "best_topology.png", dpi=100)
+            buffer = io.BytesIO()
+            figure.savefig(buffer, format="png", dpi=100)
+            atomic_write_bytes(self.run_dir / "best_topology.png", buffer.getvalue())
+        text = json.dumps(best.genome.to_dict(record=best.record(), generation=generation), indent=1) + "\n"
+        atomic_write_text(self.run_dir / BEST, text)
+        self._best_id = best.id
+
+
+def _export(best: Member, path: Path) -> None:
+    """The champion as a ``torch.export`` program at ``path``, through a temporary file renamed into place."""
+    from eant_torch.genome.compiler import compile_genome, export_network
+
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        export_network(compile_genome(best.genome), tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as error:
+        tmp.unlink(missing_ok=True)
+        if isinstance(error, OSError):
+            raise RunWriteError(path, error) from None
+        if "writ" not in str(error):  # not torch's file writer: a failure of the export itself
+            raise
+        raise RunWriteError(path, OSError(str(error).strip().splitlines()[-1])) from None
+    sync_directory(path.parent)
 
 
 class TensorBoardReporter(Reporter):
