@@ -23,8 +23,13 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m bench
 
+# localhost only unless asked: make tensorboard HOST=0.0.0.0 (every interface), PORT=, LOGDIR=
+HOST   ?= localhost
+PORT   ?= 6006
+LOGDIR ?= outputs
+
 tensorboard: $(STAMP)
-	$(VENV)/bin/tensorboard --logdir outputs --bind_all
+	$(VENV)/bin/tensorboard --logdir $(LOGDIR) --host $(HOST) --port $(PORT)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info

@@ -35,6 +35,11 @@ _PUBLIC = {
     "InteractionController": "eant_torch.tasks.baselines",
     "ImageJacobianController": "eant_torch.tasks.baselines",
     "NetworkController": "eant_torch.tasks.baselines",
+    "evolve": "eant_torch.run.evolve",
+    "Result": "eant_torch.run.evolve",
+    "ConfigError": "eant_torch.run.config",
+    "FunctionTask": "eant_torch.tasks.function",
+    "GymTask": "eant_torch.tasks.gym",
     "CMAES": "eant_torch.exploitation.cmaes",
     "EvolutionStrategy": "eant_torch.exploitation.es",
 }

@@ -79,6 +79,15 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
+def _init_pool_worker() -> None:
+    """A pool worker: one torch thread, and Ctrl-C left to the run (which stops the pool) instead of
+    each worker printing its own traceback."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_worker()
+
+
 class ProcessExecutor(_Executor):
     """A local pool of ``workers`` processes (default: the number of cores).
 
@@ -96,7 +105,7 @@ class ProcessExecutor(_Executor):
     def _ensure_pool(self) -> futures.ProcessPoolExecutor:
         if self._pool is None:
             self._pool = futures.ProcessPoolExecutor(
-                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
+                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_pool_worker)
         return self._pool
 
     def worker_pids(self) -> list[int]:
@@ -121,6 +130,9 @@ class ProcessExecutor(_Executor):
                         raise JobError(index, error) from error
                     remaining.discard(index)
                     yield index, result
+            except KeyboardInterrupt:  # Ctrl-C: the workers' jobs are abandoned, not waited for
+                self._terminate_pool()
+                raise
             except futures.process.BrokenProcessPool:
                 self._discard_pool()
                 restarts += 1
@@ -131,6 +143,13 @@ class ProcessExecutor(_Executor):
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
+
+    def _terminate_pool(self) -> None:
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -1,4 +1,8 @@
-"""Evaluate a saved network: ``python -m eant_torch.cli.evaluate best.json --task servo3dof --split test``.
+"""Evaluate a saved network: ``python -m eant_torch.cli.evaluate RUN_DIR --split test``.
+
+The network is a genome file (e.g. a run's ``best.json``) or a run directory
+(its ``best.json``); without ``--task`` the task is the run's, as ``run.json``
+names it and ``config.yaml`` set its options.
 
 Prints the fitness of the genome's own weights on a task (and, for the
 visual-servoing tasks, ``--closed-loop K`` results; for the pole tasks the
@@ -11,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -21,9 +27,48 @@ from eant_torch.tasks.registry import make_task, task_names
 from eant_torch.tasks.servo import ServoTask
 
 
-def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed_loop: int = 0) -> dict[str, Any]:
-    """Fitness (and the task's own report) of ``genome``'s weights on the named task."""
-    options: dict[str, Any] = {} if split is None else {"split": split}
+def saved_run(path: str | Path, task: str | None = None) -> tuple[Path, str, dict[str, Any]]:
+    """The genome file at ``path`` (a genome file or a run directory, then its ``best.json``), the task
+    to score it on (``task``, else the run's ``run.json`` task) and, for the run's own task, the task
+    options its ``config.yaml`` set (a data set's seed, a Gymnasium environment id)."""
+    path = Path(path)
+    genome = path / "best.json" if path.is_dir() else path
+    if task is not None:
+        return genome, task, {}
+    run_dir = genome.parent
+    info_path = run_dir / "run.json"
+    if not info_path.is_file():
+        raise ValueError(f"--task is needed: {genome} is not in a run directory (no run.json beside it)")
+    try:
+        info = json.loads(info_path.read_text())
+        name = info.get("task") if isinstance(info, dict) else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{info_path}: not readable JSON ({error}); pass --task") from None
+    if not isinstance(name, str) or name not in task_names():
+        raise ValueError(f"--task is needed: {info_path} names no task config (task: {name!r}; a task object "
+                         "passed to eant_torch.evolve has none)")
+    return genome, name, _run_task_options(run_dir / "config.yaml")
+
+
+def _run_task_options(path: Path) -> dict[str, Any]:
+    """The task node of a run's ``config.yaml`` without its target, split and kernel choice ({} without one)."""
+    if not path.is_file():
+        return {}
+    from omegaconf import OmegaConf
+
+    try:
+        node = OmegaConf.to_container(OmegaConf.load(path)).get("task") or {}
+    except Exception as error:  # noqa: BLE001 - any YAML or OmegaConf error of a damaged file
+        raise ValueError(f"{path}: not a readable run config ({type(error).__name__}); pass --task") from None
+    return {k: v for k, v in node.items() if k not in ("_target_", "split", "compiled")}
+
+
+def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed_loop: int = 0,
+             task_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Fitness (and the task's own report) of ``genome``'s weights on the named task (with ``task_options``)."""
+    options: dict[str, Any] = dict(task_options or {})
+    if split is not None:
+        options["split"] = split
     if closed_loop < 0:
         raise ValueError(f"--closed-loop must be >= 0 steps, got {closed_loop}")
     task = make_task(task_name, eager=True, **options)
@@ -52,16 +97,18 @@ def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.evaluate", description=__doc__.splitlines()[0])
-    parser.add_argument("genome", help="an eant-genome/1 JSON file, e.g. a run's best.json")
-    parser.add_argument("--task", required=True, choices=task_names())
+    parser.add_argument("genome", help="an eant-genome/1 JSON file (e.g. a run's best.json) or a run directory")
+    parser.add_argument("--task", default=None, choices=task_names(),
+                        help="the task config (default: the run's, from run.json and config.yaml)")
     parser.add_argument("--split", default=None, help="train or test (tasks that have splits)")
     parser.add_argument("--closed-loop", type=int, default=0, metavar="K",
                         help="also run K steps of look-and-move (visual servoing)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     try:
-        genome = Genome.load(args.genome)
-        result = evaluate(genome, args.task, split=args.split, closed_loop=args.closed_loop)
+        path, task_name, task_options = saved_run(args.genome, args.task)
+        genome = Genome.load(path)
+        result = evaluate(genome, task_name, split=args.split, closed_loop=args.closed_loop, task_options=task_options)
     except (OSError, GenomeError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

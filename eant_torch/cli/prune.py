@@ -17,11 +17,13 @@ def default_output(path: Path) -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from eant_torch.cli.evaluate import saved_run
     from eant_torch.tasks.registry import make_task, task_names, task_options
 
     parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.prune", description="Prune a saved network within a fitness tolerance.")
-    parser.add_argument("genome", type=Path, help="an eant-genome/1 JSON file, e.g. a run's best.json")
-    parser.add_argument("--task", required=True, choices=task_names())
+    parser.add_argument("genome", type=Path, help="an eant-genome/1 JSON file (e.g. a run's best.json) or a run directory")
+    parser.add_argument("--task", default=None, choices=task_names(),
+                        help="the task config (default: the run's, from run.json and config.yaml)")
     parser.add_argument("--tolerance", type=float, default=0.005,
                         help="largest allowed fitness loss, relative to the input's |fitness| (default 0.005)")
     parser.add_argument("--absolute", action="store_true", help="the tolerance is absolute, not relative")
@@ -31,15 +33,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--reoptimise", type=int, default=4, help="candidates re-optimised per round")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    output = args.output or default_output(args.genome)
     try:
+        path, task_name, options = saved_run(args.genome, args.task)
+        output = args.output or default_output(path)
         if output.exists() and not args.overwrite:
             raise ValueError(f"{output} exists; pass --overwrite to replace it")
-        genome = Genome.load(args.genome)
+        genome = Genome.load(path)
         pruner = Pruner(tolerance=args.tolerance, absolute=args.absolute, reoptimise=args.reoptimise,
                         generations=args.generations, seed=args.seed)
-        task = make_task(args.task, eager=True)
-        test_task = make_task(args.task, eager=True, split="test") if "split" in task_options(args.task) else None
+        task = make_task(task_name, eager=True, **options)
+        test_task = (make_task(task_name, eager=True, split="test", **options)
+                     if "split" in task_options(task_name) else None)
         record = prune_and_save(genome, task, test_task, output, pruner=pruner)
     except (OSError, GenomeError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)

@@ -171,8 +171,11 @@ def _train_test_figure(members: list[dict[str, Any]], max_dev: float, mean_dev: 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.report", description=__doc__.splitlines()[0])
-    parser.add_argument("path", type=Path, help="a run directory or a directory of runs (Hydra multirun)")
+    parser.add_argument("path", type=Path,
+                        help="a run directory (or a file in it, e.g. its best.json) or a directory of runs (Hydra multirun)")
     args = parser.parse_args(argv)
+    if args.path.is_file():  # a run's best.json: report that run
+        args.path = args.path.parent
     try:
         out = write_report(args.path)
     except ValueError as error:

@@ -8,6 +8,14 @@ episode return. Each episode slot counts rewards until its episode first
 ends (terminated or truncated); the vector env's next-step autoreset then
 starts a new episode in that slot, whose rewards are masked out.
 
+The environment is a registered id (``env_id="CartPole-v1"``, made with
+``gymnasium.make_vec``) or, for an unregistered one, ``env=``: an instance
+(each vector slot gets a ``copy.deepcopy`` of it), a factory (a callable
+returning a fresh instance, e.g. the class); either way the slots form a
+``gymnasium.vector.SyncVectorEnv``. Environments' own vectorised forms (e.g.
+CartPole's ``vector_entry_point``) are not used: they reset every slot from
+one random stream, so a candidate's start states would depend on the batch.
+
 Observations: a ``Box`` observation is flattened to ``n_inputs`` values
 (unscaled). Actions from the network's linear outputs ``y``:
 
@@ -20,6 +28,7 @@ Observations: a ``Box`` observation is flattened to ``n_inputs`` values
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -55,18 +64,28 @@ class GymTask(BuiltFromArguments):
     episodes (:meth:`is_solved`), and the run stops once one passes.
     """
 
-    def __init__(self, *, env_id: str, episodes: int = 5, max_episode_steps: int | None = None,
-                 solve_return: float | None = None, seed: int = 0):
+    def __init__(self, *, env_id: str | None = None, env: Any = None, episodes: int = 5,
+                 max_episode_steps: int | None = None, solve_return: float | None = None, seed: int = 0):
         if gymnasium is None:
             raise ValueError("GymTask needs the gym extra: pip install 'eant-torch[gym]'")
         episodes = check_int("episodes", episodes, 1)
         max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1, none_ok=True)
-        try:
-            spec = gymnasium.spec(env_id)
-        except gymnasium.error.Error as error:
-            raise ValueError(f"unknown env_id {env_id!r} ({error})") from None
-        if max_episode_steps is None and spec.max_episode_steps is None:
-            raise ValueError(f"env_id {env_id!r} has no time limit; pass max_episode_steps")
+        if (env_id is None) == (env is None):
+            raise ValueError("GymTask needs exactly one of env_id (a registered id) and env (an instance or factory)")
+        self._factory = None if env is None else env_factory(env)
+        if env_id is not None:
+            try:
+                spec = gymnasium.spec(env_id)
+            except gymnasium.error.Error as error:
+                raise ValueError(f"unknown env_id {env_id!r} ({error})") from None
+            limited = spec.max_episode_steps is not None
+        else:
+            sample = self._factory()
+            limited = has_time_limit(sample)
+            sample.close()
+        self.name = env_id or describe_env(env)
+        if max_episode_steps is None and not limited:
+            raise ValueError(f"env {self.name} has no time limit; pass max_episode_steps")
         self.env_id, self.episodes, self.max_episode_steps, self.seed = env_id, episodes, max_episode_steps, int(seed)
         #: Fitness at which the exploiters ask :meth:`is_solved` (None: never solved).
         self.solve_threshold = check_finite("solve_return", solve_return, none_ok=True)
@@ -76,7 +95,7 @@ class GymTask(BuiltFromArguments):
         finally:
             probe.close()
         if not isinstance(self.observation_space, spaces.Box):
-            raise ValueError(f"env_id {env_id!r}: only Box observations are supported, got {self.observation_space}")
+            raise ValueError(f"env {self.name}: only Box observations are supported, got {self.observation_space}")
         self.n_inputs = int(np.prod(self.observation_space.shape))
         space = self.action_space
         if isinstance(space, spaces.Discrete):
@@ -84,7 +103,7 @@ class GymTask(BuiltFromArguments):
         elif isinstance(space, spaces.Box):
             self.n_outputs = int(np.prod(space.shape))
         else:
-            raise ValueError(f"env_id {env_id!r}: only Discrete or Box actions are supported, got {space}")
+            raise ValueError(f"env {self.name}: only Discrete or Box actions are supported, got {space}")
         self._envs: dict[int, Any] = {}  # num_envs -> vector env (training and check sizes)
 
     # --------------------------------------------------------------- protocol
@@ -119,7 +138,7 @@ class GymTask(BuiltFromArguments):
         """Mean return on the training episodes and on 100 fresh ones."""
         w = torch.as_tensor(weights)
         w = w.to(network_dtype(net, w))
-        return {"env_id": self.env_id, "train_return": float(self.evaluate(net, w[None])[0]),
+        return {"env_id": self.name, "train_return": float(self.evaluate(net, w[None])[0]),
                 "episodes": self.episodes, "fresh_return_100": self.mean_return(net, w, episodes=100)}
 
     def close(self) -> None:
@@ -130,12 +149,17 @@ class GymTask(BuiltFromArguments):
 
     # -------------------------------------------------------------- internals
     def _make(self, num_envs: int):
-        kwargs = {} if self.max_episode_steps is None else {"max_episode_steps": self.max_episode_steps}
-        env = gymnasium.make_vec(self.env_id, num_envs=num_envs, vectorization_mode="sync",
-                                 vector_kwargs={"autoreset_mode": AutoresetMode.NEXT_STEP}, **kwargs)
+        if self._factory is not None:
+            limit, factory = self.max_episode_steps, self._factory
+            make = factory if limit is None else (lambda: gymnasium.wrappers.TimeLimit(factory(), limit))
+            env = gymnasium.vector.SyncVectorEnv([make] * num_envs, autoreset_mode=AutoresetMode.NEXT_STEP)
+        else:
+            kwargs = {} if self.max_episode_steps is None else {"max_episode_steps": self.max_episode_steps}
+            env = gymnasium.make_vec(self.env_id, num_envs=num_envs, vectorization_mode="sync",
+                                     vector_kwargs={"autoreset_mode": AutoresetMode.NEXT_STEP}, **kwargs)
         if env.metadata.get("autoreset_mode") != AutoresetMode.NEXT_STEP:  # the masking below relies on it
             env.close()
-            raise ValueError(f"env_id {self.env_id!r}: expected next-step autoreset, got "
+            raise ValueError(f"env {self.name}: expected next-step autoreset, got "
                              f"{env.metadata.get('autoreset_mode')}")
         return env
 
@@ -178,7 +202,7 @@ class GymTask(BuiltFromArguments):
         return action.reshape(len(y), *space.shape).astype(space.dtype)
 
     def _check(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> torch.Tensor:
-        return checked_weights(net, weights, n_inputs=self.n_inputs, n_outputs=self.n_outputs, task=self.env_id)
+        return checked_weights(net, weights, n_inputs=self.n_inputs, n_outputs=self.n_outputs, task=self.name)
 
     def __del__(self) -> None:
         try:
@@ -186,3 +210,54 @@ class GymTask(BuiltFromArguments):
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
 
+
+
+def is_env(value: Any) -> bool:
+    """Whether ``value`` is a Gymnasium environment instance (the gym extra installed)."""
+    return gymnasium is not None and isinstance(value, gymnasium.Env)
+
+
+def env_factory(env: Any) -> Any:
+    """A function making fresh copies of ``env``: an instance (deep-copied), a class or a factory."""
+    if is_env(env):
+        def copy_of() -> Any:
+            try:
+                return copy.deepcopy(env)
+            except Exception as error:  # noqa: BLE001 - any reason it cannot be copied
+                raise ValueError(f"env {describe_env(env)} cannot be copied for the vector slots ({error}); "
+                                 "pass a factory (a function returning a fresh environment) instead") from None
+        copy_of()  # fail now, not in the first evaluation
+        return copy_of
+    if callable(env):
+        def made() -> Any:
+            instance = env()
+            if not is_env(instance):
+                raise ValueError(f"env factory {describe_env(env)} returned {type(instance).__name__}, "
+                                 "not a gymnasium.Env")
+            return instance
+        return made
+    raise ValueError(f"env must be a gymnasium.Env instance or a function returning one, got {env!r}")
+
+
+def describe_env(env: Any) -> str:
+    """A short name for an environment instance or factory (its class or function), for messages and records."""
+    if is_env(env):
+        spec = getattr(env, "spec", None)
+        if spec is not None:
+            return spec.id
+        target = type(env.unwrapped)
+    else:
+        target = env
+    return f"{getattr(target, '__module__', '?')}.{getattr(target, '__qualname__', type(target).__qualname__)}"
+
+
+def has_time_limit(env: Any) -> bool:
+    """Whether an environment instance ends its episodes after a fixed number of steps (a TimeLimit)."""
+    spec = getattr(env, "spec", None)
+    if spec is not None and spec.max_episode_steps is not None:
+        return True
+    while isinstance(env, gymnasium.Wrapper):
+        if isinstance(env, gymnasium.wrappers.TimeLimit):
+            return True
+        env = env.env
+    return False
