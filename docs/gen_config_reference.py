@@ -198,7 +198,7 @@ def page() -> str:
     out = ["# Configuration reference", "",
            "Generated from `conf/` and the typed configs (`eant_torch/run/config.py`) at every docs build "
            "(`docs/gen_config_reference.py`). A run's whole resolved configuration: "
-           "`python train.py +experiment=cmaes_few --cfg job`.", ""]
+           "`python train.py +experiment=cmaes_few --cfg=job`.", ""]
     out += top_level_section(config)
     for group in GROUP_ORDER:
         if not (CONF / group).is_dir():
