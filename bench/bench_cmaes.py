@@ -28,7 +28,7 @@ import torch
 
 from bench.common import ROOT, genome_54, markdown_table, write_result
 from eant_torch.exploitation import CMAES
-from eant_torch.exploitation.cma_backends import pycma_strategy
+from eant_torch.exploitation.pycma_reference import pycma_strategy
 from eant_torch.genome.linear import Genome
 from eant_torch.tasks.regression import RegressionTask
 
@@ -126,7 +126,7 @@ def speed_rows() -> list[dict[str, Any]]:
     genome = perturbed_genome_54(np.random.default_rng(0))
     task, task_name = servo_task()
     rows = []
-    for (label, n_runs, lockstep), backend in itertools.product(_CASES, ("pycma", "torch")):
+    for (label, n_runs, lockstep), backend in itertools.product(_CASES, ("pycma", "cholesky")):
         t = time_runs(genome, task, n_runs, lockstep=lockstep, backend=backend)
         run_gens = n_runs * GENERATIONS
         rows.append({"case": label, "backend": backend, "task": task_name, "torch_threads": torch.get_num_threads(),
@@ -167,7 +167,7 @@ def main() -> None:
                                "ask ms", "tell ms", "stop ms", "total ms/gen", "CPU ms/gen"], cost_table)
     notes = (f"Task: {rows[0]['task']}. Best of {REPEATS} repeats of {GENERATIONS} generations, pycma's default "
              "population (15 for 54 weights), stop criteria off; a run-generation is one generation of one run. "
-             "'CMA-ES' is the backend's ask + tell + stop checks (pycma: one optimiser per run; torch: all runs as one batched state), 'evaluation' is task.evaluate on the batched weights, "
+             "'CMA-ES' is the backend's ask + tell + stop checks (pycma: one optimiser per run; cholesky: all runs as one batched state), 'evaluation' is task.evaluate on the batched weights, "
              "the rest is glue. Each thread setting runs in a fresh process: 'BLAS threads' is numpy's "
              "OpenBLAS (OPENBLAS_NUM_THREADS), 'torch threads' torch's intra-op pool. Timings on a shared "
              "machine vary with its load; the one-thread settings vary least. The second table is pycma "

@@ -25,7 +25,7 @@ the kernel against a whole run, this one the kernel and the run in
 adjacent windows.
 The 6 DOF rows exploit the minimal
 16 -> 6 network for ``GENERATIONS_6DOF`` generations on the full training
-set, and (torch backends) for ``GENERATIONS_SUBSAMPLE`` generations with
+set, and (batched backends) for ``GENERATIONS_SUBSAMPLE`` generations with
 candidates scored on ``SUBSAMPLE`` training moves (the servo6dof
 experiment); there each generation also scores every run's best on the full
 set (one feval each), and the kernel's figure is that mix.
@@ -57,7 +57,7 @@ GENERATIONS_6DOF = 40
 GENERATIONS_SUBSAMPLE = 300
 SUBSAMPLE = 2048
 RUNS = 3
-BACKENDS = ("pycma", "torch", "torch_cholesky", "native")
+BACKENDS = ("pycma", "eigen", "cholesky")
 TORCH_BACKENDS = BACKENDS[1:]
 
 

@@ -9,7 +9,7 @@ Workers are started, have built the task and compiled its fitness kernel
 generation of a run. ``ROUNDS`` rounds over the executors, round robin, each
 executor's fastest round reported (on a shared 2-core machine one timing of
 the same code can be 30 % off the next). All of it for each CMA-ES backend
-of ``BACKENDS`` (the default, and the one whose optimiser costs least).
+of ``BACKENDS`` (the default).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from eant_torch.tasks.servo import ServoTask  # noqa: E402
 MAX_GENERATIONS = 300
 POPULATION = 8
 ROUNDS = 3
-BACKENDS = ("torch", "native")
+BACKENDS = ("cholesky",)
 
 
 def _warm_up(task: ServoTask) -> int:
@@ -48,7 +48,7 @@ def _warm_up(task: ServoTask) -> int:
     return task.n_inputs
 
 
-def exploration(executor, backend: str = "torch") -> Exploration:
+def exploration(executor, backend: str = "cholesky") -> Exploration:
     return Exploration(
         task=ServoTask(dof=3, split="train", seed=0), exploiter=CMAES(
             window=5000, tol_improvement=1e-5, tol_std=5e-4, max_generations=MAX_GENERATIONS, backend=backend),

@@ -1,4 +1,4 @@
-"""Validation of the torch CMA-ES backends (torch, torch_cholesky, native) against pycma on standard test functions.
+"""Validation of the batched CMA-ES strategies (cholesky, eigen) against pycma on standard test functions.
 
 ``python -m bench.cma_validation [--seeds 15] [--dims 10 30 54]`` writes
 ``docs/results/cma_validation.md`` and ``.json``: for sphere, ellipsoid
@@ -11,10 +11,8 @@ its largest coordinate standard deviation falls below 1e-9 (converged
 elsewhere, for Rastrigin's local optima), at a numerical-safety stop, or
 at ``2000 n`` generations. The servo part compares one exploitation of the
 minimal 3 DOF network (``cmaes_few`` settings, capped) over 10 seeds.
-"torch" is the backend of that name (C eigendecomposed on pycma's schedule),
-"torch_cholesky" the one that Cholesky-factors C every generation, "native"
-that one with its generation in C (the same normals, its arithmetic in
-another order).
+"eigen" eigendecomposes C on pycma's schedule, "cholesky" (the default
+backend) Cholesky-factors it every generation.
 """
 
 from __future__ import annotations
@@ -31,16 +29,14 @@ import torch
 
 from bench.common import ROOT, machine_info, markdown_table
 from eant_torch.exploitation.batched_cma import BatchedCMA
-from eant_torch.exploitation.cma_backends import pycma_strategy
-from eant_torch.exploitation.native_cma import NativeCholeskyCMA
+from eant_torch.exploitation.pycma_reference import pycma_strategy
 
 TARGET = 1e-8
 MIN_STD = 1e-9
 OUT = ROOT / "docs" / "results" / "cma_validation"
 OURS: dict[str, Callable[..., BatchedCMA]] = {  # backend -> its batched state
-    "torch": lambda **kwargs: BatchedCMA(factor="eigen", **kwargs),
-    "torch_cholesky": lambda **kwargs: BatchedCMA(factor="cholesky", **kwargs),
-    "native": NativeCholeskyCMA,
+    "cholesky": lambda **kwargs: BatchedCMA(factorisation="cholesky", **kwargs),
+    "eigen": lambda **kwargs: BatchedCMA(factorisation="eigen", **kwargs),
 }
 
 
@@ -87,8 +83,8 @@ def run_pycma(f: Callable, n: int, seed: int, popsize: int | None = None) -> dic
     return {"success": False, "evaluations": int(es.countevals), "generations": generation, "best": best}
 
 
-def run_torch(f: Callable, n: int, seeds: list[int], popsize: int | None = None,
-              backend: str = "torch") -> list[dict[str, Any]]:
+def run_batched(f: Callable, n: int, seeds: list[int], popsize: int | None = None,
+              backend: str = "cholesky") -> list[dict[str, Any]]:
     starts = [start(n, s) for s in seeds]
     results: list[dict[str, Any] | None] = [None] * len(seeds)
     active = list(range(len(seeds)))
@@ -97,8 +93,8 @@ def run_torch(f: Callable, n: int, seeds: list[int], popsize: int | None = None,
     best = np.full(len(seeds), math.inf)
     for generation in range(1, 2000 * n + 1):
         x = cma.ask()
-        values = f(x.numpy())
-        cma.tell(x, torch.from_numpy(values))
+        values = f(x)
+        cma.tell(values)
         best[active] = np.minimum(best[active], values.min(axis=1))
         stds = cma.stds().max(axis=1)
         numerical = cma.numerical_stops()
@@ -135,7 +131,7 @@ def functions_study(dims: list[int], n_seeds: int) -> list[dict[str, Any]]:
         for backend in ("pycma", *OURS):
             tic = time.perf_counter()
             runs = ([run_pycma(f, n, s, popsize) for s in seeds] if backend == "pycma"
-                    else run_torch(f, n, seeds, popsize, backend))
+                    else run_batched(f, n, seeds, popsize, backend))
             row[f"{backend}_seconds"] = time.perf_counter() - tic
             row[backend], row[f"{backend}_runs"] = summarise(runs), runs
         a = row["pycma"]["median_evaluations"]
@@ -201,7 +197,7 @@ def write(rows: list[dict[str, Any]], servo: list[dict[str, Any]] | None, comman
         table.append([row["function"], row["n"], row["popsize"],
                       *(row[b]["median_evaluations"] for b in ("pycma", *OURS)), *ratios,
                       *(f"{row[b]['success_rate']:.0%}" for b in ("pycma", *OURS))])
-    text = ["# The torch CMA-ES against pycma", "", f"Command: `{command}`", "",
+    text = ["# The batched CMA-ES against pycma", "", f"Command: `{command}`", "",
             __doc__.split("\n\n", 1)[1].strip(), "",
             markdown_table(["function", "n", "popsize", *(f"{b} median evals" for b in ("pycma", *OURS)),
                             *(f"{b} / pycma" for b in OURS), *(f"{b} success" for b in ("pycma", *OURS))], table)]
@@ -213,7 +209,7 @@ def write(rows: list[dict[str, Any]], servo: list[dict[str, Any]] | None, comman
                 lines.append([row["network"], backend, f"{v.mean():.6f}", f"{v.std(ddof=1):.2e}", f"{v.min():.6f}",
                               f"{v.max():.6f}", f"{row[f'{backend}_p']:.2f}" if backend in OURS else "",
                               round(row[backend]["seconds"], 1)])
-        text += ["", f"## servo3dof: best fitness after one exploitation ({len(servo[0]['torch']['best'])} seeds, "
+        text += ["", f"## servo3dof: best fitness after one exploitation ({len(servo[0]['cholesky']['best'])} seeds, "
                  f"3 runs, cmaes_few criteria, at most {servo[0]['max_generations']} generations)", "",
                  "p: two-sided permutation test of equal mean best fitness against pycma (20,000 permutations).", "",
                  markdown_table(["network", "backend", "mean", "std", "min", "max", "p", "seconds"], lines)]
