@@ -41,7 +41,7 @@ def check_closed(genome: Genome, n_inputs: int, n_outputs: int) -> None:
 sizes = st.tuples(st.integers(1, 6), st.integers(1, 3))
 
 
-@given(sizes=sizes, depth=st.integers(0, 3), width=st.integers(1, 3), fraction=st.sampled_from([0.3, 0.5, 1.0]),
+@given(sizes=sizes, depth=st.integers(1, 3), width=st.integers(1, 3), fraction=st.sampled_from([0.3, 0.5, 1.0]),
        seed=st.integers(0, 2**16))
 def test_full_and_grow_are_valid_and_respect_the_depth(sizes, depth, width, fraction, seed) -> None:
     n_in, n_out = sizes
@@ -58,12 +58,11 @@ def test_full_and_grow_are_valid_and_respect_the_depth(sizes, depth, width, frac
     assert len(leaves) % min(n_in, max(1, math.floor(fraction * n_in + 0.5))) == 0
 
 
-def test_grow_varies_the_depth_and_full_zero_is_minimal() -> None:
+def test_grow_varies_the_depth() -> None:
     shapes = {tuple(depths(Grow(depth=3).build(n_inputs=4, n_outputs=2, rng=np.random.default_rng(s))))
               for s in range(20)}
     assert len(shapes) > 3
     assert min(min(s) for s in shapes) < 3 and max(max(s) for s in shapes) == 3
-    assert Full(depth=0).build(n_inputs=4, n_outputs=2, rng=np.random.default_rng(0)) == minimal(4, 2)
     assert Minimal().build(n_inputs=4, n_outputs=2, output_activation="tanh") == minimal(4, 2, activation="tanh")
 
 
@@ -96,11 +95,17 @@ def test_layered_recurrent_and_without_direct_connections() -> None:
 
 
 @pytest.mark.parametrize(("build", "message"), [
-    (lambda: Full(depth=-1), "depth must be an integer >= 0"),
-    (lambda: Grow(width=0), "width must be an integer >= 1"),
+    (lambda: Full(depth=-1), r"depth must be an integer in \[1, 10\]"),
+    (lambda: Full(depth=0), r"depth must be an integer in \[1, 10\] \(depth 0 is initial_structure=minimal\), got 0"),
+    (lambda: Grow(depth=0), r"depth must be an integer in \[1, 10\]"),
+    (lambda: Full(depth=11), r"depth must be an integer in \[1, 10\]"),
+    (lambda: Grow(width=0), r"width must be an integer in \[1, 64\]"),
+    (lambda: Full(width=4, depth=6), r"width \*\* depth must be at most 1,024 .*got '4 \*\* 6 = 4,096'"),
     (lambda: Grow(p_leaf=1.5), "p_leaf must be a number in"),
+    (lambda: Grow(p_leaf=1.0), r"p_leaf must be a number in \[0, 1\), got 1.0"),
     (lambda: Full(input_fraction=0.0), "input_fraction must be a number in"),
-    (lambda: Layered(hidden=0), "hidden must be an integer >= 1"),
+    (lambda: Layered(hidden=0), r"hidden must be an integer in \[1, 4,096\]"),
+    (lambda: Layered(recurrent="no"), "recurrent must be a bool"),
     (lambda: Layered(hidden_activation="relu"), "hidden_activation must be one of"),
 ])
 def test_bad_parameters_are_refused(build, message) -> None:

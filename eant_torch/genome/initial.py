@@ -18,8 +18,9 @@ the largest.
   ``depth`` are leaves. ``Full``: every neuron above that depth is inner, so
   every branch has exactly ``depth`` hidden levels. ``Grow``: each neuron above
   that depth (the outputs included) is a leaf with probability ``p_leaf``, so
-  branches end at random depths up to ``depth``. ``depth=0`` gives the minimal
-  structure (all inputs for ``input_fraction=1``).
+  branches end at random depths up to ``depth`` (at least 1: depth 0, or
+  ``p_leaf=1``, would be the minimal structure, refused rather than built
+  under another name; ``width ** depth`` is at most :data:`MAX_LEAVES`).
 - :class:`Layered`: the minimal structure plus one hidden layer of ``hidden``
   neurons fed by all inputs and feeding every output: the hidden neurons are
   sub-networks of output 0, the other outputs read them through forward
@@ -37,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eant_torch.checks import check_choice, check_in_range, check_int, check_rng
+from eant_torch.checks import check, check_bool, check_choice, check_in_range, check_int, check_rng, is_int
 from eant_torch.genome.linear import (
     ACTIVATION_CODES,
     ACTIVATIONS,
@@ -52,6 +53,9 @@ from eant_torch.genome.linear import (
 from eant_torch.genome.mutation import new_input_count
 
 Gene = tuple[int, int, int, int, float]  # kind, ref, arity, activation code, weight
+MAX_DEPTH, MAX_WIDTH = 10, 64  # Full and Grow: hidden levels and hidden neurons per inner neuron
+MAX_LEAVES = 1024  # width ** depth: the leaf neurons of one output's full tree (each fed by the inputs)
+MAX_HIDDEN = 4096  # Layered: hidden neurons (a fully recurrent layer has hidden ** 2 weights)
 
 
 def _genome(n_inputs: int, n_outputs: int, genes: list[Gene]) -> Genome:
@@ -85,9 +89,13 @@ class Grow:
 
     def __init__(self, *, depth: int = 2, width: int = 2, p_leaf: float = 0.5, input_fraction: float = 1.0,
                  hidden_activation: str = "tanh"):
-        check_int("depth", depth, 0)
-        check_int("width", width, 1)
-        check_in_range("p_leaf", p_leaf, 0.0, 1.0)
+        # depth 0 or p_leaf 1 would be the minimal structure under another name: refused, not silently minimal
+        check("depth", is_int(depth) and 1 <= depth <= MAX_DEPTH,
+              f"an integer in [1, {MAX_DEPTH}] (depth 0 is initial_structure=minimal)", depth)
+        check("width", is_int(width) and 1 <= width <= MAX_WIDTH, f"an integer in [1, {MAX_WIDTH}]", width)
+        check("width ** depth", width**depth <= MAX_LEAVES,
+              f"at most {MAX_LEAVES:,} (the leaves of one output's full tree)", f"{width} ** {depth} = {width**depth:,}")
+        check_in_range("p_leaf", p_leaf, 0.0, 1.0, high_open=True)
         check_in_range("input_fraction", input_fraction, 0.0, 1.0, low_open=True)
         check_choice("hidden_activation", hidden_activation, ACTIVATIONS)
         self.depth, self.width, self.p_leaf = int(depth), int(width), float(p_leaf)
@@ -152,8 +160,10 @@ class Layered:
 
     def __init__(self, *, hidden: int = 5, hidden_activation: str = "tanh", direct: bool = True,
                  recurrent: bool = False):
-        check_int("hidden", hidden, 1)
+        check("hidden", is_int(hidden) and 1 <= hidden <= MAX_HIDDEN, f"an integer in [1, {MAX_HIDDEN:,}]", hidden)
         check_choice("hidden_activation", hidden_activation, ACTIVATIONS)
+        check_bool("direct", direct)
+        check_bool("recurrent", recurrent)
         self.hidden, self.hidden_activation = int(hidden), hidden_activation
         self.direct, self.recurrent = bool(direct), bool(recurrent)
 
