@@ -1,4 +1,8 @@
-"""Ctrl-C: ``train.py`` stops with one line naming the saved generation and the command that continues it."""
+"""Ctrl-C: ``train.py`` stops with one line naming the saved generation and the command that continues it.
+
+Each test starts real ``train.py`` processes (10-30 s on 2 cores), so they are ``slow``; the library's
+interrupt path is tested quickly in tests/test_api.py.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 LINE = re.compile(r"interrupted: generation (\d+) is saved in (\S+); continue with: (.+)")
 OVERRIDES = ["generations=40", "population=4", "exploitation.max_generations=30", "export=false"]
@@ -24,6 +30,7 @@ def saved_generation(run_dir: Path) -> int | None:
         return None
 
 
+@pytest.mark.slow
 def test_ctrl_c_after_a_checkpoint_saves_it_and_the_printed_command_resumes(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     command = [sys.executable, "train.py", f"hydra.run.dir={run_dir}", *OVERRIDES]
@@ -56,6 +63,7 @@ def test_ctrl_c_after_a_checkpoint_saves_it_and_the_printed_command_resumes(tmp_
     assert [row["generation"] for row in rows] == list(range(generation + 2))
 
 
+@pytest.mark.slow
 def test_ctrl_c_before_any_checkpoint_says_nothing_is_saved(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     command = [sys.executable, "train.py", f"hydra.run.dir={run_dir}", *OVERRIDES]

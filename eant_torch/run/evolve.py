@@ -26,8 +26,9 @@ is built into a ``GymTask`` with the options of ``conf/task/gym.yaml``
 (``task.episodes=``, ``task.max_episode_steps=``, ...).
 
 Without ``run_dir`` nothing is written anywhere (no run directory, no
-TensorBoard, no temporary files). With ``run_dir`` the run writes every artefact
-there as ``train.py`` does and resumes a checkpoint found there.
+TensorBoard, no temporary files). With ``run_dir`` the run holds the directory's
+lock (:func:`~eant_torch.run.directory.claim_run_dir`), writes every artefact there
+as ``train.py`` does and resumes a checkpoint found there.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ from eant_torch.genome.linear import Genome, minimal
 from eant_torch.run.checkpoint import CheckpointError, check_fingerprint, load_checkpoint
 from eant_torch.run.config import (GROUPS, ConfigError, build_component, check, precheck, register_resolvers,
                                    register_schemas)
-from eant_torch.run.directory import check_generation_resumable, check_run_dir, start_run_dir
+from eant_torch.run.directory import check_generation_resumable, check_run_dir, claim_run_dir, start_run_dir
 from eant_torch.run.reporters import (BestWriter, CheckpointWriter, HistoryWriter, ProgressBars,
                                      TensorBoardReporter, close_bars)
 from eant_torch.run.training import (Built, build, build_halving, crossover_operator, fingerprint,
@@ -121,18 +122,18 @@ def evolve(task: Any, *, run_dir: str | Path | None = None, progress: bool = Tru
         cfg.task.seed = cfg.seed  # episodes seeded from the run's seed
     user_task = _inject(cfg, choice)
     check(cfg)
-    state = _resumable_state(cfg, run_dir) if run_dir is not None else None
     if user_task is not None:
         _probe(user_task)
-    built = _components(cfg, user_task)
-    threads = torch.get_num_threads()
-    try:
-        if cfg.torch_threads is not None:
-            torch.set_num_threads(cfg.torch_threads)
-        with _run_dir_lock(run_dir):
+    with _claimed(run_dir, cfg):  # the directory is this run's alone from before its checkpoint is read
+        state = _resumable_state(cfg, run_dir) if run_dir is not None else None
+        built = _components(cfg, user_task)
+        threads = torch.get_num_threads()
+        try:
+            if cfg.torch_threads is not None:
+                torch.set_num_threads(cfg.torch_threads)
             state, pruned = _run(cfg, built, state, run_dir, choice.name)
-    finally:
-        torch.set_num_threads(threads)
+        finally:
+            torch.set_num_threads(threads)
     return Result(champion=state.champion, fevals=state.fevals, generations=state.generation,
                   history=list(state.history), run_dir=run_dir, state=state, pruned=pruned)
 
@@ -202,7 +203,7 @@ def _inject(cfg: DictConfig, choice: _Choice) -> Task | None:
         from eant_torch.tasks.gym import GymTask, describe_env
 
         node = OmegaConf.to_container(cfg.task, resolve=True)
-        kwargs = {k: v for k, v in node.items() if k not in ("_target_", "env_id")}
+        kwargs = {k: v for k, v in node.items() if k not in ("_target_", "env_id", "env")}
         try:
             task = GymTask(env=choice.env, **kwargs)
         except (TypeError, ValueError) as error:
@@ -244,9 +245,12 @@ def compose_config(overrides: Sequence[str]) -> DictConfig:
     (and refused as it refuses them: one :class:`ConfigError` naming the key)."""
     register_schemas()
     register_resolvers()
-    precheck(str(CONF), list(overrides))
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose("config", overrides=list(overrides))
+    try:
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            return compose("config", overrides=list(overrides))
+    except Exception:  # noqa: BLE001 - Hydra's and OmegaConf's refusals: the CLI's check names the key
+        precheck(str(CONF), list(overrides))
+        raise
 
 
 def options_to_overrides(options: Mapping[str, Any]) -> list[str]:
@@ -341,20 +345,20 @@ def _reporters(cfg: DictConfig, built: Built, run_dir: Path | None, task_name: s
     if run_dir is None:
         return [bars]
     config_text = start_run_dir(run_dir, cfg, task_name=task_name, overwrite=bool(cfg.overwrite))
-    return [
-        HistoryWriter(run_dir=run_dir),
+    return [  # train.py's writers in train.py's order (the checkpoint before the files made from it)
         TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=built.exploiter.name),
-        BestWriter(run_dir=run_dir, export=cfg.export),
         CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
+        HistoryWriter(run_dir=run_dir),
+        BestWriter(run_dir=run_dir, export=cfg.export),
         bars,
     ]
 
 
-@contextlib.contextmanager
-def _run_dir_lock(run_dir: Path | None) -> Iterator[None]:
-    """Where the run-directory lock is taken, once :mod:`eant_torch.run.directory` provides one
-    (it holds none yet: two runs in one directory are not refused here)."""
-    yield
+def _claimed(run_dir: Path | None, cfg: DictConfig) -> contextlib.AbstractContextManager[Any]:
+    """The run directory's lock (:func:`~eant_torch.run.directory.claim_run_dir`); nothing without one."""
+    if run_dir is None:
+        return contextlib.nullcontext()
+    return claim_run_dir(run_dir, resume=cfg.get("resume"), overwrite=bool(cfg.get("overwrite", False)))
 
 
 def _run(cfg: DictConfig, built: Built, state: ExplorationState | None, run_dir: Path | None,
