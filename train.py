@@ -23,9 +23,14 @@ register_resolvers()
 def main(cfg: DictConfig) -> None:
     from eant_torch.run.training import main as run
 
+    search = None  # EANT
+    if cfg.get("neat") is not None:  # the NEAT control (conf/experiment/neat.yaml)
+        from eant_torch.controls.neat_search import NeatSearch
+
+        search = NeatSearch()
     hydra_config = HydraConfig.get()
     runtime = hydra_config.runtime
-    code = run(cfg, runtime.output_dir, task_name=runtime.choices.get("task"),
+    code = run(cfg, runtime.output_dir, task_name=runtime.choices.get("task"), search=search,
                overrides=list(hydra_config.overrides.task))  # for the command that continues an interrupted run
     if code:
         sys.exit(code)

@@ -16,7 +16,7 @@ from reference import step
 
 from eant_torch.search.exploration import evaluate_genome
 from eant_torch.genome.linear import Genome
-from eant_torch.controls.neat_search import NeatSettings
+from eant_torch.controls.neat_search import NeatSearch, NeatSettings
 from eant_torch.controls.neat_genome import ConversionError, LinearOutputGenome, to_genome
 from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.servo import ServoTask
@@ -133,7 +133,7 @@ def composed(*overrides: str):
 def run(run_dir: Path, *overrides: str) -> None:
     from eant_torch.run.training import train
 
-    train(composed(*FAST, *overrides), run_dir, task_name="servo3dof")
+    train(composed(*FAST, *overrides), run_dir, task_name="servo3dof", search=NeatSearch())
 
 
 def rows(path: Path) -> list[dict]:
@@ -211,7 +211,7 @@ def test_resume_refuses_another_seed_and_a_larger_budget_continues(tmp_path: Pat
 
     run(tmp_path, "max_fevals=100")
     capsys.readouterr()
-    assert main(composed(*FAST, "seed=3"), tmp_path) == 2
+    assert main(composed(*FAST, "seed=3"), tmp_path, search=NeatSearch()) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "cannot resume with a different configuration (seed:" in err, err
     run(tmp_path, "max_fevals=200")
@@ -233,7 +233,7 @@ def test_a_checkpoint_the_neat_control_cannot_use_is_one_line(tmp_path: Path, ch
     (tmp_path / "checkpoint.json").write_text(json.dumps(checkpoint))
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
     capsys.readouterr()
-    assert main(composed(*FAST), tmp_path) == 2
+    assert main(composed(*FAST), tmp_path, search=NeatSearch()) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and words in err, err
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()} == before
@@ -264,7 +264,7 @@ BAD_INI = {
 def test_a_bad_config_is_one_line_before_any_file(tmp_path: Path, override: str, capsys) -> None:
     from eant_torch.run.training import main
 
-    assert main(composed(*FAST, override), tmp_path / "run") == 2
+    assert main(composed(*FAST, override), tmp_path / "run", search=NeatSearch()) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and BAD[override] in err, err
     assert not (tmp_path / "run").exists()
@@ -285,7 +285,7 @@ def test_a_bad_neat_config_file_is_one_line_before_any_file(tmp_path: Path, line
         text = "\n".join(row for row in text.splitlines() if not row.startswith(key + " "))
         text = text.replace("[LinearOutputGenome]\n", f"[LinearOutputGenome]\n{line}\n")
     (tmp_path / "bad.ini").write_text(text)
-    assert main(composed(*FAST, f"neat.config_file={tmp_path / 'bad.ini'}"), tmp_path / "run") == 2
+    assert main(composed(*FAST, f"neat.config_file={tmp_path / 'bad.ini'}"), tmp_path / "run", search=NeatSearch()) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and BAD_INI[line] in err, err
     assert not (tmp_path / "run").exists()
@@ -320,7 +320,7 @@ def test_a_neat_python_error_names_the_generation_and_the_checkpoint_kept(tmp_pa
         return evolve(self, fitness, n)
 
     monkeypatch.setattr(neat.Population, "run", failing)
-    assert main(composed(*FAST, "neat.checkpoint_every=2"), tmp_path) == 1
+    assert main(composed(*FAST, "neat.checkpoint_every=2"), tmp_path, search=NeatSearch()) == 1
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err == (f"error: generation 3: neat-python: Configuration conflict: population size 20 is less than ... "
                    f"(the checkpoint of generation 2 is intact in {tmp_path})"), err

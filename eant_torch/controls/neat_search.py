@@ -62,7 +62,7 @@ from omegaconf import DictConfig
 
 from eant_torch.run.checkpoint import CHECKPOINT, CheckpointError, atomic_write_text, check_fingerprint
 from eant_torch.checks import check_int, is_int, is_real
-from eant_torch.run.config import ConfigError, check_run_config, instantiate
+from eant_torch.run.config import ConfigError, build_component, check
 from eant_torch.search.exploration import ExplorationError, Member, evaluate_genome
 from eant_torch.genome.linear import Genome, GenomeError
 from eant_torch.controls.neat_genome import NEAT_ACTIVATIONS, LinearOutputGenome, to_genome
@@ -567,6 +567,18 @@ def fingerprint(cfg: DictConfig, config_text: str) -> dict[str, Any]:
     return items
 
 
+class NeatSearch:
+    """The NEAT control as a :class:`~eant_torch.run.search.Search` (``train.py`` picks it for a ``neat`` node)."""
+
+    name = "neat"
+
+    def train(self, cfg: DictConfig, run_dir: Path, *, task_name: str | None = None) -> NeatState:
+        return train_neat(cfg, run_dir, task_name=task_name)
+
+    def saved_generation(self, run_dir: Path) -> int | None:
+        return saved_generation(run_dir)
+
+
 def train_neat(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> NeatState:
     """Run (or resume) the NEAT control described by ``cfg`` in ``run_dir`` (every check before any write)."""
     from eant_torch.run.training import summary
@@ -574,12 +586,12 @@ def train_neat(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = 
     run_dir = Path(run_dir)
     overwrite = bool(cfg.get("overwrite", False))
     resuming = check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=overwrite)
-    check_run_config(cfg)
-    settings = instantiate(cfg, "neat")
-    task = instantiate(cfg, "task")
+    check(cfg)
+    settings = build_component(cfg, "neat")
+    task = build_component(cfg, "task")
     test_task = None
     if "split" in inspect.signature(type(task)).parameters:
-        test_task = instantiate(cfg, "task", split="test")
+        test_task = build_component(cfg, "task", split="test")
     try:
         config_text = settings.resolve(population=cfg.population, n_inputs=task.n_inputs, n_outputs=task.n_outputs)
         config = settings.load(config_text)

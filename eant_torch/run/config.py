@@ -78,6 +78,9 @@ class RunConfig:
 
 GROUPS = ("task", "exploitation", "mutation", "initial_structure", "executor")
 """The ``_target_`` groups of an EANT run, each typed by the schema of the class it names."""
+EANT_KEYS = ("offspring", "structural_mutation_probability", "crossover_probability", "output_activation",
+             "selection", "clone_tolerance", "champion", "halving")
+"""Top-level keys of EANT's search that a NEAT run (a ``neat`` node) must leave at their defaults."""
 
 COMPONENTS: dict[str, dict[str, str]] = {
     "task": {"servo": "eant_torch.tasks.servo.ServoTask", "pole": "eant_torch.tasks.pole.PoleTask",
@@ -180,12 +183,20 @@ def check(cfg: DictConfig) -> None:
         check_in_range("pruning", cfg.pruning, 0.0, 1.0, high_open=True, none_ok=True)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    groups = ("task", "neat") if cfg.get("neat") is not None else GROUPS
-    for key in groups:
+    neat = cfg.get("neat") is not None
+    for key in ("task", "neat") if neat else GROUPS:
         node = cfg.get(key)
         if not isinstance(node, DictConfig) or "_target_" not in node:
             where = "conf/experiment/neat.yaml" if key == "neat" else f"conf/{key}/"
             raise ConfigError(f"{key} must be a config group with a _target_ (choose one in {where})")
+    if neat:  # the NEAT control has none of EANT's parts: a value set for them would be ignored
+        for key in GROUPS[1:]:
+            if cfg.get(key) is not None:
+                raise ConfigError(f"{key}: EANT's, not used by the NEAT control (neat: is set); drop the override")
+        defaults = RunConfig()
+        for key in EANT_KEYS:
+            if cfg[key] != getattr(defaults, key):
+                raise ConfigError(f"{key}={cfg[key]}: EANT's, not used by the NEAT control (neat: is set); drop it")
 
 
 def halving_config(node: Any) -> HalvingConfig:

@@ -371,7 +371,7 @@ def _run(cfg: DictConfig, built: Built, state: ExplorationState | None, run_dir:
             with _sigint_ignored():
                 close_bars()
                 resume = f"evolve(<the same task and options>, run_dir={str(run_dir)!r})"
-                print(interrupted_line(run_dir, resume, generation=saved_generation(None, run_dir)),
+                print(interrupted_line(run_dir, resume, generation=saved_generation(run_dir)),
                       file=sys.stderr, flush=True)
             raise
         pruned = None

@@ -28,6 +28,7 @@ from eant_torch.executors import Executor
 from eant_torch.exploitation.base import Exploiter
 from eant_torch.search.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
 from eant_torch.search.halving import Halving, Pausable
+from eant_torch.run.search import RunState, Search
 from eant_torch.run.reporters import (BestWriter, CheckpointWriter, HistoryWriter, ProgressBars,
                                      TensorBoardReporter, close_bars)
 from eant_torch.tasks.base import Task
@@ -101,23 +102,33 @@ def crossover_operator():
     return crossover
 
 
-def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None) -> ExplorationState:
-    """Run (or resume) the exploration described by ``cfg`` in ``run_dir``.
+class EANT:
+    """EANT's exploration as a :class:`~eant_torch.run.search.Search` (the default search of a run)."""
 
-    A config with a ``neat`` node runs the NEAT control instead
-    (:func:`eant_torch.controls.neat_search.train_neat`, which returns its own state).
+    name = "eant"
+
+    def train(self, cfg: DictConfig, run_dir: Path, *, task_name: str | None = None) -> ExplorationState:
+        return _train_eant(cfg, run_dir, task_name=task_name)
+
+    def saved_generation(self, run_dir: Path) -> int | None:
+        return saved_generation(run_dir)
+
+
+def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None,
+          search: Search | None = None) -> RunState:
+    """Run (or resume) ``search`` (EANT by default) as ``cfg`` describes it, in ``run_dir``.
 
     ``task_name`` (the Hydra choice of the task group, e.g. ``servo3dof``) is
     recorded in ``run.json`` for reports.
     """
+    search = EANT() if search is None else search
+    if cfg.get("neat") is not None and isinstance(search, EANT):
+        raise ConfigError("neat: the config is the NEAT control's; run it with train.py, or pass "
+                          "search=eant_torch.controls.neat_search.NeatSearch()")
     run_dir = Path(run_dir)
     # the directory is this run's alone (a lock file) from before its checkpoint is read to the end
     with claim_run_dir(run_dir, resume=cfg.get("resume"), overwrite=bool(cfg.get("overwrite", False))):
-        if cfg.get("neat") is not None:  # the NEAT control (conf/experiment/neat.yaml)
-            from eant_torch.controls.neat_search import train_neat
-
-            return train_neat(cfg, run_dir, task_name=task_name)
-        return _train_eant(cfg, run_dir, task_name=task_name)
+        return search.train(cfg, run_dir, task_name=task_name)
 
 
 def _train_eant(cfg: DictConfig, run_dir: Path, *, task_name: str | None) -> ExplorationState:
@@ -200,25 +211,26 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: 
 
 
 def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None,
-         overrides: Sequence[str] = ()) -> int:
+         overrides: Sequence[str] = (), search: Search | None = None) -> int:
     """Run and turn errors into one line on stderr: configuration/checkpoint errors exit 2, a failed job 1,
     Ctrl-C 130 (with the command that continues the run; ``overrides``: the command line's)."""
+    search = EANT() if search is None else search
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, _interrupt_once)
     try:
-        train(cfg, run_dir, task_name=task_name)
+        train(cfg, run_dir, task_name=task_name, search=search)
     except KeyboardInterrupt:
         close_bars()
         kept = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in ("resume", "overwrite")]
         command = shlex.join(["python", "train.py", *kept, f"resume={run_dir}"])
-        print(interrupted_line(Path(run_dir), command, generation=saved_generation(cfg, run_dir)),
+        print(interrupted_line(Path(run_dir), command, generation=search.saved_generation(Path(run_dir))),
               file=sys.stderr, flush=True)
         return 130
     except (ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     except ExplorationError as error:
-        generation = saved_generation(cfg, run_dir)
+        generation = search.saved_generation(Path(run_dir))
         kept = "no checkpoint yet" if generation is None else f"the checkpoint of generation {generation} is intact"
         print(f"error: {error} ({kept} in {run_dir})", file=sys.stderr)
         return 1
@@ -231,14 +243,10 @@ def _interrupt_once(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def saved_generation(cfg: DictConfig | None, run_dir: str | Path | None) -> int | None:
-    """The last complete generation saved in ``run_dir`` (a NEAT run's where ``cfg`` has a ``neat`` node)."""
+def saved_generation(run_dir: str | Path | None) -> int | None:
+    """The last complete generation of the EANT checkpoint in ``run_dir`` (None if there is none)."""
     if run_dir is None:
         return None
-    if cfg is not None and cfg.get("neat") is not None:
-        from eant_torch.controls.neat_search import saved_generation as neat_generation
-
-        return neat_generation(run_dir)
     try:
         saved = load_checkpoint(run_dir)
     except CheckpointError:
