@@ -144,9 +144,24 @@ def top_level_section(config: Any) -> list[str]:
     return out + [""]
 
 
+def _sentence_about(doc: str, key: str) -> str:
+    """The docstring's first sentence that names ``key`` (as ``key`` or ``key=...``), else ''."""
+    text = " ".join(doc.split())
+    for sentence in re.split(r"(?<=[.;])\s+(?=[A-Z`:])", text):
+        if re.search(rf"``{re.escape(key)}(``|=)", sentence):
+            return _markdown(sentence)
+    return ""
+
+
 def component_section(config: Any, group: str) -> list[str]:
-    """Every key of the classes a group may name, with its default (from the constructor)."""
+    """Every key of the classes a group may name: its default (from the constructor) and what it does
+    (the comment beside it in a preset of the group, else the class docstring's sentence naming it)."""
     names = getattr(config, "COMPONENTS", {}).get(group, {}) if config is not None else {}
+    comments: dict[str, str] = {}
+    for path in sorted((CONF / group).glob("*.yaml")):
+        for key, _, comment in read_preset(path).keys:
+            if len(comment) > len(comments.get(key, "")):  # the fullest of the presets' comments
+                comments[key] = comment
     out: list[str] = []
     for name, target in names.items():
         module, _, qualname = target.rpartition(".")
@@ -157,7 +172,8 @@ def component_section(config: Any, group: str) -> list[str]:
             continue
         doc = _markdown((inspect.getdoc(cls) or "").split("\n\n")[0].replace("\n", " "))
         out += [f"### `{name}`: `{target}`", "", doc, "",
-                "| key | default |", "|---|---|"]
+                "| key | default | what it does |", "|---|---|---|"]
+        full_doc = inspect.getdoc(cls) or ""
         for field in dataclasses.fields(schema):
             if field.name == "_target_":
                 continue
@@ -167,7 +183,8 @@ def component_section(config: Any, group: str) -> list[str]:
                 default = _value(field.default_factory())  # type: ignore[misc]
             else:
                 default = "required"
-            out.append(f"| `{group}.{field.name}` | {default} |")
+            about = comments.get(field.name) or _sentence_about(full_doc, field.name)
+            out.append(f"| `{group}.{field.name}` | {default} | {_cell(about)} |")
         out.append("")
     return out
 
