@@ -57,7 +57,7 @@ from torch import nn
 from eant_torch.checks import check_instance
 from eant_torch.genome.linear import INPUT, JUMPER_RECURRENT, NEURON, Genome
 
-__all__ = ["CompiledNetwork", "compile_genome", "export_network"]
+__all__ = ["CompiledNetwork", "NetworkLayout", "compile_genome", "export_network"]
 
 _LINEAR, _TANH, _SIGMOID = 0, 1, 2
 
@@ -81,6 +81,40 @@ class _Level(NamedTuple):
     lo: int
     k: int
     offset: int
+
+
+@dataclass(frozen=True)
+class NetworkLayout:
+    """The compiled kernel's layout as plain arrays (:meth:`CompiledNetwork.layout`), for other kernels to run.
+
+    A pass, for one candidate ``w [L]`` and one sample ``x [n_inputs]``:
+    ``F = zeros(n_slots)``, then ``F[slots[i]] += w[i] * weight_scale[i]`` in
+    gene order; every neuron column ``c`` starts at
+    ``sum_j F[c * n_inputs + j] * x[j]``; with a previous state ``s [n_state]``
+    (none at the first step) columns ``rec_lo + r`` for ``r < rec_rows`` add
+    ``sum_j F[rec_offset + r * n_state + j] * s[j]``; then each level row
+    ``(start, m, tanh_start, n_tanh, sigmoid_start, n_sigmoid, lo, k, offset)``
+    adds ``sum_c F[offset + r * k + c] * N[lo + c]`` to column ``start + r``
+    and applies its activations (tanh as ``2 sigmoid(.) - 1``: the doubled
+    weights already carry the 2). Output ``j`` is
+    ``N[output_columns[j]] * F[output_offset + j]``, the new state
+    ``N[state_columns]``. Each sum runs from 0 in index order, dense zeros
+    included: the order the forward pass's small matrix products add in.
+    """
+
+    n_inputs: int
+    n_outputs: int
+    n_neurons: int
+    n_slots: int
+    slots: np.ndarray  # [L] int64
+    weight_scale: np.ndarray  # [L] float64, 2.0 where the gene feeds a tanh neuron, else 1.0
+    levels: np.ndarray  # [n_levels, 9] int64, the fields of _Level
+    rec_lo: int
+    rec_rows: int
+    rec_offset: int
+    state_columns: np.ndarray  # [n_state] int64
+    output_columns: np.ndarray  # [n_outputs] int64
+    output_offset: int
 
 
 @dataclass(frozen=True)
@@ -231,6 +265,16 @@ class CompiledNetwork(nn.Module):
         self.register_buffer("_weight_scale", torch.tensor(np.where(plan.tanh_inputs, 2.0, 1.0), dtype=dtype),
                              persistent=False)
         self.register_buffer("_minus_one", torch.tensor(-1.0, dtype=dtype), persistent=False)
+        self._layout = NetworkLayout(
+            n_inputs=plan.n_inputs, n_outputs=plan.n_outputs, n_neurons=plan.n_neurons, n_slots=plan.n_slots,
+            slots=plan.slots.copy(), weight_scale=np.where(plan.tanh_inputs, 2.0, 1.0),
+            levels=np.array(plan.levels, dtype=np.int64).reshape(len(plan.levels), len(_Level._fields)),
+            rec_lo=plan.rec_lo, rec_rows=plan.rec_hi - plan.rec_lo, rec_offset=plan.rec_offset,
+            state_columns=plan.state_columns.copy(), output_columns=plan.output_columns.copy(),
+            output_offset=plan.output_offset)
+        for array in (self._layout.slots, self._layout.weight_scale, self._layout.levels,
+                      self._layout.state_columns, self._layout.output_columns):
+            array.flags.writeable = False
 
     @property
     def dtype(self) -> torch.dtype:
@@ -244,6 +288,10 @@ class CompiledNetwork(nn.Module):
         if after.dtype != before and after.dtype.is_floating_point:
             self.genome_weights = self._weights64.to(device=after.device, dtype=after.dtype)
         return self
+
+    def layout(self) -> NetworkLayout:
+        """The levels, slots and recurrent block this network runs, as read-only arrays (see :class:`NetworkLayout`)."""
+        return self._layout
 
     def extra_repr(self) -> str:
         return (f"n_inputs={self.n_inputs}, n_outputs={self.n_outputs}, n_weights={self.n_weights}, "

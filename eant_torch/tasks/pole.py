@@ -4,8 +4,11 @@
 methods (Gruau et al. 1996; ESP, Gomez & Miikkulainen 1999; NEAT, Stanley &
 Miikkulainen 2002; Igel 2003; EANT, Kassahun & Sommer 2005). The physics is
 in :mod:`eant_torch.tasks.cartpole_physics`. All ``P`` candidates (times all
-start states) are simulated as one batch, one network step per action;
-episodes end independently and the loop stops when all have failed or
+start states) are simulated, each episode ending on its own. Two loops give
+the same numbers: the compiled one of :mod:`eant_torch.tasks.pole_kernel`
+(numba; the default where numba is importable) and the Python one, the
+reference (``kernel="python"``), which runs all episodes as one batch, one
+``net.step`` and one numpy physics step per action, until all have failed or
 reached the step limit.
 """
 
@@ -21,12 +24,14 @@ import torch
 from torch import nn
 
 from eant_torch.checks import check_choice, check_int
+from eant_torch.genome.compiler import CompiledNetwork
+from eant_torch.tasks import pole_kernel
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights, network_dtype
 from eant_torch.tasks.cartpole_physics import DOUBLE_POLE, SINGLE_POLE, CartPoleParams, simulate
 
 __all__ = [
     "PoleTask", "PoleVariant", "VARIANTS", "simulate", "generalisation_starts", "gruau_fitness", "jiggle",
-    "SOLVE_STEPS", "GENERALISATION_STEPS", "GENERALISATION_SOLVED", "JIGGLE_WINDOW", "TRACK_LIMIT",
+    "SOLVE_STEPS", "GENERALISATION_STEPS", "GENERALISATION_SOLVED", "JIGGLE_WINDOW", "TRACK_LIMIT", "KERNELS",
 ]
 
 #: Steps a controller must balance to count as solved (all variants).
@@ -43,6 +48,8 @@ TRACK_LIMIT = 2.4
 _DEG = math.pi / 180.0
 _NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 _FORCE_MAPS = ("logistic", "clip")
+#: ``kernel=`` choices: "auto" (compiled where it can run, else Python), "compiled" (required), "python".
+KERNELS = ("auto", "compiled", "python")
 
 
 @dataclass(frozen=True)
@@ -127,15 +134,28 @@ class PoleTask(BuiltFromArguments):
     fitness is at least :attr:`solve_threshold`; ``solve_steps`` (default
     :data:`SOLVE_STEPS`, 100,000) is the balance the criterion demands.
 
+    ``kernel``: which episode loop runs. ``"compiled"`` is
+    :mod:`eant_torch.tasks.pole_kernel` (numba), for a
+    :class:`~eant_torch.genome.compiler.CompiledNetwork` in float32 or
+    float64; ``"python"`` is the reference loop (``net.step`` on the whole
+    batch, numpy physics), for any network with ``step``; ``"auto"`` (the
+    default) takes the compiled loop where numba is importable and the
+    network is one it runs, else the Python loop. Both give the same numbers
+    (tests/test_pole_kernel.py).
+
     The standard tasks are deterministic; ``seed`` is recorded (in
     :meth:`report`) so all tasks share one constructor convention. Tasks
     pickle as their constructor arguments (:class:`BuiltFromArguments`).
     """
 
     def __init__(self, *, variant: str = "double_pole_nv", max_steps: int | None = None,
-                 force_map: str = "logistic", solve_steps: int | None = None, seed: int = 0):
+                 force_map: str = "logistic", solve_steps: int | None = None, seed: int = 0,
+                 kernel: str = "auto"):
         self.variant = VARIANTS[check_choice("variant", variant, VARIANTS)]
         check_choice("force_map", force_map, _FORCE_MAPS)
+        self.kernel = check_choice("kernel", kernel, KERNELS)
+        if kernel == "compiled" and not pole_kernel.AVAILABLE:
+            raise ValueError("kernel='compiled' needs numba, which is not importable; use kernel='auto' or 'python'")
         self.max_steps = check_int("max_steps", max_steps, 1, none_ok=True) or self.variant.max_steps
         if self.variant.fitness == "gruau" and self.max_steps < JIGGLE_WINDOW:
             raise ValueError(f"max_steps must be >= {JIGGLE_WINDOW} for Gruau's fitness, got {self.max_steps}")
@@ -150,6 +170,9 @@ class PoleTask(BuiltFromArguments):
         n_poles = self.variant.params.n_poles
         self._bounded = slice(0, 2 + 2 * n_poles, 2)  # x, then each pole's angle
         self._limits = np.array([TRACK_LIMIT] + [self.variant.angle_limit] * n_poles)
+        self._spec = pole_kernel.EpisodeSpec(params=self.variant.params, columns=self.variant.columns,
+                                             inverse_scales=1.0 / self._scales, angle_limit=self.variant.angle_limit,
+                                             track_limit=TRACK_LIMIT, clip=force_map == "clip")
         # The rows of the last evaluate() that balanced the whole fitness episode (see _proven_steps).
         self._full_episode: tuple[weakref.ref | None, frozenset[bytes]] = (None, frozenset())
 
@@ -278,9 +301,21 @@ class PoleTask(BuiltFromArguments):
         return 0
 
     def _force(self, y: np.ndarray) -> np.ndarray:
-        if self.force_map == "logistic":
-            return 10.0 * np.tanh(0.5 * y)  # == (1 / (1 + exp(-y)) - 0.5) * 20, without overflow
+        if self.force_map == "logistic":  # == (1 / (1 + exp(-y)) - 0.5) * 20, without overflow
+            # libm's tanh (the compiled loop's): numpy's SIMD tanh differs from it in the last bit for many inputs
+            return 10.0 * np.fromiter(map(math.tanh, (0.5 * y).tolist()), dtype=np.float64, count=len(y))
         return (np.clip(y, 0.0, 1.0) - 0.5) * 20.0
+
+    def runs_compiled(self, net: nn.Module, weights: torch.Tensor) -> bool:
+        """Whether episodes of ``net`` with ``weights`` run in the compiled loop (see ``kernel``)."""
+        if self.kernel == "python":
+            return False
+        fits = (pole_kernel.AVAILABLE and isinstance(net, CompiledNetwork) and net.n_outputs == 1
+                and net.dtype in _NUMPY_DTYPES and weights.dtype == net.dtype)
+        if self.kernel == "compiled" and not fits:
+            raise ValueError(f"kernel='compiled' runs a float32/float64 CompiledNetwork with one output, got "
+                             f"{type(net).__name__} ({getattr(net, 'dtype', None)}); use kernel='auto' or 'python'")
+        return fits
 
     def _run(self, net: nn.Module, weights: torch.Tensor, starts: np.ndarray, max_steps: int, *,
              track_jiggle: bool = False, record: list[np.ndarray] | None = None,
@@ -291,7 +326,19 @@ class PoleTask(BuiltFromArguments):
         The loop ends early once fewer than ``stop_below`` episodes are still
         running (the steps of those are then undercounted).
         ``record`` (for ``P = B = 1``) collects the state after every action.
+        The compiled loop (:meth:`runs_compiled`) runs each episode on its own:
+        with ``stop_below`` it skips a candidate's remaining starts once fewer
+        than ``stop_below`` can balance ``max_steps`` (those count 0 steps).
         """
+        if self.runs_compiled(net, weights):
+            rows = None if record is None else np.zeros((max_steps + 1, 6))
+            w = weights.detach().cpu().numpy()
+            steps, jiggle_sum, n = pole_kernel.run_episodes(
+                net.layout(), w, np.asarray(starts, dtype=np.float64), self._spec, max_steps=max_steps,
+                track_jiggle=track_jiggle, stop_below=stop_below, record=rows)
+            if record is not None:
+                record.extend(rows[1:n])
+            return steps, jiggle_sum
         P, B = weights.shape[0], starts.shape[0]
         N = P * B
         params = self.variant.params
@@ -327,7 +374,12 @@ class PoleTask(BuiltFromArguments):
                 steps[rows] += 1
                 if ring is not None:
                     ring[t % JIGGLE_WINDOW, rows] = np.abs(new[:, :4]).sum(axis=1)  # jiggle()
-        jiggle_sum = None if ring is None else ring.sum(axis=0).reshape(P, B)
+        jiggle_sum = None
+        if ring is not None:  # slot by slot (ring.sum(axis=0) adds pairwise when N == 1)
+            jiggle_sum = ring[0].copy()
+            for row in ring[1:]:
+                jiggle_sum += row
+            jiggle_sum = jiggle_sum.reshape(P, B)
         return steps.reshape(P, B), jiggle_sum
 
     def _check(self, net: nn.Module, weights: torch.Tensor | np.ndarray) -> torch.Tensor:
