@@ -3,7 +3,10 @@ Gymnasium ids and environments, Ctrl-C in the library, and nothing written witho
 
 from __future__ import annotations
 
+import io
 import math
+import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -161,3 +164,21 @@ def test_ctrl_c_in_evolve_names_the_saved_generation_and_run_dir_resumes(tmp_pat
     assert resumed.genome == reference.genome and resumed.fevals == reference.fevals
     assert stable(resumed.history) == stable(reference.history)
     assert (run_dir / "best.json").exists() and not (run_dir / ".lock").exists()
+
+
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_on_a_terminal_counts_the_budget_and_progress_false_is_silent(monkeypatch) -> None:
+    terminal = Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    evolve(SINE, max_fevals=1_500, seed=0, population=2, exploitation={"max_generations": 200})
+    text = terminal.getvalue()
+    assert re.search(r"run: +\d+%.*/1\.50?k", text), text[-500:]  # the run's bar: fevals of the budget, with ETA
+    assert "exploiting slot 0" in text and "generation 0/11: best train" in text
+    quiet = Terminal()
+    monkeypatch.setattr(sys, "stderr", quiet)
+    evolve(SINE, max_fevals=500, seed=0, population=2, progress=False)
+    assert quiet.getvalue() == ""

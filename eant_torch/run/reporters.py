@@ -179,55 +179,98 @@ class TensorBoardReporter(Reporter):
 
 
 class ProgressBars(Reporter):
-    """Progress bars per exploration generation (jobs done, best fitness, ETA) and per exploitation.
+    """Progress bars: the run (with an ETA), the running generation's jobs, and the running exploitation.
 
-    On a terminal they are tqdm bars (the exploitation bar, with fevals and
-    best fitness, only for in-process executors); otherwise (CI, logs, pipes)
-    one plain line per finished generation, so the output stays readable.
+    On a terminal they are tqdm bars: the run's counts fitness evaluations
+    against ``max_fevals`` when the run has a budget, else generations against
+    ``generations``, so its ETA is the budget's; the exploitation bar (in-process
+    executors only) counts CMA-ES generations against what its stop criteria
+    allow (``exploitation_budget``, the most generations one exploitation takes,
+    and the job's share of the budget at the rate seen so far). Otherwise (CI,
+    logs, pipes) one plain line per finished generation, so the output stays readable.
     """
 
-    def __init__(self, *, generations: int, exploitation_budget: int | None = None, stream: Any = None,
-                 enabled: bool = True):
+    def __init__(self, *, generations: int, exploitation_budget: int | None = None, max_fevals: int | None = None,
+                 stream: Any = None, enabled: bool = True):
         self.generations, self.stream, self.enabled = generations, stream or sys.stderr, enabled
         self.exploitation_budget = exploitation_budget  # generations of one exploitation at most (for the ETA)
+        self.max_fevals = max_fevals
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.bar, self.best, self.started = None, None, 0.0
         self.job_bar, self.job_slot = None, None
+        self.run_bar = None
+        self.fevals = 0  # the run's evaluations at the start of this generation
+        self.done_fevals = 0  # of this generation's finished jobs, as their progress reports showed
+        self.job_fevals = 0  # of the running job so far
+
+    @property
+    def bars(self) -> bool:
+        return self.enabled and self.tty
+
+    def _tqdm(self, **kwargs: Any) -> Any:
+        from tqdm import tqdm
+
+        return tqdm(file=self.stream, dynamic_ncols=True, **kwargs)
 
     def on_start(self, state: ExplorationState | None) -> None:
         if state is not None:
-            self.best = state.best.fitness
+            self.best, self.fevals = state.best.fitness, state.fevals
             self._line(f"resuming after generation {state.generation} (best train {self.best:.4f})")
+        if self.bars:
+            budget = self.max_fevals is not None
+            done = (state.fevals if budget else state.generation + 1) if state is not None else 0
+            self.run_bar = self._tqdm(total=self.max_fevals if budget else self.generations + 1,
+                                      initial=min(done, self.max_fevals) if budget else done,
+                                      desc="run", unit=" fevals" if budget else " gen", unit_scale=budget,
+                                      position=0, leave=False)
 
     def on_generation_start(self, generation: int, n_jobs: int) -> None:
         self.started = time.perf_counter()
-        if self.enabled and self.tty:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=n_jobs, desc=f"generation {generation}/{self.generations}", unit="job",
-                            file=self.stream, leave=False, dynamic_ncols=True)
+        self.done_fevals = self.job_fevals = 0
+        if self.bars:
+            self.bar = self._tqdm(total=n_jobs, desc=f"generation {generation}/{self.generations}", unit="job",
+                                  position=1, leave=False)
 
     def on_exploitation_progress(self, generation: int, offspring: Any, info: Mapping[str, float]) -> None:
         """A bar for the running exploitation (in-process executors only)."""
-        if not (self.enabled and self.tty):
+        if not self.bars:
             return
         if self.job_bar is None or self.job_slot != offspring.slot:
             self._close_job_bar()
-            from tqdm import tqdm
-
             self.job_slot = offspring.slot
-            self.job_bar = tqdm(total=self.exploitation_budget, desc=f"  exploiting slot {offspring.slot}",
-                                unit="gen", file=self.stream, leave=False, dynamic_ncols=True)
-        self.job_bar.set_postfix(fevals=f"{int(info['fevals']):,}", best=f"{info['best']:.4f}", refresh=False)
-        self.job_bar.update(int(info["generation"]) - self.job_bar.n)
+            self.job_bar = self._tqdm(total=self.exploitation_budget, desc=f"  exploiting slot {offspring.slot}",
+                                      unit="gen", position=2, leave=False)
+        done, fevals = int(info["generation"]), int(info["fevals"])
+        total = self._job_total(done, fevals, offspring.max_fevals)
+        if total is not None and total != self.job_bar.total:
+            self.job_bar.total = total
+        self.job_bar.set_postfix(fevals=f"{fevals:,}", best=f"{info['best']:.4f}", refresh=False)
+        self.job_bar.update(done - self.job_bar.n)
+        self.job_fevals = fevals
+        self._update_run_bar(self.fevals + self.done_fevals + fevals)
+
+    def _job_total(self, done: int, fevals: int, share: int | None) -> int | None:
+        """The generations the running exploitation may take: its cap, or fewer if its share of the
+        budget runs out first at the evaluations per generation seen so far."""
+        total = self.exploitation_budget
+        if share is not None and done > 0 and fevals > 0:
+            by_budget = done + max(0, -(-(share - fevals) * done // fevals))
+            total = by_budget if total is None else min(total, by_budget)
+        return None if total is None else max(total, done)
 
     def _close_job_bar(self) -> None:
         if self.job_bar is not None:
             self.job_bar.close()
             self.job_bar = None
 
+    def _update_run_bar(self, fevals: int) -> None:
+        if self.run_bar is not None and self.max_fevals is not None:
+            self.run_bar.update(min(fevals, self.max_fevals) - self.run_bar.n)
+
     def on_job_done(self, generation: int, offspring: Any, results: Sequence[Any]) -> None:
         self._close_job_bar()
+        self.done_fevals += self.job_fevals
+        self.job_fevals = 0
         if results:
             top = max(r.fitness for r in results)
             self.best = top if self.best is None else max(self.best, top)
@@ -239,15 +282,44 @@ class ProgressBars(Reporter):
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+        self.fevals = state.fevals
+        if self.run_bar is not None:
+            if self.max_fevals is not None:
+                self._update_run_bar(state.fevals)
+            else:
+                self.run_bar.update(state.generation + 1 - self.run_bar.n)
+            self.run_bar.set_postfix(best=f"{state.best.fitness:.4f}", refresh=False)
         row = state.history[-1]
         test = "" if row["best_test"] is None else f"  test {row['best_test']:.4f}"
         self._line(f"generation {state.generation}/{self.generations}: best train {row['best_train']:.4f}{test}"
                    f"  mean {row['mean_train']:.4f}  weights {row['best_weights']}  hidden {row['best_hidden']}"
                    f"  fevals {row['fevals']:,}  {time.perf_counter() - self.started:.1f}s")
 
+    def on_end(self, state: ExplorationState) -> None:
+        self._close_job_bar()
+        if self.run_bar is not None:
+            self.run_bar.close()
+            self.run_bar = None
+
     def _line(self, text: str) -> None:
-        if self.enabled:
+        if not self.enabled:
+            return
+        if self.run_bar is not None:  # above the bars, which tqdm redraws below it
+            from tqdm import tqdm
+
+            tqdm.write(text, file=self.stream)
+        else:
             print(text, file=self.stream, flush=True)
+
+
+def close_bars() -> None:
+    """Close every progress bar still drawn (an interrupted run's), so that what follows starts a clean line."""
+    if "tqdm" not in sys.modules:
+        return
+    from tqdm import tqdm
+
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
 
 
 def _topology_figure(member: Member):
