@@ -12,7 +12,6 @@ as one JSON object.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections.abc import Mapping
@@ -21,6 +20,7 @@ from typing import Any
 
 import torch
 
+from eant_torch.cli import ArgumentParser, check_fits, fail, integer
 from eant_torch.genome.linear import Genome, GenomeError
 from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.registry import make_task, task_names
@@ -75,9 +75,7 @@ def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed
     if closed_loop and not isinstance(task, ServoTask):
         raise ValueError(f"--closed-loop runs look-and-move steps of the visual-servoing tasks; task {task_name!r} "
                          f"is a {type(task).__name__}")
-    if (genome.n_inputs, genome.n_outputs) != (task.n_inputs, task.n_outputs):
-        raise ValueError(f"the genome has {genome.n_inputs} inputs and {genome.n_outputs} outputs; task "
-                         f"{task_name!r} needs {task.n_inputs} and {task.n_outputs}")
+    check_fits(genome, task, task_name)
     net = compile_genome(genome)
     weights = torch.tensor(genome.weights, dtype=torch.float32)
     with torch.inference_mode():
@@ -96,12 +94,12 @@ def evaluate(genome: Genome, task_name: str, *, split: str | None = None, closed
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.evaluate", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m eant_torch.cli.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("genome", help="an eant-genome/1 JSON file (e.g. a run's best.json) or a run directory")
     parser.add_argument("--task", default=None, choices=task_names(),
                         help="the task config (default: the run's, from run.json and config.yaml)")
     parser.add_argument("--split", default=None, help="train or test (tasks that have splits)")
-    parser.add_argument("--closed-loop", type=int, default=0, metavar="K",
+    parser.add_argument("--closed-loop", type=integer(0), default=0, metavar="K",
                         help="also run K steps of look-and-move (visual servoing)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
@@ -110,8 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         genome = Genome.load(path)
         result = evaluate(genome, task_name, split=args.split, closed_loop=args.closed_loop, task_options=task_options)
     except (OSError, GenomeError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        return fail(error)
     if args.json:
         print(json.dumps(result))
     else:

@@ -24,6 +24,7 @@ gives the best network's fitness on the whole training set.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 import time
@@ -34,12 +35,15 @@ import numpy as np
 import torch
 import yaml
 
+from eant_torch.cli import ArgumentParser, check_fits, fail, integer, number
 from eant_torch.exploitation import CMAES
+from eant_torch.run.checkpoint import RunWriteError, atomic_write_bytes, atomic_write_text
 from eant_torch.search.exploration import evaluate_genome
 from eant_torch.genome.linear import Genome, GenomeError
 from eant_torch.genome.mutation import StructuralMutation
 from eant_torch.tasks.base import Subsampled
 
+MAX_GROW = 100_000  # --grow-to: weights (CMA-ES on more is out of reach)
 PAPER_MUTATION = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
                                     input_fraction=0.5)
 
@@ -61,11 +65,16 @@ def task_option(text: str) -> tuple[str, object]:
     return key, yaml.safe_load(value)
 
 
+def reoptimiser(*, seeds: int, sigma0: float, subsample: int | None, progress_every: int = 10) -> CMAES:
+    """The CMA-ES of :func:`reoptimise`: no stop but the budget (raises ``ValueError`` for a bad argument)."""
+    return CMAES(sigma0=sigma0, runs=seeds, keep=seeds, max_generations=10**9, window=10**9, tol_improvement=0.0,
+                 tol_std=0.0, subsample=subsample, progress_every=progress_every)
+
+
 def reoptimise(genome: Genome, task, *, seeds: int, max_fevals: int, sigma0: float, subsample: int | None,
                progress_every: int = 10) -> tuple[list[dict], float]:
     """One CMA-ES run per seed; each run's best-so-far against its evaluations, and the seconds it all took."""
-    cma = CMAES(sigma0=sigma0, runs=seeds, keep=seeds, max_generations=10**9, window=10**9, tol_improvement=0.0,
-                tol_std=0.0, subsample=subsample, progress_every=progress_every)
+    cma = reoptimiser(seeds=seeds, sigma0=sigma0, subsample=subsample, progress_every=progress_every)
     curves = []
     started = time.perf_counter()
     for seed in np.random.SeedSequence(0).spawn(seeds):
@@ -78,6 +87,7 @@ def reoptimise(genome: Genome, task, *, seeds: int, max_fevals: int, sigma0: flo
 
 
 def plot(curves: list[dict], start: float, path: Path, title: str) -> None:
+    """The curves as a PNG at ``path``, written whole or not at all."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -92,38 +102,46 @@ def plot(curves: list[dict], start: float, path: Path, title: str) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     from eant_torch.tasks.registry import make_task, task_names, task_options
 
-    parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.reoptimise", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m eant_torch.cli.reoptimise", description=__doc__.splitlines()[0])
     parser.add_argument("genome", type=Path, help="an eant-genome/1 JSON file, e.g. a run's best.json")
     parser.add_argument("--task", required=True, choices=task_names())
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--max-fevals", type=int, default=60_000, help="evaluations per seed")
-    parser.add_argument("--sigma0", type=float, default=0.3)
-    parser.add_argument("--subsample", type=int, default=None)
-    parser.add_argument("--train-cases", type=int, default=None, metavar="N",
+    parser.add_argument("--seeds", type=integer(1), default=3)
+    parser.add_argument("--max-fevals", type=integer(1), default=60_000, help="evaluations per seed")
+    parser.add_argument("--sigma0", type=number(low=0.0, low_open=True), default=0.3)
+    parser.add_argument("--subsample", type=integer(1), default=None)
+    parser.add_argument("--train-cases", type=integer(1), default=None, metavar="N",
                         help="train on a fixed random sample of N training cases (seed 0)")
-    parser.add_argument("--grow-to", type=int, default=None, metavar="W",
+    parser.add_argument("--grow-to", type=integer(1, MAX_GROW), default=None, metavar="W",
                         help="first grow the network to at least W weights (seeded by --grow-seed)")
-    parser.add_argument("--grow-seed", type=int, default=0)
+    parser.add_argument("--grow-seed", type=integer(0), default=0)
     parser.add_argument("--task-option", type=task_option, action="append", default=[], metavar="KEY=VALUE",
                         help="a task option (repeatable), e.g. objective=closed_loop")
     parser.add_argument("--out", type=Path, required=True, help="a new directory for the results")
     args = parser.parse_args(argv)
     options = dict(args.task_option)
     try:
+        if args.out.exists() and not args.out.is_dir():
+            raise ValueError(f"--out {args.out} is a file; choose a new directory")
         if args.out.exists() and any(args.out.iterdir()):
             raise ValueError(f"{args.out} already holds files; choose a new directory")
-        if args.seeds < 1 or args.max_fevals < 1:
-            raise ValueError("--seeds and --max-fevals must be >= 1")
+        reoptimiser(seeds=args.seeds, sigma0=args.sigma0, subsample=args.subsample)
         genome = Genome.load(args.genome)
+        full_train = task = make_task(args.task, **options)
+        check_fits(genome, task, args.task)
+        if args.subsample is not None and isinstance(task, Subsampled) and args.subsample > task.n_tasks:
+            raise ValueError(f"--subsample must be at most the task's {task.n_tasks:,} training cases, "
+                             f"got {args.subsample:,}")
         if args.grow_to is not None:
             genome = grow(genome, weights=args.grow_to, rng=np.random.default_rng(args.grow_seed))
-        full_train = task = make_task(args.task, **options)
         if args.train_cases is not None:
             if not isinstance(task, Subsampled) or not 1 <= args.train_cases <= task.n_tasks:
                 raise ValueError(f"--train-cases needs a task of cases and 1 <= N <= their number, "
@@ -132,8 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             task = task.subset(cases)
         test = make_task(args.task, split="test", **options) if "split" in task_options(args.task) else None
     except (OSError, GenomeError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        return fail(error)
     torch.set_num_threads(1)
     start = evaluate_genome(task, genome)
     curves, seconds = reoptimise(genome, task, seeds=args.seeds, max_fevals=args.max_fevals, sigma0=args.sigma0,
@@ -149,13 +166,16 @@ def main(argv: Sequence[str] | None = None) -> int:
               "best_test_fitness": None if test is None else evaluate_genome(test, best["genome"]),
               "curves": [{k: c[k] for k in ("fevals", "best", "final")} for c in curves]}
     record["grown"] = None if args.grow_to is None else {"to": args.grow_to, "seed": args.grow_seed}
-    args.out.mkdir(parents=True, exist_ok=True)
-    if args.grow_to is not None:
-        genome.save(args.out / "start.json")
-    (args.out / "curves.json").write_text(json.dumps(record, indent=1) + "\n")
-    best["genome"].save(args.out / "best.json")
-    plot(curves, start, args.out / "fitness_vs_fevals.png",
-         f"{args.genome.name}: {len(genome)} weights, {args.task}, CMA-ES re-optimisation")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        if args.grow_to is not None:
+            atomic_write_text(args.out / "start.json", json.dumps(genome.to_dict(), indent=1) + "\n")
+        atomic_write_text(args.out / "curves.json", json.dumps(record, indent=1) + "\n")
+        atomic_write_text(args.out / "best.json", json.dumps(best["genome"].to_dict(), indent=1) + "\n")
+        plot(curves, start, args.out / "fitness_vs_fevals.png",
+             f"{args.genome.name}: {len(genome)} weights, {args.task}, CMA-ES re-optimisation")
+    except (RunWriteError, OSError) as error:  # a full disk: one line, no partial file
+        return fail(error, 1)
     print(json.dumps({k: v for k, v in record.items() if k != "curves"}))
     return 0
 

@@ -13,7 +13,7 @@ groups them by experiment and writes into that path:
 
 from __future__ import annotations
 
-import argparse
+import io
 import json
 import sys
 from collections import defaultdict
@@ -21,6 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from eant_torch.cli import ArgumentParser, fail
+from eant_torch.run.checkpoint import RunWriteError, atomic_write_bytes, atomic_write_text
 
 RUN_INFO = "run.json"
 HISTORY_KEYS = ("generation", "best_train", "best_test", "best_weights", "best_hidden", "fevals", "wall_seconds")
@@ -112,11 +115,11 @@ def write_report(path: Path) -> Path:
             groups[run["experiment"]].append(run)
     tasks = {r["task"] for r in runs}
     levels = reference_levels(tasks.pop()) if len(tasks) == 1 else {}
-    _fitness_figure(groups, levels).savefig(path / "fitness.png", dpi=110)
+    _save_figure(_fitness_figure(groups, levels), path / "fitness.png")
     members = [m for r in runs for m in r["members"]]
     max_dev, mean_dev = deviation(members)
     if members:
-        _train_test_figure(members, max_dev, mean_dev).savefig(path / "train_vs_test.png", dpi=110)
+        _save_figure(_train_test_figure(members, max_dev, mean_dev), path / "train_vs_test.png")
     text = ["# Results", "", f"Runs under `{path}`: {len(runs)}.", "", summary_table(groups), ""]
     if levels:
         text += ["Reference levels (training set): " + ", ".join(f"{k} {v:.4f}" for k, v in levels.items()), ""]
@@ -124,8 +127,15 @@ def write_report(path: Path) -> Path:
         text += [f"Train vs test fitness of all {len(members)} networks made: max deviation {max_dev:.3f} %, "
                  f"mean deviation {mean_dev:.4f} % (paper: 2.738 % and 0.5527 %).", ""]
     out = path / "results.md"
-    out.write_text("\n".join(text))
+    atomic_write_text(out, "\n".join(text))
     return out
+
+
+def _save_figure(figure, path: Path) -> None:
+    """``figure`` as a PNG at ``path``, written whole or not at all."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def _fitness_figure(groups: dict[str, list[dict[str, Any]]], levels: dict[str, float]):
@@ -170,7 +180,7 @@ def _train_test_figure(members: list[dict[str, Any]], max_dev: float, mean_dev: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m eant_torch.cli.report", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m eant_torch.cli.report", description=__doc__.splitlines()[0])
     parser.add_argument("path", type=Path,
                         help="a run directory (or a file in it, e.g. its best.json) or a directory of runs (Hydra multirun)")
     args = parser.parse_args(argv)
@@ -178,9 +188,10 @@ def main(argv: list[str] | None = None) -> int:
         args.path = args.path.parent
     try:
         out = write_report(args.path)
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    except (ValueError, OSError) as error:  # a damaged or unreadable run file
+        return fail(error)
+    except RunWriteError as error:  # a full disk: one line, no partial file
+        return fail(error, 1)
     print(out.read_text())
     print(f"written: {out}, {args.path / 'fitness.png'}")
     return 0

@@ -184,6 +184,8 @@ class Genome:
         """Load a genome from a JSON file; a damaged file raises :class:`GenomeError`."""
         try:
             data = load_json(Path(path).read_text())
+        except OSError as error:  # missing, a directory, unreadable
+            raise GenomeError(f"{path}: cannot read it ({error.strerror or error})") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise GenomeError(f"{path}: not valid JSON ({error})") from None
         except RecursionError:
