@@ -10,11 +10,16 @@
   the desired depth Z* of the teach pose (a constant matrix per task,
   ``u = L*^+ (y* - y)``), the mean of the current matrix (at Z*) and the
   desired one (Malis), and one constant coarse depth; each undamped and damped;
+- the gains practitioners run them with (ViSP's ``vpServo``): a constant
+  ``lambda`` (:class:`ConstantGain`) or the adaptive ``lambda(||e||)`` of
+  ``vpAdaptiveGain`` (:class:`AdaptiveGain`), each tuned for the closed loop
+  on the training split (:func:`tune_gain`: success first, mean steps second);
 - :func:`closed_loop`: up to K look-and-move steps of any controller from the
-  start poses (success rate, steps to success, final RMS error).
+  start poses (success@k, steps to success, final RMS error and its spread,
+  badness by kind, the worst task).
 
 CLI: ``python -m eant_torch.cli.baselines --task servo3dof --split test [--json] [--closed-loop K]
-[--conditions real]``.
+[--conditions real] [--gain G] [--adaptive L0,LINF,SLOPE] [--tune]``.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import Tensor, nn
@@ -42,6 +47,12 @@ DEPTH_MODES = {
 }
 COARSE_DEPTH = math.sqrt(DEFAULT_PARAMS.teach_depth[0] * DEFAULT_PARAMS.teach_depth[1])  # mm: 707, mid-range
 CONDITIONS = ("ideal", "real")  # real: the task config <task>_real (conf/task/servo*_real.yaml)
+CONSTANT_GAINS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # the tuning grid of lambda
+# the tuning grid of (lambda_0, lambda_inf, lambda'_0): lambda_0 at zero error, lambda_inf far from it, the slope
+# at zero in gain per mm of ||e||, signed so that the gain moves from lambda_0 towards lambda_inf
+ADAPTIVE_LEVELS = (0.3, 0.5, 0.7, 1.0)
+ADAPTIVE_SLOPES = (1.0, 5.0, 20.0)
+TUNE_TASKS = 2000  # training moves the gains are tuned on (a fixed random subset where the split is larger)
 
 
 # ---------------------------------------------------------------- controllers
@@ -84,21 +95,87 @@ def interaction_motion(task: ServoTask, mode: str, *, points: Tensor | None = No
     return torch.linalg.lstsq(matrix, (desired - features)[..., None]).solution[..., 0]
 
 
+class Gain(Protocol):
+    """A servo gain ``lambda(||e||)``: per task, from the norm (mm) of the seen feature error ``y* - y``."""
+
+    def __call__(self, error_norm: Tensor) -> Tensor: ...
+
+    def label(self) -> str: ...
+
+
+@dataclass(frozen=True)
+class ConstantGain:
+    """``lambda``: the same gain at every error (ViSP's ``vpServo::setLambda(double)``)."""
+
+    value: float
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.value, (int, float)) and math.isfinite(self.value) and self.value > 0):
+            raise ValueError(f"gain must be a finite number > 0, got {self.value!r}")
+
+    def __call__(self, error_norm: Tensor) -> Tensor:
+        return torch.full_like(error_norm, self.value)
+
+    def label(self) -> str:
+        return f"{self.value:g}"
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """ViSP's ``vpAdaptiveGain``: ``lambda(x) = (l0 - linf) exp(-slope x / (l0 - linf)) + linf``, ``x = ||e||``.
+
+    ``at_zero`` (``l0``) is the gain at zero error, ``at_infinity``
+    (``linf``) far from the goal, ``slope`` (``lambda'_0``, per mm of
+    ``||e||``) minus the derivative at zero; ``slope`` has the sign of
+    ``l0 - linf`` (the gain moves monotonically from ``l0`` to ``linf``;
+    a negative slope with ``l0 < linf`` lowers the gain near the goal).
+    """
+
+    at_zero: float
+    at_infinity: float
+    slope: float
+
+    def __post_init__(self) -> None:
+        for key in ("at_zero", "at_infinity"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"adaptive gain {key} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.slope, (int, float)) and math.isfinite(self.slope)):
+            raise ValueError(f"adaptive gain slope must be a finite number, got {self.slope!r}")
+        if self.at_zero != self.at_infinity and not self.slope * (self.at_zero - self.at_infinity) > 0:
+            raise ValueError(f"adaptive gain slope must have the sign of at_zero - at_infinity "
+                             f"({self.at_zero} - {self.at_infinity}), got {self.slope!r}")
+
+    def __call__(self, error_norm: Tensor) -> Tensor:
+        span = self.at_zero - self.at_infinity
+        if span == 0:
+            return torch.full_like(error_norm, self.at_zero)
+        return span * torch.exp(-self.slope * error_norm / span) + self.at_infinity
+
+    def label(self) -> str:
+        return f"{self.at_zero:g},{self.at_infinity:g},{self.slope:g}"
+
+
 class InteractionController:
-    """``alpha L^+ (y* - y)`` from the measured features (:func:`interaction_motion`) as a closed-loop controller."""
+    """``lambda(||e||) L^+ e``, ``e = y* - y``, from the measured features (:func:`interaction_motion`).
+
+    ``gain``: a :class:`Gain` or a number (a :class:`ConstantGain`); the
+    norm is that of the error the camera reports at this look.
+    """
 
     uses_pose = True
     uses_features = True
 
-    def __init__(self, *, task: ServoTask, mode: str, alpha: float = 1.0):
+    def __init__(self, *, task: ServoTask, mode: str, gain: float | Gain = 1.0):
         if mode not in DEPTH_MODES:
             raise ValueError(f"mode must be one of {sorted(DEPTH_MODES)}, got {mode!r}")
-        if not alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {alpha!r}")
-        self.task, self.mode, self.alpha = task, mode, float(alpha)
+        self.task, self.mode = task, mode
+        self.gain: Gain = ConstantGain(gain) if isinstance(gain, (int, float)) else gain
 
     def __call__(self, inputs: Tensor, *, points: Tensor, features: Tensor) -> Tensor:
-        return self.alpha * interaction_motion(self.task, self.mode, points=points, features=features)
+        norm = torch.linalg.vector_norm(self.task.desired_features - features, dim=-1)
+        lam = self.gain(norm)
+        return lam[..., None] * interaction_motion(self.task, self.mode, points=points, features=features)
 
 
 class ImageJacobianController:
@@ -194,15 +271,22 @@ def baseline_levels(name: str, *, split: str = "train", seed: int = 0) -> dict[s
 # ---------------------------------------------------------------- closed loop
 @dataclass(frozen=True)
 class ClosedLoopResult:
-    """Outcome of K look-and-move steps over all tasks of a split.
+    """Outcome of K look-and-move steps over all tasks of a split (the measures a servoing paper reports).
 
     ``success_rate``: final RMS error below ``threshold`` (mm) and no badness
-    on the way; ``mean_steps``: over the successes, the first step at which
-    the error was below ``threshold``; ``final_rms``: RMS over tasks of the
-    final RMS marker error (mm); ``bad_rate``: tasks that had badness at some
-    step; ``fitness``: eq. (1) after each step (``fitness[0]`` = no move);
-    ``median_final_rms``, ``p95_final_rms``: the median and 95th percentile
-    over tasks of the final RMS marker error (mm).
+    on the way; ``success_at[k - 1]`` (k = 1..K): the share of tasks that
+    succeed and are below ``threshold`` at every step from k on (converged
+    within k steps, and stayed), monotone in k, ``success_at[-1] ==
+    success_rate``; ``mean_steps``: over the successes, the first step at
+    which the error was below ``threshold``; ``final_rms``: RMS over tasks of
+    the final RMS marker error (mm); ``median_final_rms``, ``p95_final_rms``,
+    ``worst_final_rms``: its median, 95th percentile and maximum over tasks,
+    ``worst_task`` the task with that maximum; ``bad_rate``: tasks that had
+    badness at some step, ``lost_rate`` those among them that lost a marker
+    (off the sensor or behind the camera), ``close_rate`` those that came
+    closer than ``camera.SAFETY_DISTANCE``, ``invalid_rate`` those given a
+    command with a NaN; ``fitness``: eq. (1) after each step (``fitness[0]``
+    = no move).
     """
 
     steps: int
@@ -214,6 +298,21 @@ class ClosedLoopResult:
     fitness: list[float]
     median_final_rms: float
     p95_final_rms: float
+    success_at: list[float]
+    worst_final_rms: float
+    worst_task: int
+    lost_rate: float
+    close_rate: float
+    invalid_rate: float
+
+
+def _lost_and_close(points: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
+    """Per task: a marker off the sensor or behind the camera; the camera nearer than the safety distance."""
+    image = features.unflatten(-1, (-1, 2)).abs()
+    off = (image[..., 0] > camera.HALF_WIDTH) | (image[..., 1] > camera.HALF_HEIGHT)
+    lost = (off | (points[..., 2] < camera.MIN_DEPTH)).any(dim=-1)
+    close = torch.linalg.vector_norm(points, dim=-1).amin(dim=-1) < camera.SAFETY_DISTANCE
+    return lost, close
 
 
 def closed_loop(
@@ -240,7 +339,9 @@ def closed_loop(
     points, features = task.marker_points, task.start_features
     error = rms_error(features, task.desired_features)
     ever_bad = torch.zeros(task.n_tasks, dtype=torch.bool)
+    ever_lost, ever_close, ever_invalid = ever_bad.clone(), ever_bad.clone(), ever_bad.clone()
     first = torch.where(error < threshold, 0, -1)
+    settled = torch.where(error < threshold, 0, steps + 1)  # the first step from which the error stays below
     start = torch.zeros(task.n_tasks, dtype=task.dtype)
     fitness = [task.no_move_fitness() if task.conditions.ideal
                else float(-task.task_errors(features, start).mean().sqrt())]
@@ -253,18 +354,30 @@ def closed_loop(
             u = controller(inputs, points=points)
         else:
             u = controller(inputs)
-        points, features, bad = task.step(torch.as_tensor(u).to(task.dtype), points, step - 1)
+        u = torch.as_tensor(u).to(task.dtype)
+        ever_invalid |= torch.isnan(u).any(dim=-1)
+        points, features, bad = task.step(u, points, step - 1)
         ever_bad |= bad > 0
+        lost, close = _lost_and_close(points, features)
+        ever_lost |= lost
+        ever_close |= close
         error = rms_error(features, task.desired_features)
         fitness.append(float(-task.task_errors(features, bad).mean().sqrt()))
         first = torch.where((first < 0) & (error < threshold) & ~ever_bad, step, first)
+        settled = torch.where(error < threshold, torch.minimum(settled, torch.full_like(settled, step)), steps + 1)
     success = (error < threshold) & ~ever_bad
     n_success = int(success.sum())
+    settled = torch.where(success, settled.clamp_min(1), steps + 1)
+    worst = error.double()
     return ClosedLoopResult(
         steps=steps, threshold=threshold, success_rate=n_success / task.n_tasks,
         mean_steps=float(first[success].double().mean()) if n_success else None,
         final_rms=float(error.square().mean().sqrt()), bad_rate=float(ever_bad.double().mean()), fitness=fitness,
-        median_final_rms=float(error.double().quantile(0.5)), p95_final_rms=float(error.double().quantile(0.95)),
+        median_final_rms=float(worst.quantile(0.5)), p95_final_rms=float(worst.quantile(0.95)),
+        success_at=[int((settled <= k).sum()) / task.n_tasks for k in range(1, steps + 1)],
+        worst_final_rms=float(worst.max()), worst_task=int(worst.argmax()),
+        lost_rate=float(ever_lost.double().mean()), close_rate=float(ever_close.double().mean()),
+        invalid_rate=float(ever_invalid.double().mean()),
     )
 
 
@@ -283,28 +396,98 @@ def conditions_task(name: str, *, split: str, seed: int = 0, conditions: str = "
     return make_task(f"{name}_real", split=split, seed=seed, compiled=False)
 
 
+def adaptive_grid(levels: tuple[float, ...] = ADAPTIVE_LEVELS, slopes: tuple[float, ...] = ADAPTIVE_SLOPES
+                  ) -> list[AdaptiveGain]:
+    """Every ``(l0, linf)`` pair of distinct ``levels`` with every slope magnitude, signed as ``l0 - linf``."""
+    return [AdaptiveGain(at_zero=a, at_infinity=b, slope=math.copysign(slope, a - b))
+            for a in levels for b in levels if a != b for slope in slopes]
+
+
+def tuning_subset(task: ServoTask, n_tasks: int = TUNE_TASKS, *, seed: int = 0) -> ServoTask:
+    """``task`` itself if it has at most ``n_tasks`` tasks, else a fixed random subset of that many."""
+    if task.n_tasks <= n_tasks:
+        return task
+    rows = torch.randperm(task.n_tasks, generator=torch.Generator().manual_seed(seed))[:n_tasks]
+    return task.subset(rows.sort().values)
+
+
+def _rank(result: ClosedLoopResult) -> tuple[float, float]:
+    """Closed-loop success first, fewer mean steps second (larger is better)."""
+    return result.success_rate, -(math.inf if result.mean_steps is None else result.mean_steps)
+
+
+def tune_gain(task: ServoTask, mode: str, gains: list[Gain] | tuple[Gain, ...], *, steps: int = 10
+              ) -> tuple[Gain, ClosedLoopResult]:
+    """The gain of ``gains`` whose :func:`closed_loop` on ``task`` succeeds most often, then in fewest mean steps.
+
+    ``task`` is the tuning set (the training split, or :func:`tuning_subset`
+    of it, under the conditions the controller is judged under); ties keep
+    the earlier gain.
+    """
+    if not gains:
+        raise ValueError("gains must not be empty")
+    best: tuple[Gain, ClosedLoopResult] | None = None
+    for gain in gains:
+        result = closed_loop(task, InteractionController(task=task, mode=mode, gain=gain), steps=steps)
+        if best is None or _rank(result) > _rank(best[1]):
+            best = (gain, result)
+    assert best is not None
+    return best
+
+
+def _gain_fields(gain: Gain) -> dict[str, Any]:
+    if isinstance(gain, AdaptiveGain):
+        return {"alpha": None, "gain": "adaptive", "adaptive": [gain.at_zero, gain.at_infinity, gain.slope]}
+    return {"alpha": float(gain.value) if isinstance(gain, ConstantGain) else None, "gain": gain.label(),
+            "adaptive": None}
+
+
 def controller_table(name: str, *, split: str = "test", seed: int = 0, conditions: str = "ideal",
-                     steps: int = 0) -> list[dict[str, Any]]:
+                     steps: int = 0, gains: tuple[Gain, ...] = (), tune: bool = False,
+                     tune_tasks: int = TUNE_TASKS) -> list[dict[str, Any]]:
     """One row per controller: no move and every :data:`DEPTH_MODES` choice, undamped and ``_damped``.
 
     ``one_step``: eq. (1) after one move on ``split``; ``alpha`` of the damped
     variants is fitted on the training split (same conditions); with ``steps``
     the row also holds :func:`closed_loop`'s fields for that many steps.
+    ``gains``: further rows ``<mode>_gain_<label>`` with those gains
+    (:class:`ConstantGain`, :class:`AdaptiveGain`); ``tune`` (needs
+    ``steps``): rows ``<mode>_tuned_constant`` and ``<mode>_tuned_adaptive``,
+    their gains tuned by :func:`tune_gain` on ``tune_tasks`` training moves
+    over :data:`CONSTANT_GAINS` and :func:`adaptive_grid` (``tuned_on``:
+    those moves' success and mean steps). The gain-1 rows stay for reference.
     """
+    if tune and not steps:
+        raise ValueError("tune needs steps >= 1 (the gains are tuned for the closed loop)")
     task = conditions_task(name, split=split, seed=seed, conditions=conditions)
     train = task if split == "train" else conditions_task(name, split="train", seed=seed, conditions=conditions)
     head = {"task": name, "split": split, "seed": seed, "conditions": conditions}
     zero = torch.zeros(task.n_tasks, task.dof, dtype=task.dtype)
-    rows = [{**head, "controller": "no_move", "alpha": 0.0, "one_step": float(task.fitness_of_motion(zero))}]
+    rows = [{**head, "controller": "no_move", "alpha": 0.0, "gain": "0", "adaptive": None,
+             "one_step": float(task.fitness_of_motion(zero))}]
     if steps:
         rows[0].update(asdict(closed_loop(task, lambda inputs: zero, steps=steps)))
+    tuning = tuning_subset(train, tune_tasks, seed=seed) if tune else None
     for mode in DEPTH_MODES:
         alpha = damped_alpha(train, interaction_motion(train, mode))
         motion = interaction_motion(task, mode)
-        for label, gain in ((mode, 1.0), (f"{mode}_damped", alpha)):
-            row = {**head, "controller": label, "alpha": gain, "one_step": float(task.fitness_of_motion(gain * motion))}
+        variants: list[tuple[str, Gain, dict[str, Any]]] = [
+            (mode, ConstantGain(1.0), {}), (f"{mode}_damped", ConstantGain(alpha), {})]
+        variants += [(f"{mode}_gain_{gain.label()}", gain, {}) for gain in gains]
+        if tuning is not None:
+            for kind, grid in (("constant", [ConstantGain(g) for g in CONSTANT_GAINS]), ("adaptive", adaptive_grid())):
+                gain, result = tune_gain(tuning, mode, grid, steps=steps)
+                variants.append((f"{mode}_tuned_{kind}", gain, {"tuned_on": {
+                    "tasks": tuning.n_tasks, "grid": len(grid), "success_rate": result.success_rate,
+                    "mean_steps": result.mean_steps}}))
+        for label, gain, extra in variants:
+            row = {**head, "controller": label, **_gain_fields(gain), **extra}
+            # one step from the start image: the gain at that image's error norm
+            seen = task.sense(task.start_features)
+            lam = gain(torch.linalg.vector_norm(task.desired_features - seen, dim=-1))
+            row["one_step"] = float(task.fitness_of_motion(lam[:, None] * motion))
             if steps:
-                row.update(asdict(closed_loop(task, InteractionController(task=task, mode=mode, alpha=gain),
+                row.update(asdict(closed_loop(task, InteractionController(task=task, mode=mode, gain=gain),
                                               steps=steps)))
             rows.append(row)
     return rows
