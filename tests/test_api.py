@@ -182,3 +182,26 @@ def test_progress_on_a_terminal_counts_the_budget_and_progress_false_is_silent(m
     monkeypatch.setattr(sys, "stderr", quiet)
     evolve(SINE, max_fevals=500, seed=0, population=2, progress=False)
     assert quiet.getvalue() == ""
+
+
+def test_the_tools_read_the_task_from_a_run_directory(tmp_path: Path, capsys) -> None:
+    import json
+
+    from eant_torch.cli import evaluate
+
+    run_dir = tmp_path / "run"
+    options = {"task.episodes": 1, "task.max_episode_steps": 40}
+    result = evolve("CartPole-v1", run_dir=run_dir, max_fevals=30, seed=1, population=2, export=False,
+                    progress=False, **options)
+    genome_file, name, task_options = evaluate.saved_run(run_dir)
+    assert (genome_file, name) == (run_dir / "best.json", "gym")
+    assert task_options == {"env_id": "CartPole-v1", "env": None, "episodes": 1, "max_episode_steps": 40,
+                            "solve_return": None, "seed": 1}  # the run's seed seeds its episodes
+    for path in (run_dir, run_dir / "best.json"):
+        assert evaluate.main([str(path), "--json"]) == 0
+        report = json.loads(capsys.readouterr().out)
+        assert report["task"] == "gym" and report["fitness"] == result.fitness
+    alone = tmp_path / "alone.json"
+    result.genome.save(alone)
+    assert evaluate.main([str(alone)]) == 2
+    assert "--task is needed" in capsys.readouterr().err
