@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 # two test processes on the two cores (pytest-xdist); PYTEST_ARGS= runs in one
 PYTEST_ARGS ?= -n 2
 
-.PHONY: run test bench tensorboard clean
+.PHONY: run test fuzz bench tensorboard clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,6 +19,13 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# the file readers fuzzed on purpose: fresh random damage, 10,000 genome files and 2,000 checkpoints (minutes)
+FUZZ_GENOMES     ?= 10000
+FUZZ_CHECKPOINTS ?= 2000
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=fuzz EANT_FUZZ_GENOMES=$(FUZZ_GENOMES) EANT_FUZZ_CHECKPOINTS=$(FUZZ_CHECKPOINTS) \
+		$(PY) -m pytest -p no:cacheprovider tests/test_fuzz.py
 
 bench: $(STAMP)
 	$(PY) -m bench

@@ -14,10 +14,18 @@ import pytest  # noqa: E402
 
 from hypothesis import HealthCheck, settings  # noqa: E402
 
+# ci (the default): the same examples on every run and machine, a failure's blob printed to reproduce it.
+# fuzz (`make fuzz`): fresh random examples, many of them (tests/test_fuzz.py reads its counts from
+# EANT_FUZZ_GENOMES and EANT_FUZZ_CHECKPOINTS). thorough: more examples of every property test.
 settings.register_profile(
-    "ci", max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    "ci", max_examples=60, deadline=None, derandomize=True, print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
 )
-settings.register_profile("thorough", max_examples=1000, deadline=None)
+settings.register_profile(
+    "fuzz", max_examples=10_000, deadline=None, print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
+)
+settings.register_profile("thorough", max_examples=1000, deadline=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 

@@ -6,6 +6,11 @@ bytes, and loads it. The only acceptable outcomes are a valid object (a
 genome that also compiles and runs) or the reader's own ``ValueError``
 subclass; anything else (OverflowError, TypeError, IndexError,
 RecursionError, ...) fails the test.
+
+The quick suite runs each test for the ``ci`` profile's examples; ``make
+fuzz`` runs ``HYPOTHESIS_PROFILE=fuzz`` with ``EANT_FUZZ_GENOMES`` and
+``EANT_FUZZ_CHECKPOINTS`` examples (10,000 and 2,000). Each escape such a
+run found is an ``@example`` below.
 """
 
 from __future__ import annotations
@@ -13,11 +18,13 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
+import pytest
 import torch
-from hypothesis import given
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from strategies import FIGURE4, genomes
 
@@ -26,7 +33,18 @@ from eant_torch.search.exploration import ExplorationState, Member
 from eant_torch.genome.linear import Genome, GenomeError, minimal
 from eant_torch.genome.compiler import compile_genome
 
+HUGE = "__an integer literal of 5,000 digits__"  # json.dumps cannot write one: _dump puts it in
+HUGE_LITERAL = "9" * 5000  # beyond Python's 4,300-digit limit of int(str)
+
+
+def _examples(variable: str) -> settings:
+    """The profile's number of examples, or the count in the environment variable (``make fuzz``)."""
+    count = os.environ.get(variable)
+    return settings(max_examples=int(count)) if count else settings()
+
+
 HOSTILE = st.one_of(
+    st.just(HUGE),
     st.integers(min_value=-(2**70), max_value=2**70),
     st.sampled_from([0, 1, -1, 2**31, 2**53 + 1, 2**62, 2**63 - 1, 2**63, 2**64, 10**30, 10**400]),
     st.floats(allow_nan=True, allow_infinity=True),
@@ -73,7 +91,8 @@ def damaged(draw: st.DrawFn, tree: Any) -> Any:
 
 
 def _dump(tree: Any) -> str:
-    return json.dumps(tree)  # NaN and inf are written as JSON's NaN / Infinity tokens, as Python reads them
+    # NaN and inf are written as JSON's NaN / Infinity tokens, as Python reads them
+    return json.dumps(tree).replace(json.dumps(HUGE), HUGE_LITERAL)
 
 
 @st.composite
@@ -86,7 +105,12 @@ def damaged_genome_text(draw: st.DrawFn) -> str:
     return text[:cut] + draw(st.text(max_size=4)) + text[cut + draw(st.integers(0, 3)):]
 
 
+@_examples("EANT_FUZZ_GENOMES")
 @given(text=damaged_genome_text())
+@example(text=_dump({**FIGURE4, "n_inputs": HUGE}))  # ValueError "Exceeds the limit (4300 digits)" in the parser
+@example(text=_dump({**FIGURE4, "n_outputs": 10**400}))
+@example(text=_dump({**FIGURE4, "genes": [{**FIGURE4["genes"][0], "weight": HUGE}, *FIGURE4["genes"][1:]]}))
+@example(text=_dump({**FIGURE4, "genes": [{**FIGURE4["genes"][0], "id": 10**400}, *FIGURE4["genes"][1:]]}))
 def test_damaged_genome_file_loads_or_is_a_genome_error(tmp_path_factory, text: str) -> None:
     path = tmp_path_factory.mktemp("genome") / "best.json"
     path.write_text(text, encoding="utf-8", errors="surrogatepass")
@@ -117,6 +141,35 @@ def test_the_fuzzed_checkpoint_is_valid(tmp_path: Path) -> None:
     assert state.generation == 1 and state.champion.id == 1 and fingerprint == {"seed": 0}
 
 
+def _set(path: tuple, value: Any):
+    def damage(payload: dict[str, Any]) -> dict[str, Any]:
+        payload = copy.deepcopy(payload)
+        container = payload
+        for key in path[:-1]:
+            container = container[key]
+        container[path[-1]] = value
+        return payload
+    return damage
+
+
+# the escapes fuzzing found, each a field that once raised something else than a CheckpointError
+CHECKPOINT_ESCAPES = {
+    "huge int as a number": _set(("state", "population", 0, "fitness"), 10**400),  # math.isnan: OverflowError
+    "huge int as seconds": _set(("state", "wall_seconds"), 10**400),
+    "huge literal": _set(("state", "generation"), HUGE),  # the parser's ValueError
+    "huge literal in a free-form field": _set(("state", "population", 0, "stats", "stop"), HUGE),
+    "count beyond int64": _set(("state", "fevals"), 2**64),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CHECKPOINT_ESCAPES))
+def test_checkpoint_escapes_are_checkpoint_errors(tmp_path: Path, name: str) -> None:
+    (tmp_path / "checkpoint.json").write_text(_dump(CHECKPOINT_ESCAPES[name](_valid_payload(tmp_path))))
+    with pytest.raises(CheckpointError, match=r"checkpoint.json: corrupt checkpoint: state\.\S+ must be"):
+        load_checkpoint(tmp_path)
+
+
+@_examples("EANT_FUZZ_CHECKPOINTS")
 @given(data=st.data())
 def test_damaged_checkpoint_loads_or_is_a_checkpoint_error(tmp_path_factory, data: st.DataObject) -> None:
     tmp = tmp_path_factory.mktemp("run")
