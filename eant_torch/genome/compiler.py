@@ -31,10 +31,10 @@ networks EANT grows this dense form is faster than per-edge gathers
 
 tanh. A tanh neuron computes ``tanh(a) = 2 sigmoid(2 a) - 1``: the weights
 feeding it are doubled (exactly) as ``F`` is filled, then one in-place
-sigmoid and one fused ``2 s - 1``. On CPU that is 3x cheaper than
-``torch.tanh`` (Sleef's 1-ulp tanh), which took more time than the servo
-kernel itself for a network of 10 hidden neurons; the result is within 2e-7
-of ``torch.tanh`` in float32 (4e-16 in float64).
+sigmoid and one fused ``2 s - 1``. On CPU that is much cheaper than
+``torch.tanh`` (Sleef's 1-ulp tanh), which costs more than the servo kernel
+itself for a network of 10 hidden neurons (``docs/measurements.md``); the
+result is within 2e-7 of ``torch.tanh`` in float32 (4e-16 in float64).
 
 Non-finite inputs: a NaN or infinite input value makes the outputs that depend
 on it NaN (or inf), and may make every output of that sample NaN, because the

@@ -238,10 +238,10 @@ class PoleTask(BuiltFromArguments):
 
         Cheapest test first: for DPNV, 1000 steps from the start (skipped if
         the last :meth:`evaluate` saw these weights balance its whole episode),
-        then the generalisation test (about 1 s at most; it ends as soon as
-        fewer than 200 of the 625 episodes are still balanced), then the long episode
-        (about 15 s for 100,000 steps; skipped when the last :meth:`evaluate`
-        already balanced ``max_steps >= solve_steps`` steps with these weights).
+        then the generalisation test (it ends as soon as fewer than 200 of the
+        625 episodes are still balanced), then the long episode (skipped when the
+        last :meth:`evaluate` already balanced ``max_steps >= solve_steps`` steps
+        with these weights). What each part costs: docs/pole.md.
         """
         weights = self._one(net, weights_1d)
         proven, needed = self._proven_steps(net, weights), self.solve_steps
