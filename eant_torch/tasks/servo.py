@@ -16,8 +16,10 @@ from torch import Tensor, nn
 
 from eant_torch.tasks import camera
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights
+from eant_torch.genome.compiler import CompiledNetwork
 from eant_torch.tasks.sensing import Conditions, Disturbances
 from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MoveErrors, output_scale, sanitise
+from eant_torch.tasks.servo_loop import NetworkPlan, filled_weights, fused_closed_loop
 from eant_torch.tasks.servo_scene import (  # noqa: F401 (re-exported: the task's public names)
     ALL_SPLITS, DEFAULT_PARAMS, MARKERS, N_TASKS, N_TEACH, SPLITS, Scene, SceneParams, build_scene, rms_error,
     scene, teach_points,
@@ -27,6 +29,7 @@ TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
 # Output and input scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
 OBJECTIVES = ("one_step", "closed_loop")
+LOOPS = ("stepwise", "fused")  # how a closed loop runs a CompiledNetwork (closed_loop_fitness)
 SIM_DTYPES = {"float32": torch.float32, "float64": torch.float64}  # the config's names of the simulation dtype
 
 
@@ -80,7 +83,9 @@ class ServoTask(BuiltFromArguments):
 
     ``objective``: ``"one_step"`` (the paper's eq. (1) after one move) or
     ``"closed_loop"``: eq. (1) after each of ``steps`` look-and-move steps,
-    averaged over the steps (see :meth:`closed_loop_fitness`).
+    averaged over the steps (see :meth:`closed_loop_fitness`); ``loop="fused"``
+    runs it through the fused loop of ``servo_loop.py`` (a fixed structure,
+    many evaluations: compiled once per network structure, minutes).
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
     (``sensing.py``; all 0, the default, is the paper's ideal setup).
     ``split="hard"`` (6 DOF): large rotations and depth changes (``servo_scene.py``).
@@ -95,7 +100,7 @@ class ServoTask(BuiltFromArguments):
         self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype | str = "float64",
         params: SceneParams = DEFAULT_PARAMS, compiled: bool = True, objective: str = "one_step", steps: int = 10,
         one_step_weight: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
-        turn_noise: float = 0.0,
+        turn_noise: float = 0.0, loop: str = "stepwise",
     ):
         if dof not in (3, 6):
             raise ValueError(f"dof must be 3 or 6, got {dof!r}")
@@ -108,6 +113,8 @@ class ServoTask(BuiltFromArguments):
             raise ValueError(f"task.objective must be one of {OBJECTIVES}, got {objective!r}")
         if not (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1):
             raise ValueError(f"task.steps must be an integer >= 1, got {steps!r}")
+        if loop not in LOOPS:
+            raise ValueError(f"task.loop must be one of {LOOPS}, got {loop!r}")
         if not (isinstance(one_step_weight, (int, float)) and not isinstance(one_step_weight, bool)
                 and 0.0 <= one_step_weight <= 1.0):
             raise ValueError(f"task.one_step_weight must be a number in [0, 1], got {one_step_weight!r}")
@@ -116,6 +123,7 @@ class ServoTask(BuiltFromArguments):
         data = scene(dof, split, int(seed), params)
         self.dof, self.split, self.seed, self.dtype, self.params = dof, split, int(seed), dtype, params
         self.objective, self.steps, self.one_step_weight = objective, steps, float(one_step_weight)
+        self.loop = loop
         self.n_inputs, self.n_outputs = (10, 3) if dof == 3 else (16, 6)
         self.n_tasks = len(data.start_points)
         self.lateral = data.lateral
@@ -136,6 +144,7 @@ class ServoTask(BuiltFromArguments):
         self.inputs = self.observe(self.sense(self.start_features)).float()
         self._inputs = {torch.float32: self.inputs}
         self._noise: dict[int, Tensor | None] = {}
+        self._loop: dict[str, Any] = {}  # the fused closed loop's per-task rows (servo_loop.py)
         self._errors = MoveErrors(points=self.marker_points, desired=self.desired_features,
                                   focal=self.true_focal_length, compiled=compiled)
         self._source: tuple[ServoTask, Tensor] | None = None  # a subset: the full task and these tasks' rows in it
@@ -181,7 +190,7 @@ class ServoTask(BuiltFromArguments):
         sub.disturbances = self.disturbances.subset(rows)
         # index_select: a third of the time of tensor[rows] for these row gathers
         sub._inputs = {dtype: inputs.index_select(0, rows) for dtype, inputs in self._inputs.items()}
-        sub.inputs, sub._noise = sub._inputs[torch.float32], {}
+        sub.inputs, sub._noise, sub._loop = sub._inputs[torch.float32], {}, {}
         sub._errors = self._errors.subset(rows)  # the per-move tensors (PER_MOVE) are gathered when read
         return sub
 
@@ -304,7 +313,7 @@ class ServoTask(BuiltFromArguments):
             outputs = net(self.inputs_as(dtype), weights=weights)
         return self.fitness_of_motion(outputs).to(torch.float64)
 
-    def closed_loop_fitness(self, net: nn.Module, weights: Tensor) -> Tensor:
+    def closed_loop_fitness(self, net: nn.Module, weights: Tensor, *, fused: bool | None = None) -> Tensor:
         """``(1 - w) (1/K) sum_k F_k + w F_1`` ``[P]`` (float64): eq. (1) after each of ``K = steps`` steps, averaged.
 
         Every candidate starts at every start pose; at look ``k`` it sees
@@ -314,12 +323,24 @@ class ServoTask(BuiltFromArguments):
         at an error pays it at every remaining step; with ``K = 1`` it is the
         one-step fitness. ``w = one_step_weight`` (default 0) weighs the first
         step, the paper's one-step fitness, beside the average: a controller
-        then pays for a poor first move even where later steps correct it. Batched: ``K`` network passes (``net.step``, so
-        recurrent state is carried from step to step) and ``K`` fused kernel
+        then pays for a poor first move even where later steps correct it.
+        With ``fused`` (default: ``loop == "fused"``) a :class:`CompiledNetwork`
+        runs through the fused loop of ``servo_loop.py`` (network, actuation,
+        move and next image in one compiled call a step, nothing but the pose
+        between steps); other networks, and ``fused=False``, through the
+        reference loop: ``K`` network
+        passes (``net.step``, so recurrent state is carried from step to step) and ``K`` fused kernel
         calls for the whole population, each of which also makes the next
         image's network inputs (``MoveErrors.step``: the poses, features and
-        inputs never leave the kernel's layout). ``weights`` in the network's dtype.
+        inputs never leave the kernel's layout). Both give the same numbers up
+        to rounding. ``weights`` in the network's dtype.
         """
+        if (self.loop == "fused" if fused is None else fused) and isinstance(net, CompiledNetwork):
+            per_step = self._fused_fitness(net, weights)
+            total = per_step[0].clone()
+            for fitness in per_step[1:]:  # step by step, in the reference loop's order
+                total += fitness
+            return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * per_step[0]
         dtype = weights.dtype
         inputs, pose, state = self.inputs_as(dtype), None, None
         total = torch.zeros(weights.shape[0], dtype=torch.float64)
@@ -341,6 +362,25 @@ class ServoTask(BuiltFromArguments):
                 if look == 0:
                     first = fitness.to(torch.float64)
         return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * first
+
+    def _fused_fitness(self, net: CompiledNetwork, weights: Tensor) -> Tensor:
+        """Eq. (1) after each step ``[K, P]`` (float64) through ``servo_loop.fused_closed_loop``."""
+        if "inputs" not in self._loop or self._loop["inputs"].dtype != weights.dtype:
+            gain = self.disturbances.gain
+            self._loop.update(
+                inputs=self.inputs_as(weights.dtype).t().contiguous(),
+                gain=None if gain is None else gain.to(self.dtype).t().contiguous(),
+                moves=[None if (noise := self.disturbances.move_noise(look)) is None
+                       else (noise.to(self.dtype) / self.output_scale).t().contiguous() for look in range(self.steps)],
+                looks=[None if look == 0 else self._noise_rows(look) for look in range(self.steps)],
+            )
+        plan = NetworkPlan.cached(net)
+        with torch.no_grad():
+            per_step = fused_closed_loop(
+                plan, self.steps, self._errors.shared_depth, self._errors.compiled, filled_weights(net, weights),
+                self._loop["inputs"], self._errors.rows, self._errors.target, self._errors.focal,
+                self._loop["gain"], self._loop["moves"], self._loop["looks"])
+        return per_step.to(torch.float64)
 
     def _noise_rows(self, look: int) -> Tensor | None:
         """The feature noise of look ``look`` as the kernel reads it, ``[8, s]`` in ``dtype`` (cached)."""

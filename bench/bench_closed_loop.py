@@ -1,0 +1,86 @@
+"""Closed-loop fitness speed: the fused loop (servo_loop.py) against the stepwise reference loop.
+
+``python -m bench.bench_closed_loop`` (``python -m bench closed_loop`` also
+rebuilds BENCHMARKS.md). ``task.evaluate(net, W)`` with ``P = 15`` weight rows
+(one CMA-ES generation) of the minimal 16 -> 6 network (102 weights) under
+realistic conditions (``conf/task/servo6dof_real.yaml``'s values), eq. (1)
+averaged over K = 10 look-and-move steps, on a fresh random subsample of 4,096
+training moves at every call (its construction timed too, as a generation
+draws one), float32 simulation and network (``bench/dtype_check.py``: the
+ranking agrees with float64), one torch thread. Fused (``task.loop=fused``): one compiled call per
+step (network, actuation, move and the next image fused); reference:
+``loop="stepwise"`` (the default), K network passes and K compiled
+kernel steps. Both are compiled before the clock ('first call s' is the
+compile, or a load from torch's on-disk cache). Wall time is the best of 5
+repeats; 'cpu' is the process CPU time of that repeat (the machine is shared:
+CPU time is what one core gives). Target: 1,000 fevals/s.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch
+
+from bench.bench_servo import reference_us, timed
+from bench.common import load_average, markdown_table, write_result
+from eant_torch.genome.compiler import compile_genome
+from eant_torch.genome.linear import minimal
+from eant_torch.tasks.servo import ServoTask
+
+P = 15
+STEPS = 10
+SUBSET = 4096
+TARGET = 1000
+REAL6 = {"feature_noise": 1.0, "focal_error": 0.05, "gain_error": 0.03, "move_noise": 0.1, "turn_noise": 0.0005}
+
+
+def measure(*, fused: bool, dtype: torch.dtype = torch.float32, subset: int = SUBSET) -> dict[str, Any]:
+    full = ServoTask(dof=6, split="train", dtype=dtype, objective="closed_loop", steps=STEPS, **REAL6)
+    draw = torch.Generator().manual_seed(1)
+    genome = minimal(16, 6, weight=0.01)
+    net = compile_genome(genome, dtype=dtype)
+    weights = (torch.tensor(genome.weights, dtype=torch.float64) + 0.02 * torch.randn(
+        P, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(0))).to(dtype)
+
+    def call() -> torch.Tensor:
+        task = full.subset(torch.randperm(full.n_tasks, generator=draw)[:subset]) if subset else full
+        with torch.inference_mode():
+            return task.closed_loop_fitness(net, weights, fused=fused)
+
+    start = time.perf_counter()
+    call()
+    first_call_s = time.perf_counter() - start
+    wall, cpu = timed(call, min_time=1.0)
+    row = {"loop": "fused" if fused else "reference", "K": STEPS, "moves": subset or full.n_tasks, "P": P,
+           "weights": len(genome), "dtype": str(dtype).removeprefix("torch."), "fevals_per_s": P / wall,
+           "fevals_per_cpu_s": P / cpu, "ms_per_call": 1e3 * wall, "cpu_ms_per_call": 1e3 * cpu,
+           "first_call_s": first_call_s, "reference_us": reference_us()}
+    print(f"  {row['loop']}: {row['fevals_per_s']:.0f} fevals/s ({row['fevals_per_cpu_s']:.0f} by CPU time), "
+          f"{row['ms_per_call']:.2f} ms per call, first call {first_call_s:.1f} s, reference op "
+          f"{row['reference_us']:.0f} us", flush=True)
+    return row
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    rows = [measure(fused=True), measure(fused=False)]
+    fused, reference = rows
+    table = markdown_table(
+        ["loop", "K", "moves", "P", "weights", "dtype", "fevals/s", "fevals/s by CPU time", "ms per call",
+         "first call s", "reference op us"],
+        [[r["loop"], r["K"], r["moves"], r["P"], r["weights"], r["dtype"], round(r["fevals_per_s"]),
+          round(r["fevals_per_cpu_s"]), round(r["ms_per_call"], 2), round(r["first_call_s"], 1),
+          round(r["reference_us"])] for r in rows])
+    notes = (f"6 DOF, realistic conditions, eq. (1) averaged over K = {STEPS} steps on a fresh subsample of "
+             f"{SUBSET:,} training moves per call, P = {P}, 1 torch thread. Fused {fused['fevals_per_s']:.0f} "
+             f"fevals/s ({fused['fevals_per_cpu_s']:.0f} by CPU time), "
+             f"{fused['fevals_per_s'] / reference['fevals_per_s']:.2f}x the reference loop; target {TARGET:,}. "
+             f"Load average at the end: {load_average(2)}.")
+    write_result("closed_loop", title="Closed-loop fitness (6 DOF, K = 10): fused loop against the reference",
+                 command="python -m bench.bench_closed_loop", rows=rows, markdown=table, notes=notes)
+
+
+if __name__ == "__main__":
+    main()

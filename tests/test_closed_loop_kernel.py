@@ -1,0 +1,102 @@
+"""The fused closed-loop fitness (servo_loop.py) against K explicit steps of the reference loop."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+import torch
+
+from eant_torch.genome.compiler import compile_genome
+from eant_torch.genome.linear import Genome, minimal
+from eant_torch.tasks.servo import ServoTask
+from eant_torch.tasks.servo_loop import NetworkPlan, pass_source
+
+REAL3 = {"feature_noise": 1.0, "focal_error": 0.05, "gain_error": 0.03, "move_noise": 0.1}
+REAL6 = {**REAL3, "turn_noise": 0.0005}
+
+
+def grown(n_inputs: int, n_outputs: int) -> Genome:
+    """The minimal network plus a hidden tanh neuron on output 0 (read by output 1 through a forward jumper),
+    a hidden sigmoid neuron on output 2, and a recurrent jumper from output 1 into output 0."""
+    hidden = n_outputs
+    genes: list[dict[str, Any]] = []
+    for j in range(n_outputs):
+        extra = {0: 2, 1: 1, 2: 1}.get(j, 0)
+        genes.append({"kind": "neuron", "id": j, "inputs": n_inputs + extra, "activation": "linear", "weight": 0.8})
+        if j == 0:
+            genes.append({"kind": "neuron", "id": hidden, "inputs": 5, "activation": "tanh", "weight": 0.3})
+            genes += [{"kind": "input", "input": i, "weight": 0.2 - 0.05 * i} for i in range(5)]
+            genes.append({"kind": "jumper_recurrent", "source": 1, "weight": 0.1})
+        if j == 1:
+            genes.append({"kind": "jumper_forward", "source": hidden, "weight": -0.4})
+        if j == 2:
+            genes.append({"kind": "neuron", "id": hidden + 1, "inputs": 3, "activation": "sigmoid", "weight": 0.2})
+            genes += [{"kind": "input", "input": i, "weight": 0.3} for i in (1, 3, 5)]
+        genes += [{"kind": "input", "input": i, "weight": 0.05 * ((i + j) % 3 - 1)} for i in range(n_inputs)]
+    return Genome.from_genes(genes, n_inputs=n_inputs, n_outputs=n_outputs)
+
+
+def explicit_steps(task: ServoTask, net: Any, weights: torch.Tensor, steps: int) -> torch.Tensor:
+    """Eq. (1) after each of ``steps`` steps ``[K, P]``: per candidate, the camera geometry of ``task.step``."""
+    rows = []
+    for w in weights:
+        points, features, state, per_step = task.marker_points, task.start_features, None, []
+        for look in range(steps):
+            inputs = task.observe(task.sense(features, look)).to(net.dtype)
+            y, state = net.step(inputs, None if state is None else state, w[None])
+            points, features, bad = task.step(y[0], points, look)
+            per_step.append(-task.task_errors(features, bad).mean().sqrt())
+        rows.append(torch.stack(per_step))
+    return torch.stack(rows, dim=1)
+
+
+@pytest.mark.parametrize("dof, conditions", [(3, REAL3), (6, REAL6), (6, {})])
+def test_fused_loop_equals_explicit_steps_in_float64(dof: int, conditions: dict[str, float]) -> None:
+    steps = 4
+    n_in = 10 if dof == 3 else 16
+    full = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop", steps=steps, **conditions)
+    task = full.subset(torch.arange(0, full.n_tasks, 16))
+    genome = grown(n_in, dof)
+    net = compile_genome(genome, dtype=torch.float64)
+    weights = torch.tensor(genome.weights, dtype=torch.float64) + 0.05 * torch.randn(
+        3, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(dof))
+    with torch.inference_mode():
+        per_step = task._fused_fitness(net, weights)
+        expected = explicit_steps(task, net, weights, steps)
+        torch.testing.assert_close(per_step, expected, rtol=1e-12, atol=0.0)
+        fused = task.closed_loop_fitness(net, weights, fused=True)
+        reference = task.closed_loop_fitness(net, weights)  # the stepwise kernel loop (loop="stepwise")
+    torch.testing.assert_close(fused, reference, rtol=1e-12, atol=0.0)
+    torch.testing.assert_close(fused, expected.mean(dim=0), rtol=1e-12, atol=0.0)
+
+
+def test_fused_loop_in_float32_is_close_to_float64() -> None:
+    """float32 simulation and network (the training setting) against float64 on 6 DOF under realistic conditions."""
+    genome = minimal(16, 6, weight=0.01)
+    weights = torch.tensor(genome.weights) + 0.02 * torch.randn(4, len(genome), dtype=torch.float64,
+                                                                generator=torch.Generator().manual_seed(1))
+    values = []
+    for dtype in (torch.float64, torch.float32):
+        full = ServoTask(dof=6, split="test", compiled=False, objective="closed_loop", steps=5, dtype=dtype,
+                         loop="fused", **REAL6)
+        net = compile_genome(genome, dtype=dtype)
+        with torch.inference_mode():
+            values.append(full.subset(torch.arange(0, full.n_tasks, 4)).evaluate(net, weights.to(dtype)))
+    torch.testing.assert_close(values[1], values[0], rtol=1e-5, atol=0.0)
+    assert bool((values[1].argsort() == values[0].argsort()).all())
+
+
+def test_loop_option_is_checked() -> None:
+    with pytest.raises(ValueError, match="task.loop must be one of"):
+        ServoTask(dof=3, compiled=False, objective="closed_loop", loop="unrolled")
+
+
+def test_plan_writes_one_multiply_add_per_gene() -> None:
+    genome = grown(10, 3)
+    net = compile_genome(genome)
+    plan = NetworkPlan.of(net)
+    source = pass_source(plan)
+    assert source.count("None]") == len(genome)  # each gene's weight once (outputs' own weights included)
+    assert "sigmoid(a" in source and "state[0]" in source
+    assert NetworkPlan.cached(net) is NetworkPlan.cached(net)
