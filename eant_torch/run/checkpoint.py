@@ -87,10 +87,12 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         finally:
             os.close(fd)
         os.replace(tmp, path)
-    except OSError as error:
+    except BaseException as error:  # also Ctrl-C in the middle: no temporary file stays behind
         with contextlib.suppress(OSError):
             tmp.unlink()
-        raise RunWriteError(path, error) from None
+        if isinstance(error, OSError):
+            raise RunWriteError(path, error) from None
+        raise
     sync_directory(path.parent)
 
 

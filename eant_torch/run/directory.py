@@ -233,7 +233,11 @@ def _acquire(run_dir: Path) -> str:
                 continue
             if not _is_stale(holder):
                 raise RunDirInUse(_in_use(run_dir, holder)) from None
-            _remove_stale(path, holder)
+            try:
+                _remove_stale(path, holder)
+            except OSError as error:
+                raise RunDirInUse(f"{run_dir}: cannot remove the stale lock {path} of pid {holder['pid']} "
+                                  f"({error.strerror or error}); remove it by hand") from None
             continue
         except OSError as error:
             raise RunWriteError(path, error) from None
@@ -304,6 +308,8 @@ def _process_runs(pid: int, started: datetime | None) -> bool:
     """Whether process ``pid`` runs and can be the one that took a lock at ``started``."""
     if pid <= 0:
         return False
+    if os.name == "nt":  # os.kill would end the process there: a lock of this host is taken as held
+        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
