@@ -177,10 +177,10 @@ def test_the_independent_stack_machine_agrees() -> None:
 
 
 def test_wide_batches_agree_to_rounding() -> None:
-    """P >= 8 tanh candidates: torch takes its vectorised exp (SLEEF), the kernel libm's; within 1e-12."""
+    """One tanh neuron, 16 candidates: torch's sigmoid runs on 16 contiguous values (its SLEEF exp), the kernel
+    calls libm's exp. Same steps; the jiggle sums within rounding."""
     genome = Genome.from_genes(
-        [{"kind": "neuron", "id": 0, "inputs": 1, "weight": 1.0, "activation": "linear"},
-         {"kind": "neuron", "id": 1, "inputs": 4, "weight": 3.0, "activation": "tanh"},
+        [{"kind": "neuron", "id": 0, "inputs": 4, "weight": 3.0, "activation": "tanh"},
          {"kind": "input", "input": 0, "weight": 0.5}, {"kind": "input", "input": 1, "weight": 20.0},
          {"kind": "input", "input": 2, "weight": 5.0}, {"kind": "input", "input": 3, "weight": 1.0}],
         n_inputs=4, n_outputs=1)
@@ -188,7 +188,10 @@ def test_wide_batches_agree_to_rounding() -> None:
     rng = np.random.default_rng(3)
     weights = torch.tensor(genome.weights) * torch.tensor(1 + 0.1 * rng.normal(size=(16, len(genome))))
     compiled, python = tasks("single_pole", max_steps=500)
-    torch.testing.assert_close(compiled.evaluate(net, weights), python.evaluate(net, weights), rtol=1e-12, atol=0)
+    a, ja = compiled._run(net, weights, compiled.start()[None], 500, track_jiggle=True)
+    b, jb = python._run(net, weights, python.start()[None], 500, track_jiggle=True)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(ja, jb, rtol=1e-13, atol=0)
 
 
 def test_layout_arrays_are_read_only_and_describe_the_network() -> None:

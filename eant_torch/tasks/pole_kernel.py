@@ -86,7 +86,7 @@ def run_episodes(layout: NetworkLayout, weights: np.ndarray, starts: np.ndarray,
         raise ValueError(f"record needs P = B = 1 and shape [{max_steps + 1}, 6], got P={P}, B={B}, "
                          f"{list(record.shape)}")
     k = spec.params._constants
-    two = k.m[1:] != ()
+    two = spec.params.n_poles == 2
     physics = np.array([k.g, k.M, k.muc, k.h, 0.5 * k.h, k.h / 6.0,
                         k.m[0], k.l[0], k.ml[0], k.q[0],
                         k.m[1] if two else 0.0, k.l[1] if two else 0.0, k.ml[1] if two else 0.0,
