@@ -59,5 +59,6 @@ nav:
       - Configuration: reference/configuration.md
       - API: reference/api.md
   - Design: design.md
+  - Reliability: reliability.md
   - Results: results/README.md
   - Measurements: measurements.md
