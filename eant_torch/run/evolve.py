@@ -99,7 +99,7 @@ class _Choice:
     name: str | None  # run.json's task name (a conf/task name), None for an object
     task: Task | None = None  # a task object passed in
     env: Any = None  # an environment instance or factory, built into a GymTask
-    seeded: bool = True  # False: a Gymnasium task whose episode seed follows the run's seed
+    run_seeds_episodes: bool = False  # a Gymnasium task whose options leave its episode seed to the run's seed
 
 
 def evolve(task: Any, *, run_dir: str | Path | None = None, progress: bool = True, **options: Any) -> Result:
@@ -118,8 +118,8 @@ def evolve(task: Any, *, run_dir: str | Path | None = None, progress: bool = Tru
     cfg = compose_config([*choice.overrides, *options_to_overrides({**options, "progress": bool(progress)})])
     if cfg.get("neat") is not None:
         raise ConfigError("experiment=neat: evolve runs EANT; run the NEAT control with python train.py +experiment=neat")
-    if not choice.seeded:
-        cfg.task.seed = cfg.seed  # episodes seeded from the run's seed
+    if choice.run_seeds_episodes:
+        cfg.task.seed = cfg.seed
     user_task = _inject(cfg, choice)
     check(cfg)
     if user_task is not None:
@@ -149,7 +149,7 @@ def _task_choice(task: Any, options: Mapping[str, Any]) -> _Choice:
             return _Choice(overrides=(f"task={task}",), name=task)
         if gym.gymnasium is not None and task in gym.gymnasium.registry:
             return _Choice(overrides=("task=gym", f"task.env_id={_literal('task', task)}"), name="gym",
-                           seeded=_episodes_seeded_by_user(options))
+                           run_seeds_episodes=_run_seeds_episodes(options))
         gym_hint = "" if gym.gymnasium is not None else " (Gymnasium ids need the gym extra)"
         raise ConfigError(f"task={task!r}: neither a task config ({', '.join(task_names())}) "
                           f"nor a registered Gymnasium environment id{gym_hint}")
@@ -158,22 +158,22 @@ def _task_choice(task: Any, options: Mapping[str, Any]) -> _Choice:
         return _Choice(overrides=(), name=None, task=task)
     if gym.is_env(task) or (isinstance(task, type) and gym.gymnasium is not None
                             and issubclass(task, gym.gymnasium.Env)):
-        return _Choice(overrides=("task=gym",), name=None, env=task, seeded=_episodes_seeded_by_user(options))
+        return _Choice(overrides=("task=gym",), name=None, env=task, run_seeds_episodes=_run_seeds_episodes(options))
     if callable(task):
         required = _required_parameters(task)
         if required:
             raise ConfigError(f"task={_name(task)} is a plain function; wrap a fitness function in "
                               "eant_torch.FunctionTask(fitness, n_inputs=..., n_outputs=...)")
         return _Choice(overrides=("task=gym",), name=None, env=task,  # a factory of environments
-                       seeded=_episodes_seeded_by_user(options))
+                       run_seeds_episodes=_run_seeds_episodes(options))
     raise ConfigError(f"task={task!r}: expected a task config name, a Gymnasium id or environment, a Task "
                       "(n_inputs, n_outputs, evaluate(net, weights)) or an eant_torch.FunctionTask")
 
 
-def _episodes_seeded_by_user(options: Mapping[str, Any]) -> bool:
-    """Whether ``options`` set the Gymnasium task's own episode seed (else it is the run's seed)."""
+def _run_seeds_episodes(options: Mapping[str, Any]) -> bool:
+    """Whether the run's seed seeds a Gymnasium task's episodes: unless ``options`` set ``task.seed``."""
     task = options.get("task")
-    return "task.seed" in options or (isinstance(task, Mapping) and "seed" in task)
+    return not ("task.seed" in options or (isinstance(task, Mapping) and "seed" in task))
 
 
 def _required_parameters(fn: Any) -> list[str]:

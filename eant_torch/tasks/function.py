@@ -33,6 +33,8 @@ class FunctionTask:
 
     The returned values (a tensor, array or sequence of ``P`` numbers) are
     checked: one per weight row, else a ``ValueError`` naming the shape.
+    With worker processes (``executor=process``) the task is pickled, so
+    ``fitness`` must be a module-level function, not a lambda or a closure.
     """
 
     def __init__(self, fitness: Fitness, *, n_inputs: int, n_outputs: int):
