@@ -51,10 +51,11 @@ def sanitise(u: Tensor, scale: Tensor) -> tuple[Tensor, Tensor | None]:
     return torch.where(invalid[..., None], 0.0, moves), invalid
 
 
-def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool = False,
+def _errors(commands: Tensor | list[Tensor], points: Tensor, target: Tensor, shared_depth: bool = False,
             focal: Tensor | None = None, keep: bool = False, offset: Tensor | None = None
             ) -> Tensor | tuple[Tensor, list[Tensor], list[Tensor]]:
-    """Per-pair ``mean_j d_j^2 + b`` ``[P, n]`` for ``commands [P, dof, n]`` (controller units).
+    """Per-pair ``mean_j d_j^2 + b`` ``[P, n]`` for ``commands [P, dof, n]`` (controller units; or a list of
+    the ``dof`` planes ``[P, n]``, which the fused closed loop passes without stacking them).
 
     ``points [3M, n]`` (or ``[3M, P, n]``, one pose per pair) holds the markers'
     start coordinates (x1, y1, z1, x2, ...) and ``target [2M, n]`` the desired
@@ -70,9 +71,10 @@ def _errors(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool
     marker by marker, so that ``torch.compile`` fuses it into one vectorised
     loop (boolean outputs and ``isnan`` compile to scalar code here).
     """
-    dof, n_markers = commands.shape[1], points.shape[0] // 3
-    moves = commands.to(points.dtype)
-    parts = [(moves[:, k] * scale).clamp(-MAX_MOVE, MAX_MOVE) for k, scale in enumerate(_scales(dof))]
+    n_markers = len(points) // 3  # points: a tensor, or a list of planes (the fused closed loop's)
+    planes = list(commands) if isinstance(commands, (list, tuple)) else commands.unbind(1)  # a list: dof planes
+    parts = [(plane.to(target.dtype) * scale).clamp(-MAX_MOVE, MAX_MOVE)
+             for plane, scale in zip(planes, _scales(len(planes)))]
     invalid = torch.where(parts[0] != parts[0], 1.0, 0.0)  # a NaN component: the command is not executed
     for part in parts[1:]:
         invalid = torch.maximum(invalid, torch.where(part != part, 1.0, 0.0))

@@ -178,7 +178,7 @@ def _project(points: Tensor, offset: Tensor | None, focal: Tensor | None) -> lis
     """The clamped image planes ``(u1, v1, u2, ...)`` of the pose ``points [3M, ...]`` moved by ``offset``."""
     f = camera.FOCAL_LENGTH if focal is None else focal
     seen = []
-    for j in range(points.shape[0] // 3):
+    for j in range(len(points) // 3):
         x, y, z = points[3 * j], points[3 * j + 1], points[3 * j + 2]
         if offset is not None:
             x, y, z = x - offset[0], y - offset[1], z - offset[2]
@@ -188,11 +188,11 @@ def _project(points: Tensor, offset: Tensor | None, focal: Tensor | None) -> lis
     return seen
 
 
-def loop_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, filled: Tensor,
+def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, filled: Tensor,
               inputs: Tensor | None, state: Tensor | None, points: Tensor, offset: Tensor | None, target: Tensor,
               focal: Tensor | None, gain: Tensor | None, move_noise: Tensor | None, feature_noise: Tensor | None
-              ) -> tuple[Tensor, Tensor, Tensor | None]:
-    """One look-and-move step of ``P`` candidates: (eq. (1) ``[P]``, the new pose, the new network state).
+              ) -> tuple[Tensor, list[Tensor], list[Tensor]]:
+    """One look-and-move step of ``P`` candidates: (eq. (1) ``[P]``, the new pose's planes, the new state's).
 
     The camera looks at the pose (``inputs [n_inputs, s]`` given: the start
     image's; else the image of ``points`` moved by ``offset``, plus
@@ -201,7 +201,7 @@ def loop_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_
     The pose: 3 DOF the translation so far ``[3, P, s]`` (``points`` stay the
     start poses ``[3M, s]``), 6 DOF the moved points ``[3M, P, s]``.
     ``filled [P, n_slots]``: :func:`filled_weights` (the network's dtype);
-    ``state [n_state, P, s]`` (None: zeros); the rest in the simulation dtype.
+    ``state``: ``n_state`` planes (None: zeros); the rest in the simulation dtype.
     """
     dtype = filled.dtype
     if inputs is not None:
@@ -209,33 +209,60 @@ def loop_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_
     else:
         dof = 3 if offset is not None else 6
         x = _image_inputs(_project(points, offset, focal), target, feature_noise, dof, dtype)
-    outputs, new_state = network(filled, x, None if state is None else list(state.unbind(0)))
-    commands = [y.to(points.dtype) for y in outputs]
+    outputs, new_state = network(filled, x, state)
+    commands = [y.to(target.dtype) for y in outputs]
     if gain is not None:
         commands = [c * gain[d] for d, c in enumerate(commands)]
     if move_noise is not None:
         commands = [c + move_noise[d] for d, c in enumerate(commands)]
     shape = (filled.shape[0], target.shape[-1])
-    stacked = torch.stack([c.expand(shape) for c in commands], dim=1)
-    errors, pose, _ = _errors(stacked, points, target, shared_depth, focal, keep=True, offset=offset)
-    new_pose = torch.stack([p.expand(shape) for p in pose])
-    state_out = torch.stack([s.expand(shape) for s in new_state]) if new_state else None
-    return -errors.mean(dim=-1).sqrt(), new_pose, state_out
+    commands = [c.expand(shape) for c in commands]
+    errors, pose, _ = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
+    return -errors.mean(dim=-1).sqrt(), [p.expand(shape) for p in pose], [s.expand(shape) for s in new_state]
 
+
+def loop_steps(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, dof: int,
+               filled: Tensor,
+               inputs: Tensor | None, state: Tensor | None, points: Tensor, offset: Tensor | None, target: Tensor,
+               focal: Tensor | None, gain: Tensor | None, move_noise: list[Tensor | None],
+               feature_noise: list[Tensor | None]) -> tuple[Tensor, Tensor, Tensor | None]:
+    """``len(move_noise)`` look-and-move steps (:func:`_one_step`): eq. (1) ``[n, P]``, the pose, the state.
+
+    ``inputs``: the first step's (the start image's) or None; ``move_noise[j]``,
+    ``feature_noise[j]``: step j's move and image noise (``feature_noise[0]``
+    unused with ``inputs``). The pose and state are stacked (``[3, P, s]`` or
+    ``[3M, P, s]``; ``[n_state, P, s]`` or None) as the next call reads them.
+    """
+    planes = None if state is None else list(state.unbind(0))
+    fitness = []
+    for j, moves in enumerate(move_noise):
+        value, pose, planes = _one_step(network, shared_depth, filled, inputs if j == 0 else None, planes,
+                                        points, offset, target, focal, gain, moves, feature_noise[j])
+        fitness.append(value)
+        if dof == 3:  # planes between the steps of a call: nothing stacked (no buffer) until the end
+            offset = pose
+        else:
+            points = pose
+        planes = planes or None
+    return (torch.stack(fitness), torch.stack(list(offset if dof == 3 else points)),  # type: ignore[arg-type]
+            None if planes is None else torch.stack(planes))
+
+
+STEPS_PER_CALL = 2  # look-and-move steps per compiled call: the pose stays in registers in between
 
 _compiled: dict[tuple[object, ...], Callable[..., tuple[Tensor, Tensor, Tensor | None]]] = {}
 
 
 def _step_function(plan: NetworkPlan, compiled: bool) -> Callable[..., tuple[Tensor, Tensor, Tensor | None]]:
-    """:func:`loop_step` for ``plan``: compiled once per plan, with a code object of its own (torch.compile
+    """:func:`loop_steps` for ``plan``: compiled once per plan, with a code object of its own (torch.compile
     keeps at most 8 graphs per code object: first and later steps, task counts, dtypes)."""
     network = network_function(plan)
     if not (compiled and servo_kernel.compile_enabled()):
-        return functools.partial(loop_step, network)
+        return functools.partial(loop_steps, network)
     if plan not in _compiled:
         name = f"servo_loop_{len(_compiled)}"
-        code = loop_step.__code__.replace(co_name=name, co_qualname=name)
-        function = types.FunctionType(code, loop_step.__globals__, name)
+        code = loop_steps.__code__.replace(co_name=name, co_qualname=name)
+        function = types.FunctionType(code, loop_steps.__globals__, name)
         _compiled[plan] = functools.partial(torch.compile(function, fullgraph=True, dynamic=False), network)
     return _compiled[plan]
 
@@ -243,32 +270,33 @@ def _step_function(plan: NetworkPlan, compiled: bool) -> Callable[..., tuple[Ten
 def fused_closed_loop(plan: NetworkPlan, steps: int, shared_depth: bool, compiled: bool, filled: Tensor,
                       inputs: Tensor, rows: Tensor, target: Tensor, focal: Tensor | None, gain: Tensor | None,
                       move_noise: list[Tensor | None], feature_noise: list[Tensor | None]) -> Tensor:
-    """Eq. (1) ``[K, P]`` after each of ``K = steps`` steps: :func:`loop_step` K times (one call a step).
+    """Eq. (1) ``[K, P]`` after each of ``K = steps`` steps: :func:`loop_steps` on :data:`STEPS_PER_CALL` steps a call.
 
     ``inputs [n_inputs, s]``: the start image's network inputs; ``rows [3M,
     s]``, ``target [2M, s]``, ``focal [s]``: the kernel's columns
     (``MoveErrors``); ``move_noise[k] [dof, s]``: move k's noise in controller
     units, ``feature_noise[k] [2M, s]``: look k's image noise (entry 0
-    unused). A failure to compile falls back to the eager step.
+    unused). A failure to compile falls back to the eager steps.
     """
     step = _step_function(plan, compiled)
     dof = len(plan.outputs)
     pose, state, fitness = None, None, []
-    for look in range(steps):
+    for look in range(0, steps, STEPS_PER_CALL):
+        end = min(look + STEPS_PER_CALL, steps)
         points = rows if dof == 3 or pose is None else pose
         offset = pose if dof == 3 else None
         arguments = (filled, inputs if look == 0 else None, state, points, offset, target, focal, gain,
-                     move_noise[look], None if look == 0 else feature_noise[look])
+                     move_noise[look:end], feature_noise[look:end])
         try:
-            value, pose, state = step(shared_depth, *arguments)
+            value, pose, state = step(shared_depth, dof, *arguments)
         except Exception as error:  # no C++ compiler, unsupported platform, ...
-            if step.func is loop_step:  # type: ignore[attr-defined]
+            if step.func is loop_steps:  # type: ignore[attr-defined]
                 raise
             servo_kernel._compile_failed = True
             first_line = (str(error).splitlines() or [""])[0][:200]
             warnings.warn(f"torch.compile failed ({type(error).__name__}: {first_line}); the closed loop runs "
                           f"eagerly (slower).", RuntimeWarning, stacklevel=2)
             step = _step_function(plan, False)
-            value, pose, state = step(shared_depth, *arguments)
+            value, pose, state = step(shared_depth, dof, *arguments)
         fitness.append(value)
-    return torch.stack(fitness)
+    return torch.cat(fitness)

@@ -1,0 +1,182 @@
+"""Interaction-matrix controllers with tuned gains in closed loop (docs/results/closed_loop/tuned_ibvs.md).
+
+``python -m bench.tuned_ibvs [--task servo6dof] [--splits test hard] [--conditions real]``
+runs :func:`eant_torch.tasks.baselines.controller_table` with ``tune=True``
+for 10 look-and-move steps: every interaction-matrix choice at gain 1 (for
+reference), damped (the one-step alpha), and at the constant and the adaptive
+(ViSP ``vpAdaptiveGain``) gain tuned on a fixed subset of the training moves
+for closed-loop success first and mean steps second, under the conditions it
+is judged under; beside them the committed closed-loop networks of
+``docs/results/closed_loop/`` for that task. Writes ``tuned_ibvs.json``,
+``tuned_ibvs.md`` and one success@k plot per split
+(``success_at_k_<task>_<split>_<conditions>.png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from bench.common import ROOT, markdown_table, machine_info
+from eant_torch.genome.compiler import compile_genome
+from eant_torch.genome.linear import Genome
+from eant_torch.tasks.baselines import (
+    ADAPTIVE_LEVELS, ADAPTIVE_SLOPES, CONSTANT_GAINS, DEPTH_MODES, SUCCESS_RMS, TUNE_TASKS, NetworkController, closed_loop,
+    conditions_task, controller_table,
+)
+
+OUT = ROOT / "docs" / "results" / "closed_loop"
+STEPS = 10
+NETWORKS = {"servo6dof": ("servo6dof_closed_loop_real_k10", "servo6dof_closed_loop_weighted_real"),
+            "servo3dof": ("servo3dof_closed_loop_real_k10", "servo3dof_closed_loop_real_longer")}
+
+
+def network_row(name: str, task_name: str, split: str, conditions: str) -> dict[str, Any]:
+    genome = Genome.load(OUT / name / "best.json")
+    task = conditions_task(task_name, split=split, conditions=conditions)
+    net = compile_genome(genome)
+    weights = torch.tensor(genome.weights, dtype=torch.float32)[None]
+    with torch.inference_mode():
+        one_step = float(task.evaluate(net, weights)[0])
+    return {"task": task_name, "split": split, "conditions": conditions, "controller": f"network: {name}",
+            "alpha": None, "gain": "-", "adaptive": None, "one_step": one_step,
+            **asdict(closed_loop(task, NetworkController(net=net), steps=STEPS))}
+
+
+def shown(row: dict[str, Any]) -> bool:
+    """The table's rows: networks, no move, and per matrix gain 1 and the two tuned gains."""
+    name = row["controller"]
+    return name.startswith("network") or name == "no_move" or "_damped" not in name
+
+
+def gain_text(row: dict[str, Any]) -> str:
+    if row["adaptive"] is not None:
+        return "adaptive " + ", ".join(f"{v:g}" for v in row["adaptive"])
+    return "-" if row["alpha"] is None else f"{row['alpha']:g}"
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    marks = (1, 2, 3, 5, STEPS)
+
+    def pct(value: float) -> str:
+        return f"{100 * value:.1f} %"
+
+    return markdown_table(
+        ["controller", "gain", *[f"success@{k}" for k in marks], "mean steps", "median final RMS (mm)",
+         "95th pct (mm)", "worst (mm)", "badness", "lost", "too close", "tuned on train: success, steps"],
+        [[r["controller"], gain_text(r), *[pct(r["success_at"][k - 1]) for k in marks],
+          "-" if r["mean_steps"] is None else f"{r['mean_steps']:.2f}", f"{r['median_final_rms']:.4f}",
+          f"{r['p95_final_rms']:.4f}", f"{r['worst_final_rms']:.3f}", pct(r["bad_rate"]), pct(r["lost_rate"]),
+          pct(r["close_rate"]), tuned_text(r)] for r in rows if shown(r)])
+
+
+def tuned_text(row: dict[str, Any]) -> str:
+    """Success and mean steps of a tuned row on its tuning moves ('' for the others)."""
+    tuned = row.get("tuned_on")
+    if not tuned:
+        return ""
+    steps = "-" if tuned["mean_steps"] is None else f"{tuned['mean_steps']:.2f}"
+    return f"{100 * tuned['success_rate']:.1f} %, {steps}"
+
+
+def plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    colours = dict(zip(DEPTH_MODES, ("tab:blue", "tab:green", "tab:red", "tab:purple")))
+    networks = iter(("black", "dimgrey", "darkgoldenrod"))
+    for row in rows:
+        if not shown(row) or row["controller"] == "no_move":
+            continue
+        name = row["controller"]
+        network = name.startswith("network")
+        mode = next((m for m in DEPTH_MODES if name.startswith(m)), None)
+        style = ("-" if network or name.endswith("_adaptive") else "--" if name.endswith("_constant") else ":")
+        ax.plot(range(1, STEPS + 1), [100 * v for v in row["success_at"]], marker="o" if network else None,
+                color=next(networks) if network else colours[mode], lw=2.2 if network else 1.3, ls=style,
+                label=name.removeprefix("network: ") + f" ({gain_text(row)})" * (not network))
+    ax.set_xlabel("look-and-move steps k")
+    ax.set_ylabel(f"success@k (%): RMS < {SUCCESS_RMS} mm from step k on, no badness")
+    ax.set_title(title)
+    ax.set_xticks(range(1, STEPS + 1))
+    ax.set_ylim(0, 101)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=6, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--task", default="servo6dof", choices=sorted(NETWORKS))
+    parser.add_argument("--splits", nargs="+", default=["test", "hard"])
+    parser.add_argument("--conditions", default="real", choices=("ideal", "real"))
+    parser.add_argument("--tune-tasks", type=int, default=TUNE_TASKS)
+    parser.add_argument("--out", type=Path, default=OUT, help="where the table and plots go")
+    args = parser.parse_args()
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    for split in args.splits:
+        part = [network_row(name, args.task, split, args.conditions) for name in NETWORKS[args.task]
+                if (OUT / name / "best.json").exists()]
+        part += controller_table(args.task, split=split, conditions=args.conditions, steps=STEPS, tune=True,
+                                 tune_tasks=args.tune_tasks)
+        rows += part
+        name = f"success_at_k_{args.task}_{split}_{args.conditions}.png"
+        plot(part, out / name, f"{args.task}, {split} split, {args.conditions} conditions")
+        print(f"{split}: done ({time.perf_counter() - start:.0f} s)", flush=True)
+    seconds = time.perf_counter() - start
+    command = (f"python -m bench.tuned_ibvs --task {args.task} --splits {' '.join(args.splits)} "
+               f"--conditions {args.conditions}" + (f" --tune-tasks {args.tune_tasks}"
+                                                    if args.tune_tasks != TUNE_TASKS else ""))
+    machine = machine_info()
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    (out / "tuned_ibvs.json").write_text(json.dumps({"command": command, "machine": machine, "seconds": seconds,
+                                                     "rows": rows}, indent=1) + "\n")
+    text = ["# Interaction-matrix controllers with tuned gains, in closed loop", "",
+            f"Command: `{command}`  ",
+            f"Date: {machine['date']}; machine: {machine['cpu']}, {machine['cores']} cores, torch {machine['torch']}, "
+            f"Python {platform.python_version()}, 1 torch thread; {seconds:.0f} s; load average at the end: {load}.",
+            "", __doc__.split("\n\n", 1)[1].strip(), "",
+            f"Tuning: {args.tune_tasks:,} training moves (a fixed random subset of the "
+            f"{'58,677' if args.task == 'servo6dof' else '1,023'}; all of them where there are fewer) under the "
+            f"conditions the splits are judged under (`{args.conditions}`: the training split's own draws); "
+            "constant gains "
+            f"{', '.join(f'{g:g}' for g in CONSTANT_GAINS)}; adaptive `lambda(||e||) = (l0 - linf) exp(-slope "
+            f"||e|| / (l0 - linf)) + linf` with `(l0, linf)` every ordered pair of distinct values of "
+            f"{', '.join(f'{g:g}' for g in ADAPTIVE_LEVELS)} and `|slope|` in "
+            f"{', '.join(f'{g:g}' for g in ADAPTIVE_SLOPES)} per mm of `||e||` (the seen feature error's norm "
+            "on the sensor), signed as `l0 - linf`; the best by success, then by mean steps. The hard split is "
+            "judged with the gains tuned on the (ordinary) training split. The `_damped` rows (the one-step "
+            "alpha) are in `tuned_ibvs.json` only.", "",
+            f"success@k: the share of tasks that end below {SUCCESS_RMS} mm RMS after {STEPS} steps with no "
+            "badness on the way and are below it at every step from k on (success@10 is the success rate); mean "
+            "steps: over the successes, the first step below the threshold; final RMS: the true image's RMS "
+            "marker error after the last step (median, 95th percentile, worst task); badness: any step with a "
+            "marker off the sensor or behind the camera (lost) or the camera nearer than 50 mm to a marker "
+            "(too close).", ""]
+    for split in args.splits:
+        text += [f"## {args.task}, {split} split, {args.conditions} conditions", "",
+                 table([r for r in rows if r["split"] == split]), "",
+                 f"![success@k]({f'success_at_k_{args.task}_{split}_{args.conditions}.png'})", ""]
+    (out / "tuned_ibvs.md").write_text("\n".join(text))
+    print("\n".join(text))
+
+
+if __name__ == "__main__":
+    main()
