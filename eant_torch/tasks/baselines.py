@@ -435,6 +435,20 @@ def tune_gain(task: ServoTask, mode: str, gains: list[Gain] | tuple[Gain, ...], 
     return best
 
 
+@functools.lru_cache(maxsize=8)
+def tuned_gains(name: str, *, conditions: str = "ideal", seed: int = 0, steps: int = 10,
+                tune_tasks: int = TUNE_TASKS) -> dict[str, dict[str, tuple[Gain, ClosedLoopResult]]]:
+    """Per :data:`DEPTH_MODES` mode: the ``constant`` (:data:`CONSTANT_GAINS`) and ``adaptive``
+    (:func:`adaptive_grid`) gain tuned by :func:`tune_gain` on ``tune_tasks`` training moves, with
+    their result there. Cached per process (every split is judged with the same tuned gains)."""
+    train = conditions_task(name, split="train", seed=seed, conditions=conditions)
+    tuning = tuning_subset(train, tune_tasks, seed=seed)
+    grids: dict[str, list[Gain]] = {"constant": [ConstantGain(g) for g in CONSTANT_GAINS],
+                                    "adaptive": list(adaptive_grid())}
+    return {mode: {kind: tune_gain(tuning, mode, grid, steps=steps) for kind, grid in grids.items()}
+            for mode in DEPTH_MODES}
+
+
 def _gain_fields(gain: Gain) -> dict[str, Any]:
     if isinstance(gain, AdaptiveGain):
         return {"alpha": None, "gain": "adaptive", "adaptive": [gain.at_zero, gain.at_infinity, gain.slope]}
@@ -467,19 +481,17 @@ def controller_table(name: str, *, split: str = "test", seed: int = 0, condition
              "one_step": float(task.fitness_of_motion(zero))}]
     if steps:
         rows[0].update(asdict(closed_loop(task, lambda inputs: zero, steps=steps)))
-    tuning = tuning_subset(train, tune_tasks, seed=seed) if tune else None
+    tuned = tuned_gains(name, conditions=conditions, seed=seed, steps=steps, tune_tasks=tune_tasks) if tune else {}
     for mode in DEPTH_MODES:
         alpha = damped_alpha(train, interaction_motion(train, mode))
         motion = interaction_motion(task, mode)
         variants: list[tuple[str, Gain, dict[str, Any]]] = [
             (mode, ConstantGain(1.0), {}), (f"{mode}_damped", ConstantGain(alpha), {})]
         variants += [(f"{mode}_gain_{gain.label()}", gain, {}) for gain in gains]
-        if tuning is not None:
-            for kind, grid in (("constant", [ConstantGain(g) for g in CONSTANT_GAINS]), ("adaptive", adaptive_grid())):
-                gain, result = tune_gain(tuning, mode, grid, steps=steps)
-                variants.append((f"{mode}_tuned_{kind}", gain, {"tuned_on": {
-                    "tasks": tuning.n_tasks, "grid": len(grid), "success_rate": result.success_rate,
-                    "mean_steps": result.mean_steps}}))
+        for kind, (gain, result) in tuned.get(mode, {}).items():
+            variants.append((f"{mode}_tuned_{kind}", gain, {"tuned_on": {
+                "tasks": min(tune_tasks, train.n_tasks), "success_rate": result.success_rate,
+                "mean_steps": result.mean_steps}}))
         for label, gain, extra in variants:
             row = {**head, "controller": label, **_gain_fields(gain), **extra}
             # one step from the start image: the gain at that image's error norm
