@@ -28,6 +28,7 @@ import torch
 from bench.common import ROOT, markdown_table, machine_info
 from eant_torch.genome.compiler import compile_genome
 from eant_torch.genome.linear import Genome
+from eant_torch.run.config import register_schemas
 from eant_torch.tasks.baselines import (
     ADAPTIVE_LEVELS, ADAPTIVE_SLOPES, CONSTANT_GAINS, DEPTH_MODES, SUCCESS_RMS, TUNE_TASKS, NetworkController, closed_loop,
     conditions_task, controller_table,
@@ -129,6 +130,7 @@ def main() -> None:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
+    register_schemas()  # conf/task/<task>_real.yaml extends the task's structured config (run/config.py)
     start = time.perf_counter()
     rows: list[dict[str, Any]] = []
     for split in args.splits:

@@ -6,6 +6,7 @@ import json
 import sys
 
 from eant_torch.cli import ArgumentParser, integer, number
+from eant_torch.run.config import register_schemas
 from eant_torch.tasks.baselines import (
     CONDITIONS, SUCCESS_RMS, TUNE_TASKS, AdaptiveGain, ConstantGain, Gain, controller_table,
 )
@@ -43,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
             gains.append(AdaptiveGain(at_zero=at_zero, at_infinity=at_infinity, slope=slope))
         except ValueError as error:
             parser.error(f"--adaptive must be L0,LINF,SLOPE (three numbers), got {text!r}: {error}")
+    register_schemas()  # conf/task/<task>_real.yaml extends the task's structured config (run/config.py)
     try:
         rows = controller_table(args.task, split=args.split, seed=args.seed, conditions=args.conditions,
                                 steps=args.closed_loop, gains=tuple(gains), tune=args.tune,
