@@ -9,7 +9,7 @@ import eant_torch
 
 ROOT = Path(eant_torch.__file__).parent
 # Lower layers first; a module may import from its own layer and from the layers after it in this list.
-LAYERS = ["cli", "controls", "run", "search", "exploitation", "tasks", "genome", "executors", "checks"]
+LAYERS = ["cli", "controls", "run", "search", "exploitation", "tasks", "genome", "executors", "schemas", "checks"]
 
 
 def module_name(path: Path) -> str:

@@ -241,8 +241,8 @@ def test_a_checkpoint_the_neat_control_cannot_use_is_one_line(tmp_path: Path, ch
 
 BAD = {
     "max_fevals=10": "max_fevals=10 is less than one NEAT generation (population=20 evaluations)",
-    "neat.config_file=nowhere.ini": "neat: config_file 'nowhere.ini': no such file",
-    "neat.checkpoint_every=0": "neat: checkpoint_every must be an integer >= 1, got 0",
+    "neat.config_file=nowhere.ini": "neat.config_file 'nowhere.ini': no such file",
+    "neat.checkpoint_every=0": "neat.checkpoint_every must be an integer >= 1, got 0",
     "exploitation=es": "exploitation: EANT's, not used by the NEAT control",
     "selection=legacy": "selection=legacy: EANT's, not used by the NEAT control",
     "offspring=3": "offspring=3: EANT's, not used by the NEAT control",

@@ -1,23 +1,19 @@
 """The run's typed configuration: structured configs for Hydra, checked once, at the edge.
 
 Each configurable component is a class with a typed, keyword-only constructor; that constructor
-is the one place its defaults, types and ranges are written. :func:`schema_of` derives a
-structured config (a dataclass) from it, and :func:`register_schemas` stores one per component
-in Hydra's ConfigStore (``conf/<group>/*.yaml`` extend them, so a preset lists only what it
-changes). Hydra then refuses an unknown key or a value of the wrong type when it composes the
-config; :func:`check` turns that refusal into one :class:`ConfigError` line naming the key, and
-:func:`build_component` turns a range error of the constructor into one as well. The top level is
-:class:`RunConfig`. Components receive plain typed values, never a DictConfig.
+is the one place its defaults, types and ranges are written. :mod:`eant_torch.schemas` derives a
+structured config (a dataclass) from it and stores one per component in Hydra's ConfigStore
+(``conf/<group>/*.yaml`` extend them, so a preset lists only what it changes); the top level is
+:class:`RunConfig`. Hydra then refuses an unknown key or a value of the wrong type when it composes
+the config; :func:`check` turns that refusal into one :class:`ConfigError` line naming the key, and
+:func:`build_component` turns a range error of the constructor into one as well. Components
+receive plain typed values, never a DictConfig.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-import inspect
-import types
-import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -26,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from eant_torch.checks import check_choice, check_in_range, check_int, check_probability
+from eant_torch.schemas import register_schemas as register_components, schema_of
 from eant_torch.genome.linear import ACTIVATIONS
 from eant_torch.search.selection import SELECTION_RULES
 
@@ -82,62 +79,10 @@ EANT_KEYS = ("offspring", "structural_mutation_probability", "crossover_probabil
              "selection", "clone_tolerance", "champion", "halving")
 """Top-level keys of EANT's search that a NEAT run (a ``neat`` node) must leave at their defaults."""
 
-COMPONENTS: dict[str, dict[str, str]] = {
-    "task": {"servo": "eant_torch.tasks.servo.ServoTask", "pole": "eant_torch.tasks.pole.PoleTask",
-             "gym": "eant_torch.tasks.gym.GymTask"},
-    "exploitation": {"cmaes": "eant_torch.exploitation.cmaes.CMAES", "es": "eant_torch.exploitation.es.EvolutionStrategy"},
-    "mutation": {"structural": "eant_torch.genome.mutation.StructuralMutation"},
-    "initial_structure": {"minimal": "eant_torch.genome.initial.Minimal", "full": "eant_torch.genome.initial.Full",
-                          "grow": "eant_torch.genome.initial.Grow", "layered": "eant_torch.genome.initial.Layered"},
-    "executor": {"serial": "eant_torch.executors.SerialExecutor", "process": "eant_torch.executors.ProcessExecutor",
-                 "ray": "eant_torch.executors.RayExecutor"},
-}
-"""The components each group may name, stored as ``<group>/<name>_schema`` (e.g. ``exploitation/cmaes_schema``)."""
-
-_PLAIN = (int, float, bool, str)
-
-
-def _field_type(annotation: Any) -> Any:
-    """The OmegaConf type of a constructor annotation: plain scalars and their Optional, else Any."""
-    if annotation in _PLAIN:
-        return annotation
-    args = typing.get_args(annotation)
-    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
-        rest = [a for a in args if a is not type(None)]
-        if len(rest) == 1 and rest[0] in _PLAIN and len(args) == 2:
-            return Optional[rest[0]]
-    return Any
-
-
-@functools.cache
-def schema_of(cls: type) -> type:
-    """A structured config (dataclass) of ``cls``'s keyword-only constructor: its keys, types and defaults.
-
-    A parameter without a default becomes a required key (``???``); a type OmegaConf cannot check
-    (a tensor, a tuple) is ``Any`` and left to the constructor; a parameter whose default is an
-    object (not a scalar or None) is for code, not for config files, and is left out.
-    """
-    try:
-        hints = typing.get_type_hints(cls.__init__)
-    except NameError:  # an annotation only a type checker can resolve: the constructor checks those values
-        hints = {}
-    fields: list[tuple[str, Any, Any]] = [("_target_", str, field(default=f"{cls.__module__}.{cls.__qualname__}"))]
-    for name, parameter in inspect.signature(cls).parameters.items():
-        if parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL):
-            continue
-        default = "???" if parameter.default is parameter.empty else parameter.default
-        if default is None or isinstance(default, _PLAIN):
-            fields.append((name, _field_type(hints.get(name, Any)), field(default=default)))
-    return dataclasses.make_dataclass(f"{cls.__name__}Config", fields)
-
-
 def register_schemas() -> None:
     """Store :class:`RunConfig` as ``run_schema`` and every component's schema in its group (idempotent)."""
-    store = ConfigStore.instance()
-    store.store(name="run_schema", node=RunConfig)
-    for group, names in COMPONENTS.items():
-        for name, target in names.items():
-            store.store(group=group, name=f"{name}_schema", node=schema_of(get_class(target)))
+    ConfigStore.instance().store(name="run_schema", node=RunConfig)
+    register_components()
 
 
 def _first_set(*values: Any) -> Any:
@@ -166,6 +111,10 @@ def composition_error(error: BaseException) -> ConfigError:
 
 def check(cfg: DictConfig) -> None:
     """Check the top-level values of a composed run config (the groups are checked as they are built)."""
+    known = {f.name for f in dataclasses.fields(RunConfig)}
+    for key in cfg:
+        if key not in known:
+            raise ConfigError(f"{key}: unknown top-level key (known: {', '.join(sorted(known))})")
     try:
         check_int("population", cfg.population, 1)
         check_int("offspring", cfg.offspring, 1, none_ok=True)
@@ -216,8 +165,14 @@ def typed(cfg: DictConfig, key: str) -> dict[str, Any]:
         cls = get_class(node._target_)
     except Exception as error:  # hydra raises a generic error for a bad path
         raise ConfigError(f"{key}._target_: cannot import {node._target_!r} ({error})") from None
+    schema = schema_of(cls)
+    known = [f.name for f in dataclasses.fields(schema)]
+    for name in node:
+        if name not in known:
+            raise ConfigError(f"{key}.{name}: unknown key (known: {', '.join(sorted(known[1:]))})")
     try:
-        merged = OmegaConf.merge(OmegaConf.structured(schema_of(cls)), node)
+        # the node's plain values, typed afresh: a node unpickled in a worker carries another copy of the schema
+        merged = OmegaConf.merge(OmegaConf.structured(schema), OmegaConf.to_container(node, resolve=True))
         values = OmegaConf.to_container(merged, resolve=True, throw_on_missing=True)
     except OmegaConfBaseException as error:
         problem = composition_error(error)
@@ -239,15 +194,19 @@ def build_component(cfg: DictConfig, key: str, **extra: Any) -> Any:
         raise ConfigError(f"{key}.{message}" if first in values else f"{key}: {message}") from None
 
 
+OTHER_CONFIG = ("-m", "--multirun", "-cn", "--config-name", "-cp", "--config-path", "-cd", "--config-dir")
+"""Hydra flags after which :func:`precheck` leaves the command line to Hydra."""
+
+
 def precheck(config_dir: str, overrides: list[str]) -> None:
     """Compose ``config.yaml`` with the command line's ``overrides`` (Hydra's own flags left out) and
     raise one :class:`ConfigError` line for a key or value Hydra refuses, before Hydra reports it at length."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
 
-    if any(arg in ("-m", "--multirun") for arg in overrides):
-        return  # a sweep's values are lists of choices: Hydra checks each job as it composes it
-    own = [arg for arg in overrides if not arg.startswith(("-", "hydra.", "hydra/", "+hydra.", "~hydra"))]
+    if any(arg.split("=", 1)[0] in OTHER_CONFIG for arg in overrides):
+        return  # a sweep's values are lists of choices, another config is another config: Hydra checks those
+    own = [arg for arg in overrides if "=" in arg and not arg.startswith(("-", "hydra.", "hydra/", "+hydra.", "~hydra"))]
     register_schemas()
     register_resolvers()
     with initialize_config_dir(config_dir=config_dir, version_base="1.3"):

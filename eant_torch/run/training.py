@@ -202,7 +202,7 @@ def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: 
           if state.solved_by is not None and state.fevals_at_solve is not None else []),
         ("fitness evaluations", f"{state.fevals:,}" + (f" (budget {max_fevals:,}: spent)" if max_fevals is not None
                                                         and state.fevals >= max_fevals else "")),
-        ("wall time", f"{state.wall_seconds:.1f} s in all ({seconds:.1f} s in this session)"),
+        ("wall time", f"{state.wall_seconds:.1f} s in all ({seconds:.1f} s in this process)"),
         ("artefacts", str(run_dir)),
         ("network", best.genome.render()[:100]),
     ]

@@ -10,6 +10,8 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
+from eant_torch.schemas import register_schemas
+
 CONF = Path(__file__).resolve().parents[2] / "conf" / "task"
 
 
@@ -22,6 +24,7 @@ def _config(name: str) -> tuple[type, dict[str, Any]]:
     """The task's class and arguments, composed as a run composes them (defaults lists included)."""
     if not (CONF / f"{name}.yaml").exists():
         raise ValueError(f"unknown task {name!r}; choose one of {task_names()}")
+    register_schemas(("task",))  # the task configs extend their class's schema
     with initialize_config_dir(config_dir=str(CONF.parent), version_base="1.3"):
         node = OmegaConf.to_container(compose(overrides=[f"+task={name}"]).task, resolve=True)
     return get_class(node.pop("_target_")), node
