@@ -44,7 +44,7 @@ exploitation:
   runs: 3
   keep: 2
   outputs: false
-  backend: torch
+  backend: eigen
   subsample: null
 executor:
   _target_: eant_torch.executors.ProcessExecutor

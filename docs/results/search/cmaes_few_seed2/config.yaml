@@ -42,15 +42,14 @@ exploitation:
   sigma0: 0.5
   popsize: null
   window: 5000
-  window_counts_start: true
-  inherited_sigma: null
+  count_start: true
   tol_improvement: 1.0e-05
   tol_std: 0.0005
   max_generations: 10000
   runs: 3
   keep: 2
   outputs: false
-  backend: torch
+  backend: eigen
   subsample: null
 executor:
   _target_: eant_torch.executors.ProcessExecutor

@@ -50,16 +50,14 @@ exploitation:
   sigma0: 0.5
   popsize: null
   window: 5000
-  window_counts_start: true
-  inherited_sigma: null
-  inherit_stds: false
+  count_start: true
   tol_improvement: 1.0e-05
   tol_std: 0.0005
   max_generations: 100000000
   runs: 1
   keep: 1
   outputs: false
-  backend: torch
+  backend: eigen
   subsample: null
 executor:
   _target_: eant_torch.executors.SerialExecutor

@@ -49,7 +49,7 @@ exploitation:
   runs: 3
   keep: 2
   outputs: false
-  backend: torch
+  backend: eigen
   subsample: 2048
 executor:
   _target_: eant_torch.executors.ProcessExecutor
