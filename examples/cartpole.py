@@ -11,8 +11,9 @@ import torch
 import eant_torch
 
 BUDGET = int(os.environ.get("EANT_EXAMPLE_BUDGET", 5_000))
+# experiment=gym: the run stops once a candidate's mean return over 100 fresh episodes reaches 475;
 # every fitness evaluation is the mean return of 3 episodes, seeded from the run's seed
-result = eant_torch.evolve("CartPole-v1", max_fevals=BUDGET, seed=0, population=4, **{"task.episodes": 3})
+result = eant_torch.evolve("CartPole-v1", experiment="gym", max_fevals=BUDGET, seed=0, **{"task.episodes": 3})
 print(f"training return {result.fitness:.0f} after {result.fevals:,} evaluations: {result.genome.render()}")
 
 net, env = result.network(), gymnasium.make("CartPole-v1")
