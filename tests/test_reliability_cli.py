@@ -2,7 +2,7 @@
 
 Each case calls the tool's ``main`` in-process and reads its stderr; the
 inputs are a missing file, a damaged one, a genome with another task's inputs
-and outputs (a 3 DOF network on ``--task servo6dof``) and out-of-range flags.
+and outputs (a 3 DOF network, 10 inputs and 3 outputs, on ``--task servo6dof``, 16 and 6) and out-of-range flags.
 Nothing is written by a refused call.
 """
 
@@ -35,13 +35,13 @@ CASES = [  # tool, arguments (placeholders from `inputs`), words the one line mu
     ("evaluate", "DAMAGED --task servo3dof", "damaged.json: not valid JSON"),
     ("evaluate", "HUGE --task servo3dof", "n_inputs must be an integer, got <an integer of 5,000 digits>"),
     ("evaluate", "WRONG_IO --task servo3dof", "the genome has 4 inputs and 2 outputs; task 'servo3dof' needs 10 and 3"),
-    ("evaluate", "BEST --task servo6dof", "the genome has 10 inputs and 3 outputs; task 'servo6dof' needs 20 and 6"),
+    ("evaluate", "BEST --task servo6dof", "the genome has 10 inputs and 3 outputs; task 'servo6dof' needs 16 and 6"),
     ("evaluate", "BEST --task servo3dof --closed-loop -1", "argument --closed-loop: must be an integer >= 0, got -1"),
     ("evaluate", "BEST --task nope", "argument --task: invalid choice: 'nope'"),
     ("evaluate", "WRONG_IO", "--task is needed"),  # a genome file outside a run directory: no run.json to name a task
     ("prune", "MISSING --task servo3dof", "missing.json: cannot read it"),
     ("prune", "WRONG_IO --task servo3dof --output OUT.json", "the genome has 4 inputs and 2 outputs"),
-    ("prune", "BEST --task servo6dof --output OUT.json", "task 'servo6dof' needs 20 and 6"),
+    ("prune", "BEST --task servo6dof --output OUT.json", "task 'servo6dof' needs 16 and 6"),
     ("prune", "BEST --task servo3dof --tolerance -1 --output OUT.json", "argument --tolerance: must be a finite number >= 0"),
     ("prune", "BEST --task servo3dof --tolerance nan --output OUT.json", "argument --tolerance: must be a finite number"),
     ("prune", "BEST --task servo3dof --generations 0 --output OUT.json", "generations must be an integer >= 1, got 0"),
@@ -49,7 +49,7 @@ CASES = [  # tool, arguments (placeholders from `inputs`), words the one line mu
     ("prune", "BEST --task servo3dof --output BEST", "exists; pass --overwrite to replace it"),
     ("reoptimise", "MISSING --task servo3dof --out OUT", "missing.json: cannot read it"),
     ("reoptimise", "WRONG_IO --task servo3dof --out OUT", "the genome has 4 inputs and 2 outputs"),
-    ("reoptimise", "BEST --task servo6dof --out OUT", "task 'servo6dof' needs 20 and 6"),
+    ("reoptimise", "BEST --task servo6dof --out OUT", "task 'servo6dof' needs 16 and 6"),
     ("reoptimise", "BEST --task servo3dof --sigma0 0 --out OUT", "argument --sigma0: must be a finite number > 0, got 0"),
     ("reoptimise", "BEST --task servo3dof --sigma0 inf --out OUT", "argument --sigma0: must be a finite number > 0"),
     ("reoptimise", "BEST --task servo3dof --seeds 0 --out OUT", "argument --seeds: must be an integer >= 1, got 0"),

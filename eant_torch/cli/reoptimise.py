@@ -118,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-fevals", type=integer(1), default=60_000, help="evaluations per seed")
     parser.add_argument("--sigma0", type=number(low=0.0, low_open=True), default=0.3)
     parser.add_argument("--subsample", type=integer(1), default=None)
-    parser.add_argument("--train-cases", type=integer(1), default=None, metavar="N",
+    parser.add_argument("--train-cases", type=int, default=None, metavar="N",
                         help="train on a fixed random sample of N training cases (seed 0)")
     parser.add_argument("--grow-to", type=integer(1, MAX_GROW), default=None, metavar="W",
                         help="first grow the network to at least W weights (seeded by --grow-seed)")
