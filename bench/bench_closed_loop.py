@@ -13,7 +13,8 @@ step (network, actuation, move and the next image fused); reference:
 kernel steps. Both are compiled before the clock ('first call s' is the
 compile, or a load from torch's on-disk cache). Wall time is the best of 5
 repeats; 'cpu' is the process CPU time of that repeat (the machine is shared:
-CPU time is what one core gives). Target: 1,000 fevals/s.
+CPU time is what one core gives); three rounds alternate the two loops and
+each keeps its best round. Target: 1,000 fevals/s.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ TARGET = 1000
 REAL6 = {"feature_noise": 1.0, "focal_error": 0.05, "gain_error": 0.03, "move_noise": 0.1, "turn_noise": 0.0005}
 
 
-def measure(*, fused: bool, dtype: torch.dtype = torch.float32, subset: int = SUBSET) -> dict[str, Any]:
+def setup(*, fused: bool, dtype: torch.dtype = torch.float32, subset: int = SUBSET) -> tuple[Any, dict[str, Any]]:
+    """The timed call (a fresh subsample, then the closed-loop fitness) and its row's fixed fields; compiles."""
     full = ServoTask(dof=6, split="train", dtype=dtype, objective="closed_loop", steps=STEPS, **REAL6)
     draw = torch.Generator().manual_seed(1)
     genome = minimal(16, 6, weight=0.01)
@@ -51,21 +53,31 @@ def measure(*, fused: bool, dtype: torch.dtype = torch.float32, subset: int = SU
 
     start = time.perf_counter()
     call()
-    first_call_s = time.perf_counter() - start
-    wall, cpu = timed(call, min_time=1.0)
     row = {"loop": "fused" if fused else "reference", "K": STEPS, "moves": subset or full.n_tasks, "P": P,
-           "weights": len(genome), "dtype": str(dtype).removeprefix("torch."), "fevals_per_s": P / wall,
-           "fevals_per_cpu_s": P / cpu, "ms_per_call": 1e3 * wall, "cpu_ms_per_call": 1e3 * cpu,
-           "first_call_s": first_call_s, "reference_us": reference_us()}
+           "weights": len(genome), "dtype": str(dtype).removeprefix("torch."),
+           "first_call_s": time.perf_counter() - start}
+    return call, row
+
+
+def measure(call: Any, row: dict[str, Any]) -> dict[str, Any]:
+    wall, cpu = timed(call, min_time=1.0)
+    row = {**row, "fevals_per_s": P / wall, "fevals_per_cpu_s": P / cpu, "ms_per_call": 1e3 * wall,
+           "cpu_ms_per_call": 1e3 * cpu, "reference_us": reference_us()}
     print(f"  {row['loop']}: {row['fevals_per_s']:.0f} fevals/s ({row['fevals_per_cpu_s']:.0f} by CPU time), "
-          f"{row['ms_per_call']:.2f} ms per call, first call {first_call_s:.1f} s, reference op "
-          f"{row['reference_us']:.0f} us", flush=True)
+          f"{row['ms_per_call']:.2f} ms per call, reference op {row['reference_us']:.0f} us", flush=True)
     return row
+
+
+ROUNDS = 3
 
 
 def main() -> None:
     torch.set_num_threads(1)
-    rows = [measure(fused=True), measure(fused=False)]
+    calls = [setup(fused=True), setup(fused=False)]
+    rounds = [[measure(call, row) for call, row in calls] for _ in range(ROUNDS)]  # alternating
+    rows = [max((r[i] for r in rounds), key=lambda row: row["fevals_per_cpu_s"]) for i in range(len(calls))]
+    for i, row in enumerate(rows):
+        row["every_round_fevals_per_cpu_s"] = [round(r[i]["fevals_per_cpu_s"]) for r in rounds]
     fused, reference = rows
     table = markdown_table(
         ["loop", "K", "moves", "P", "weights", "dtype", "fevals/s", "fevals/s by CPU time", "ms per call",
@@ -74,7 +86,9 @@ def main() -> None:
           round(r["fevals_per_cpu_s"]), round(r["ms_per_call"], 2), round(r["first_call_s"], 1),
           round(r["reference_us"])] for r in rows])
     notes = (f"6 DOF, realistic conditions, eq. (1) averaged over K = {STEPS} steps on a fresh subsample of "
-             f"{SUBSET:,} training moves per call, P = {P}, 1 torch thread. Fused {fused['fevals_per_s']:.0f} "
+             f"{SUBSET:,} training moves per call, P = {P}, 1 torch thread; {ROUNDS} rounds alternating the "
+             f"loops, each loop's round with the most fevals per CPU second kept (by CPU time, every round: fused "
+             f"{fused['every_round_fevals_per_cpu_s']}, reference {reference['every_round_fevals_per_cpu_s']}). Fused {fused['fevals_per_s']:.0f} "
              f"fevals/s ({fused['fevals_per_cpu_s']:.0f} by CPU time), "
              f"{fused['fevals_per_s'] / reference['fevals_per_s']:.2f}x the reference loop; target {TARGET:,}. "
              f"Load average at the end: {load_average(2)}.")

@@ -107,3 +107,18 @@ def test_success_at_k_against_a_hand_count(real3: ServoTask) -> None:
     for k in range(1, 6):
         expected = int((success & below[k - 1:].all(dim=0)).sum()) / real3.n_tasks
         assert result.success_at[k - 1] == expected
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--tune"], "--tune needs --closed-loop K"),
+    (["--closed-loop", "3", "--adaptive", "1,0.3"], "--adaptive must be L0,LINF,SLOPE"),
+    (["--closed-loop", "3", "--adaptive", "0.3,1,5"], "sign of at_zero - at_infinity"),
+    (["--closed-loop", "3", "--gain", "0"], "--gain"),
+])
+def test_cli_refuses_bad_gain_arguments(argv: list[str], message: str, capsys) -> None:
+    from eant_torch.cli.baselines import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--task", "servo3dof", *argv])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err

@@ -190,13 +190,14 @@ def _project(points: Tensor, offset: Tensor | None, focal: Tensor | None) -> lis
 
 def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, filled: Tensor,
               inputs: Tensor | None, state: Tensor | None, points: Tensor, offset: Tensor | None, target: Tensor,
-              focal: Tensor | None, gain: Tensor | None, move_noise: Tensor | None, feature_noise: Tensor | None
-              ) -> tuple[Tensor, list[Tensor], list[Tensor]]:
-    """One look-and-move step of ``P`` candidates: (eq. (1) ``[P]``, the new pose's planes, the new state's).
+              focal: Tensor | None, gain: Tensor | None, move_noise: Tensor | None, feature_noise: Tensor | None,
+              seen: list[Tensor] | None = None) -> tuple[Tensor, list[Tensor], list[Tensor], list[Tensor]]:
+    """One look-and-move step of ``P`` candidates: eq. (1) ``[P]`` and the planes of the new pose, state and image.
 
     The camera looks at the pose (``inputs [n_inputs, s]`` given: the start
     image's; else the image of ``points`` moved by ``offset``, plus
-    ``feature_noise [2M, s]``), the network commands, the robot actuates
+    ``feature_noise [2M, s]``; ``seen``: that image's planes where the last
+    step made them), the network commands, the robot actuates
     (``gain [dof, s]``, ``move_noise [dof, s]`` in controller units) and moves.
     The pose: 3 DOF the translation so far ``[3, P, s]`` (``points`` stay the
     start poses ``[3M, s]``), 6 DOF the moved points ``[3M, P, s]``.
@@ -208,7 +209,8 @@ def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_
         x = list(inputs.unbind(0))
     else:
         dof = 3 if offset is not None else 6
-        x = _image_inputs(_project(points, offset, focal), target, feature_noise, dof, dtype)
+        image = _project(points, offset, focal) if seen is None else seen
+        x = _image_inputs(image, target, feature_noise, dof, dtype)
     outputs, new_state = network(filled, x, state)
     commands = [y.to(target.dtype) for y in outputs]
     if gain is not None:
@@ -217,8 +219,9 @@ def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_
         commands = [c + move_noise[d] for d, c in enumerate(commands)]
     shape = (filled.shape[0], target.shape[-1])
     commands = [c.expand(shape) for c in commands]
-    errors, pose, _ = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
-    return -errors.mean(dim=-1).sqrt(), [p.expand(shape) for p in pose], [s.expand(shape) for s in new_state]
+    errors, pose, image = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
+    return (-errors.mean(dim=-1).sqrt(), [p.expand(shape) for p in pose], [s.expand(shape) for s in new_state],
+            image)
 
 
 def loop_steps(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, dof: int,
@@ -234,10 +237,10 @@ def loop_steps(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared
     ``[3M, P, s]``; ``[n_state, P, s]`` or None) as the next call reads them.
     """
     planes = None if state is None else list(state.unbind(0))
-    fitness = []
-    for j, moves in enumerate(move_noise):
-        value, pose, planes = _one_step(network, shared_depth, filled, inputs if j == 0 else None, planes,
-                                        points, offset, target, focal, gain, moves, feature_noise[j])
+    fitness, image = [], None
+    for j, moves in enumerate(move_noise):  # the image of a step is the next one's (no projecting twice)
+        value, pose, planes, image = _one_step(network, shared_depth, filled, inputs if j == 0 else None, planes,
+                                               points, offset, target, focal, gain, moves, feature_noise[j], image)
         fitness.append(value)
         if dof == 3:  # planes between the steps of a call: nothing stacked (no buffer) until the end
             offset = pose
