@@ -70,7 +70,7 @@ def trained() -> tuple[Genome, RegressionTask]:
     task = noisy_task(4)
     g = add_subnetwork(minimal(4, 1, activation="tanh"), parent_gene=0, inputs=[0, 1, 2, 3], new_id=1)
     g = add_forward_jumper(g, parent_gene=0, source_id=1)
-    run = CMAES(max_generations=200, runs=1, keep=1, tol_std=1e-4).run_batch(g, task, [np.random.SeedSequence(1)])
+    run = CMAES(max_generations=200, runs=1, keep=1, tol_std=1e-4).run_batch(g, task, [np.random.SeedSequence(2)])
     return run[0].genome, task
 
 

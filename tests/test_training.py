@@ -138,20 +138,34 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
         ("exploitation=es halving={rung:5}", "halving needs an exploitation whose runs can pause"),
     ],
 )
-def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, message: str) -> None:
-    result = train(tmp_path / "run", *override.split(" "), check=False, timeout=120)
-    assert result.returncode == 2, result.stderr
-    assert message in result.stderr, result.stderr
-    assert result.stderr.strip().count("\n") == 0, result.stderr
+def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, message: str, capsys) -> None:
+    """In process, as train.py runs them: Hydra's composition (precheck), then the run's own checks."""
+    from eant_torch.run.config import ConfigError, precheck
+    from eant_torch.run.training import main
+
+    overrides = ["generations=0", "exploitation.max_generations=2", "progress=false", "export=false",
+                 *override.split(" ")]  # should a value pass, the run is tiny
+    try:
+        precheck(str(ROOT / "conf"), overrides)
+    except ConfigError as error:
+        err = f"error: {error}\n"
+    else:
+        assert main(composed(*overrides), tmp_path / "run") == 2
+        err = capsys.readouterr().err
+    assert message in err, err
+    assert err.strip().count("\n") == 0, err
     assert not (tmp_path / "run" / "history.jsonl").exists()
 
 
-@pytest.mark.parametrize(("override", "message"), [("+colour=red", "colour"),
-                                                   ("colour=red", "colour")])
-def test_unknown_top_level_key_is_refused(tmp_path: Path, override: str, message: str) -> None:
+@pytest.mark.parametrize(("override", "message"), [
+    ("population=abc", "error: population: Value 'abc'"),  # refused as Hydra composes the config
+    ("exploitation.keep=5", "error: exploitation.keep must be an integer in [1, runs=3]"),  # as the run builds it
+    ("+colour=red", "error: colour: unknown top-level key"), ("colour=red", "colour")])
+def test_train_py_refuses_a_bad_value_in_one_line(tmp_path: Path, override: str, message: str) -> None:
     result = train(tmp_path / "run", override, check=False, timeout=120)
-    assert result.returncode != 0
-    assert message in result.stderr
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr and result.stderr.strip().count("\n") == 0, result.stderr
+    assert not (tmp_path / "run" / "history.jsonl").exists()
 
 
 # ------------------------------------------------------- damaged checkpoints, in-process through main()

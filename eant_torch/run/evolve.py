@@ -51,15 +51,13 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from eant_torch.checks import is_int, is_real
 from eant_torch.genome.compiler import CompiledNetwork, compile_genome
 from eant_torch.genome.linear import Genome, minimal
-from eant_torch.run.checkpoint import CheckpointError, check_fingerprint, load_checkpoint
-from eant_torch.run.config import (GROUPS, ConfigError, build_component, check, precheck, register_resolvers,
+from eant_torch.run.config import (GROUPS, ConfigError, check, precheck, register_resolvers,
                                    register_schemas)
-from eant_torch.run.directory import check_generation_resumable, check_run_dir, claim_run_dir, start_run_dir
-from eant_torch.run.reporters import (BestWriter, CheckpointWriter, HistoryWriter, ProgressBars,
-                                     TensorBoardReporter, close_bars)
-from eant_torch.run.training import (Built, build, build_halving, crossover_operator, fingerprint,
-                                     interrupted_line, saved_generation)
-from eant_torch.search.exploration import Exploration, ExplorationState, Member, Reporter
+from eant_torch.run.directory import claim_run_dir
+from eant_torch.run.reporters import close_bars
+from eant_torch.run.training import (Built, build, exploration, interrupted_line, prune, reporters,
+                                     resumable_state, saved_generation)
+from eant_torch.search.exploration import ExplorationState, Member
 from eant_torch.tasks.base import Task
 from eant_torch.tasks.function import FunctionTask
 
@@ -125,8 +123,8 @@ def evolve(task: Any, *, run_dir: str | Path | None = None, progress: bool = Tru
     if user_task is not None:
         _probe(user_task)
     with _claimed(run_dir, cfg):  # the directory is this run's alone from before its checkpoint is read
-        state = _resumable_state(cfg, run_dir) if run_dir is not None else None
-        built = _components(cfg, user_task)
+        state = resumable_state(cfg, run_dir) if run_dir is not None else None
+        built = build(cfg, task=user_task)
         threads = torch.get_num_threads()
         try:
             if cfg.torch_threads is not None:
@@ -292,68 +290,6 @@ def _literal(key: str, value: Any) -> str:
 
 
 # ------------------------------------------------------------------- the run
-def _resumable_state(cfg: DictConfig, run_dir: Path) -> ExplorationState | None:
-    """The checkpoint in ``run_dir`` to resume (after the same checks as ``train.py``), None to start afresh."""
-    if not check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=bool(cfg.get("overwrite", False))):
-        return None
-    saved = load_checkpoint(run_dir)
-    if saved is None:
-        raise CheckpointError(f"{run_dir}: the checkpoint disappeared while the run started")
-    state, saved_fingerprint = saved
-    check_fingerprint(run_dir, saved_fingerprint, fingerprint(cfg))
-    check_generation_resumable(run_dir, state.generation, cfg.generations)
-    return state
-
-
-def _components(cfg: DictConfig, task: Task | None) -> Built:
-    """The run's components from ``cfg``; a task object passed in stands in for the config's task
-    (the other components as :func:`~eant_torch.run.training.build` makes them)."""
-    if task is None:
-        return build(cfg)
-    if cfg.champion == "validation":
-        raise ConfigError("champion=validation: a task object passed to evolve has no validation split")
-    exploiter = build_component(cfg, "exploitation")
-    mutation = build_component(cfg, "mutation")
-    try:
-        exploiter.check_task(task)
-    except ValueError as error:
-        raise ConfigError(f"exploitation.{error}") from None
-    halving = build_halving(cfg.halving, exploiter)
-    executor = build_component(cfg, "executor")  # last: it may start workers
-    return Built(task=task, test_task=None, validation_task=None, exploiter=exploiter, mutation=mutation,
-                 initial_structure=build_component(cfg, "initial_structure"), halving=halving, executor=executor)
-
-
-def _exploration(cfg: DictConfig, built: Built, reporters: Sequence[Reporter]) -> Exploration:
-    """The exploration loop ``cfg`` describes (the same arguments as ``train.py``'s run)."""
-    return Exploration(
-        task=built.task, test_task=built.test_task, validation_task=built.validation_task,
-        exploiter=built.exploiter, mutation=built.mutation,
-        executor=built.executor, seed=cfg.seed, population=cfg.population, offspring=cfg.offspring,
-        structural_mutation_probability=cfg.structural_mutation_probability,
-        crossover_probability=cfg.crossover_probability,
-        crossover=crossover_operator() if cfg.crossover_probability > 0 else None,
-        output_activation=cfg.output_activation, initial_structure=built.initial_structure,
-        selection=cfg.selection, clone_tolerance=cfg.clone_tolerance, max_fevals=cfg.max_fevals,
-        halving=built.halving, reporters=reporters,
-    )
-
-
-def _reporters(cfg: DictConfig, built: Built, run_dir: Path | None, task_name: str | None) -> list[Reporter]:
-    bars = ProgressBars(generations=cfg.generations, enabled=cfg.progress, max_fevals=cfg.max_fevals,
-                        exploitation_budget=built.exploiter.planned_generations())
-    if run_dir is None:
-        return [bars]
-    config_text = start_run_dir(run_dir, cfg, task_name=task_name, overwrite=bool(cfg.overwrite))
-    return [  # train.py's writers in train.py's order (the checkpoint before the files made from it)
-        TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=built.exploiter.name),
-        CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
-        HistoryWriter(run_dir=run_dir),
-        BestWriter(run_dir=run_dir, export=cfg.export),
-        bars,
-    ]
-
-
 def _claimed(run_dir: Path | None, cfg: DictConfig) -> contextlib.AbstractContextManager[Any]:
     """The run directory's lock (:func:`~eant_torch.run.directory.claim_run_dir`); nothing without one."""
     if run_dir is None:
@@ -364,9 +300,9 @@ def _claimed(run_dir: Path | None, cfg: DictConfig) -> contextlib.AbstractContex
 def _run(cfg: DictConfig, built: Built, state: ExplorationState | None, run_dir: Path | None,
          task_name: str | None) -> tuple[ExplorationState, Genome | None]:
     try:
-        exploration = _exploration(cfg, built, _reporters(cfg, built, run_dir, task_name))
+        loop = exploration(cfg, built, reporters(cfg, built, run_dir, task_name))
         try:
-            state = exploration.run(cfg.generations, state)
+            state = loop.run(cfg.generations, state)
         except KeyboardInterrupt:
             with _sigint_ignored():
                 close_bars()
@@ -374,18 +310,7 @@ def _run(cfg: DictConfig, built: Built, state: ExplorationState | None, run_dir:
                 print(interrupted_line(run_dir, resume, generation=saved_generation(run_dir)),
                       file=sys.stderr, flush=True)
             raise
-        pruned = None
-        if cfg.pruning is not None:
-            from eant_torch.search.pruning import Pruner, prune_and_save
-
-            pruner = Pruner(tolerance=float(cfg.pruning), seed=cfg.seed)
-            if run_dir is None:
-                pruned = pruner.prune(state.champion.genome, built.task).genome
-            else:
-                prune_and_save(state.champion.genome, built.task, built.test_task, run_dir / "best_pruned.json",
-                               pruner=pruner)
-                pruned = Genome.load(run_dir / "best_pruned.json")
-        return state, pruned
+        return state, prune(cfg, built, state, run_dir)
     finally:
         with _sigint_ignored():
             built.executor.close()

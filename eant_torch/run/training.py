@@ -26,7 +26,9 @@ from eant_torch.run.checkpoint import CHECKPOINT, CheckpointError, check_fingerp
 from eant_torch.run.config import ConfigError, build_component, check, halving_config
 from eant_torch.executors import Executor
 from eant_torch.exploitation.base import Exploiter
-from eant_torch.search.exploration import Exploration, ExplorationError, ExplorationState, InitialStructure, Mutator
+from eant_torch.genome.linear import Genome
+from eant_torch.search.exploration import (Exploration, ExplorationError, ExplorationState, InitialStructure,
+                                           Mutator, Reporter)
 from eant_torch.search.halving import Halving, Pausable
 from eant_torch.run.search import RunState, Search
 from eant_torch.run.reporters import (BestWriter, CheckpointWriter, HistoryWriter, ProgressBars,
@@ -58,14 +60,19 @@ def fingerprint(cfg: DictConfig) -> dict[str, Any]:
     return {k: v for k, v in data.items() if k not in NOT_IN_FINGERPRINT}
 
 
-def build(cfg: DictConfig) -> Built:
-    """Build every component from the checked ``cfg`` (raises :class:`ConfigError`)."""
+def build(cfg: DictConfig, *, task: Task | None = None) -> Built:
+    """Build every component from the checked ``cfg`` (raises :class:`ConfigError`); ``task``: a task
+    object that stands in for the config's (the library's :func:`~eant_torch.run.evolve.evolve`)."""
     exploiter = build_component(cfg, "exploitation")
     mutation = build_component(cfg, "mutation")
-    task = build_component(cfg, "task")
     test_task = validation_task = None
-    task_class = type(task)
-    has_splits = "split" in inspect.signature(task_class).parameters
+    if task is not None:
+        has_splits = False
+        task_class = type(task)
+    else:
+        task = build_component(cfg, "task")
+        task_class = type(task)
+        has_splits = "split" in inspect.signature(task_class).parameters
     if has_splits:
         test_task = build_component(cfg, "task", split="test")
     if cfg.champion == "validation":
@@ -133,33 +140,55 @@ def train(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None,
 
 def _train_eant(cfg: DictConfig, run_dir: Path, *, task_name: str | None) -> ExplorationState:
     """:func:`train` of an EANT run, in a run directory this process holds (:func:`claim_run_dir`)."""
-    overwrite = bool(cfg.get("overwrite", False))
-    resuming = check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=overwrite)
     check(cfg)
-    state = None
-    if resuming:
-        saved = load_checkpoint(run_dir)
-        if saved is None:
-            raise CheckpointError(f"{run_dir / CHECKPOINT}: the checkpoint disappeared while the run started")
-        state, saved_fingerprint = saved
-        check_fingerprint(run_dir, saved_fingerprint, fingerprint(cfg))
-        check_generation_resumable(run_dir, state.generation, cfg.generations)
+    state = resumable_state(cfg, run_dir)
     built = build(cfg)  # last of the checks: it may start an executor's workers
     # Every check is done: from here on the run writes.
     if cfg.torch_threads is not None:
         torch.set_num_threads(cfg.torch_threads)
-    config_text = start_run_dir(run_dir, cfg, task_name=task_name, overwrite=overwrite)
-    optimiser = built.exploiter.name
-    reporters = [  # in this order: TensorBoard (a resume purges its steps past the checkpoint), the checkpoint,
+    started = time.perf_counter()
+    try:
+        state = exploration(cfg, built, reporters(cfg, built, run_dir, task_name)).run(cfg.generations, state)
+        prune(cfg, built, state, run_dir)
+    finally:
+        built.executor.close()
+    print(summary(state, run_dir, time.perf_counter() - started, cfg.max_fevals), file=sys.stderr, flush=True)
+    return state
+
+
+def resumable_state(cfg: DictConfig, run_dir: Path) -> ExplorationState | None:
+    """The checkpoint in ``run_dir`` to resume, checked against ``cfg``; None to start afresh."""
+    if not check_run_dir(run_dir, resume=cfg.get("resume"), overwrite=bool(cfg.get("overwrite", False))):
+        return None
+    saved = load_checkpoint(run_dir)
+    if saved is None:
+        raise CheckpointError(f"{run_dir / CHECKPOINT}: the checkpoint disappeared while the run started")
+    state, saved_fingerprint = saved
+    check_fingerprint(run_dir, saved_fingerprint, fingerprint(cfg))
+    check_generation_resumable(run_dir, state.generation, cfg.generations)
+    return state
+
+
+def reporters(cfg: DictConfig, built: Built, run_dir: Path | None, task_name: str | None) -> list[Reporter]:
+    """The run's reporters; with no ``run_dir`` only the progress bars (nothing is written)."""
+    bars = ProgressBars(generations=cfg.generations, enabled=cfg.progress, max_fevals=cfg.max_fevals,
+                        exploitation_budget=built.exploiter.planned_generations())
+    if run_dir is None:
+        return [bars]
+    config_text = start_run_dir(run_dir, cfg, task_name=task_name, overwrite=bool(cfg.get("overwrite", False)))
+    return [  # in this order: TensorBoard (a resume purges its steps past the checkpoint), the checkpoint,
         # then the files made from it (a resume rewrites them from the checkpoint): never ahead of it
-        TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=optimiser),
+        TensorBoardReporter(run_dir=run_dir, config_text=config_text, optimiser=built.exploiter.name),
         CheckpointWriter(run_dir=run_dir, fingerprint=fingerprint(cfg)),
         HistoryWriter(run_dir=run_dir),
         BestWriter(run_dir=run_dir, export=cfg.export),
-        ProgressBars(generations=cfg.generations, enabled=cfg.progress, max_fevals=cfg.max_fevals,
-                     exploitation_budget=built.exploiter.planned_generations()),
+        bars,
     ]
-    exploration = Exploration(
+
+
+def exploration(cfg: DictConfig, built: Built, reporters: Sequence[Reporter]) -> Exploration:
+    """The exploration loop that ``cfg`` describes, on the built components."""
+    return Exploration(
         task=built.task, test_task=built.test_task, validation_task=built.validation_task,
         exploiter=built.exploiter, mutation=built.mutation,
         executor=built.executor, seed=cfg.seed, population=cfg.population, offspring=cfg.offspring,
@@ -170,18 +199,19 @@ def _train_eant(cfg: DictConfig, run_dir: Path, *, task_name: str | None) -> Exp
         selection=cfg.selection, clone_tolerance=cfg.clone_tolerance, max_fevals=cfg.max_fevals,
         halving=built.halving, reporters=reporters,
     )
-    started = time.perf_counter()
-    try:
-        state = exploration.run(cfg.generations, state)
-        if cfg.pruning is not None:
-            from eant_torch.search.pruning import Pruner, prune_and_save
 
-            prune_and_save(state.champion.genome, built.task, built.test_task, run_dir / "best_pruned.json",
-                           pruner=Pruner(tolerance=float(cfg.pruning), seed=cfg.seed))
-    finally:
-        built.executor.close()
-    print(summary(state, run_dir, time.perf_counter() - started, cfg.max_fevals), file=sys.stderr, flush=True)
-    return state
+
+def prune(cfg: DictConfig, built: Built, state: ExplorationState, run_dir: Path | None) -> Genome | None:
+    """With ``pruning`` set, the champion pruned within that tolerance (saved as ``best_pruned.json``)."""
+    if cfg.pruning is None:
+        return None
+    from eant_torch.search.pruning import Pruner, prune_and_save
+
+    pruner = Pruner(tolerance=float(cfg.pruning), seed=cfg.seed)
+    if run_dir is None:
+        return pruner.prune(state.champion.genome, built.task).genome
+    prune_and_save(state.champion.genome, built.task, built.test_task, run_dir / "best_pruned.json", pruner=pruner)
+    return Genome.load(run_dir / "best_pruned.json")
 
 
 def summary(state: ExplorationState, run_dir: Path, seconds: float, max_fevals: int | None = None, *,

@@ -30,7 +30,6 @@ config) the run's champion is pruned at the end and saved as
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,7 +39,7 @@ import torch
 
 from eant_torch.checks import check_bool, check_in_range, check_int
 from eant_torch.exploitation.cmaes import CMAES
-from eant_torch.genome.linear import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome, GenomeError
+from eant_torch.genome.linear import INPUT, JUMPER_FORWARD, JUMPER_RECURRENT, NEURON, Genome
 from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks.base import Task
 
