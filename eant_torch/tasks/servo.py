@@ -366,14 +366,17 @@ class ServoTask(BuiltFromArguments):
     def _fused_fitness(self, net: CompiledNetwork, weights: Tensor) -> Tensor:
         """Eq. (1) after each step ``[K, P]`` (float64) through ``servo_loop.fused_closed_loop``."""
         if "inputs" not in self._loop or self._loop["inputs"].dtype != weights.dtype:
-            gain = self.disturbances.gain
-            self._loop.update(
-                inputs=self.inputs_as(weights.dtype).t().contiguous(),
-                gain=None if gain is None else gain.to(self.dtype).t().contiguous(),
-                moves=[None if (noise := self.disturbances.move_noise(look)) is None
-                       else (noise.to(self.dtype) / self.output_scale).t().contiguous() for look in range(self.steps)],
-                looks=[None if look == 0 else self._noise_rows(look) for look in range(self.steps)],
-            )
+            full, rows = (self, None) if self._source is None else self._source
+            block = full._loop_block()
+            columns = (block if rows is None else block.index_select(0, rows)).t().contiguous()
+            dof, width, steps = self.dof, 2 * len(MARKERS), self.steps
+            self._loop["inputs"] = self.inputs_as(weights.dtype).t().contiguous()
+            self._loop["gain"] = columns[:dof] if full.disturbances.gain is not None else None
+            moving = full._loop["moving"]
+            self._loop["moves"] = [columns[dof * (1 + k): dof * (2 + k)] if moving else None for k in range(steps)]
+            base = dof * (1 + steps)
+            self._loop["looks"] = [None if k == 0 or not full._loop["noisy"]
+                                   else columns[base + width * k: base + width * (k + 1)] for k in range(steps)]
         plan = NetworkPlan.cached(net)
         with torch.no_grad():
             per_step = fused_closed_loop(
@@ -381,6 +384,23 @@ class ServoTask(BuiltFromArguments):
                 self._loop["inputs"], self._errors.rows, self._errors.target, self._errors.focal,
                 self._loop["gain"], self._loop["moves"], self._loop["looks"])
         return per_step.to(torch.float64)
+
+    def _loop_block(self) -> Tensor:
+        """The fused loop's per-task rows ``[s, dof (1 + K) + 2M K]`` (simulation dtype, made once per full
+        task): the actuation gain, each move's noise in controller units, each look's image noise (look 0's
+        columns unused), in the order a subset gathers them (one ``index_select``, one transpose)."""
+        if "block" not in self._loop:
+            gain = self.disturbances.gain
+            parts = [torch.ones(self.n_tasks, self.dof, dtype=self.dtype) if gain is None else gain.to(self.dtype)]
+            moves = [self.disturbances.move_noise(look) for look in range(self.steps)]
+            looks = [self.disturbances.feature_noise(look) for look in range(self.steps)]
+            zeros_moves = torch.zeros(self.n_tasks, self.dof, dtype=self.dtype)
+            zeros_looks = torch.zeros(self.n_tasks, 2 * len(MARKERS), dtype=self.dtype)
+            parts += [zeros_moves if m is None else m.to(self.dtype) / self.output_scale for m in moves]
+            parts += [zeros_looks if f is None else f.to(self.dtype) for f in looks]
+            self._loop.update(block=torch.cat(parts, dim=1), moving=moves[0] is not None,
+                              noisy=looks[0] is not None)
+        return self._loop["block"]
 
     def _noise_rows(self, look: int) -> Tensor | None:
         """The feature noise of look ``look`` as the kernel reads it, ``[8, s]`` in ``dtype`` (cached)."""
