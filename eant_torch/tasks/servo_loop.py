@@ -1,20 +1,22 @@
-"""The fused closed-loop fitness: K look-and-move steps of P candidates in one compiled pass.
+"""The fused closed-loop fitness: look-and-move steps of P candidates, a few per compiled call.
 
-:meth:`ServoTask.closed_loop_fitness` steps a network and the kernel of
-``servo_kernel.py`` K times from Python: every step writes the poses and the
-next image's inputs of all candidate-task pairs to memory, runs the network's
-batched matmuls, and the actuation errors as separate ops. Here the whole loop
-is one function of ``[P, s]`` planes: the network is written out neuron by
-neuron (one multiply-add per gene, :class:`NetworkPlan`), the command is
-actuated (per-task gain, per-move noise), moved and projected by the same
-``servo_kernel._errors`` geometry, and the next image's inputs are made,
-K times over, so that ``torch.compile`` fuses it into one loop over the
-candidate-task pairs with K reductions (eq. (1) after each step) and nothing
-per step left in memory. Compiled once per network structure, DOF, K and task
-count (the population size is dynamic); ``compiled=False`` runs the same code
-eagerly (tests, or where compiling is unavailable). The numbers equal K
-explicit steps of the reference loop up to rounding (the sums of a neuron's
-inputs run in another order than the matmuls').
+:meth:`ServoTask.closed_loop_fitness` with ``loop="stepwise"`` steps a network
+and the kernel of ``servo_kernel.py`` K times from Python: every step writes
+the poses and the next image's inputs of all candidate-task pairs to memory,
+runs the network's batched matmuls, and the actuation errors as separate ops.
+Here a step is one function of ``[P, s]`` planes: the camera's image of the
+pose (plus that look's noise) makes the inputs, the network is written out
+gene by gene (one multiply-add per gene, :class:`NetworkPlan`,
+:func:`pass_source`), the command is actuated (per-task gain, per-move
+noise), moved and projected by the same ``servo_kernel._errors`` geometry,
+and eq. (1) is reduced over the tasks; :data:`STEPS_PER_CALL` such steps make
+one compiled function, which ``torch.compile`` fuses into one loop over the
+candidate-task pairs, only the pose (and recurrent state) written between
+calls. Compiled once per network structure, first or later call, task count
+and dtype (static shapes: minutes per structure on a cold cache);
+``compiled=False`` runs the same code eagerly (tests, or where compiling is
+unavailable). The numbers equal K explicit steps of the reference loop up to
+rounding (a neuron's inputs are summed in another order than the matmuls').
 """
 
 from __future__ import annotations
