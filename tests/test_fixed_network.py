@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from eant_torch.genome.linear import Genome
+from runs import TINY, refusal
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -56,12 +57,11 @@ def test_cmaes_fixed10_runs_on_a_pole_task_with_a_recurrent_layer(tmp_path: Path
     ("selection=best", "selection must be one of paper, legacy"),
     ("clone_tolerance=-1", "clone_tolerance must be a number in [0, 1)"),
     ("pruning=2", "pruning must be a number in [0, 1) or None"),
-    ("initial_structure.hidden=0", "initial_structure: hidden must be an integer >= 1"),
+    ("initial_structure.hidden=0", "initial_structure.hidden must be an integer in [1, 4,096]"),
 ])
-def test_bad_new_keys_stop_with_one_line_before_any_file(tmp_path: Path, override: str, message: str) -> None:
+def test_bad_new_keys_stop_with_one_line_before_any_file(tmp_path: Path, override: str, message: str, capsys) -> None:
     top_level = override.startswith(("selection", "clone", "pruning"))
-    overrides = [override] if top_level else ["+experiment=cmaes_fixed5", override]
-    result = train(tmp_path / "run", *overrides, check=False)
-    assert result.returncode == 2, result.stderr
-    assert message in result.stderr and result.stderr.strip().count("\n") == 0, result.stderr
+    overrides = [*TINY, override] if top_level else [*TINY, "+experiment=cmaes_fixed5", override]
+    err = refusal(tmp_path / "run", overrides, capsys)
+    assert message in err and err.strip().count("\n") == 0, err
     assert not (tmp_path / "run" / "config.yaml").exists()

@@ -73,3 +73,26 @@ def test_layers_import_downwards():
             if layer(target) in LAYERS and LAYERS.index(layer(target)) < LAYERS.index(source):
                 wrong.append(f"{module} -> {target}")
     assert not wrong, "imports that point up a layer: " + ", ".join(sorted(wrong))
+
+
+def test_the_old_module_paths_are_the_new_modules_with_a_warning():
+    import importlib
+    import sys
+    import warnings
+
+    from eant_torch._moved import MOVED
+
+    for old, new in MOVED.items():
+        sys.modules.pop(old, None)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            module = importlib.import_module(old)
+        assert module is importlib.import_module(new), old
+        assert any(issubclass(w.category, DeprecationWarning) and new in str(w.message) for w in caught), old
+
+
+def test_the_public_names_are_at_the_top_level():
+    import eant_torch
+
+    for name in eant_torch.__all__:
+        assert getattr(eant_torch, name) is not None, name

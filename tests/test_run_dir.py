@@ -110,15 +110,19 @@ def test_unwritable_run_directory_is_refused(tmp_path: Path) -> None:
     (["output_activation=relu"], "output_activation must be one of linear, tanh, sigmoid, got 'relu'"),
     (["executor=process", "executor.workers=0"], "workers must be an integer >= 1 or None"),
 ])
-def test_bad_values_stop_before_any_file_is_written(tmp_path: Path, overrides: list[str], message: str) -> None:
+def test_bad_values_stop_before_any_file_is_written(tmp_path: Path, overrides: list[str], message: str,
+                                                    capsys) -> None:
+    from runs import refusal
+
     run_dir = tmp_path / "run"
-    assert_one_line_error(train(f"hydra.run.dir={run_dir}", *FAST, *overrides), message)
+    err = refusal(run_dir, [*FAST, *overrides], capsys)
+    assert message in err and err.strip().count("\n") == 0, err
     assert not run_dir.exists() or not any(run_dir.iterdir()), sorted(run_dir.iterdir())
 
 
 def test_unwritable_parent_is_refused_without_root_privileges(tmp_path: Path, monkeypatch) -> None:
     """The same check as above where the tests run as root (for whom every directory is writable)."""
-    from eant_torch import run_dir
+    from eant_torch.run import directory as run_dir
     from eant_torch.run.directory import RunDirError, check_run_dir
 
     locked = tmp_path / "locked"

@@ -14,6 +14,8 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from eant_torch.genome.linear import Genome
+from runs import TINY as TINY_RUN
+from runs import composed, refusal
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["generations=2", "population=4", "exploitation.max_generations=30"]
@@ -140,18 +142,7 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
 )
 def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, message: str, capsys) -> None:
     """In process, as train.py runs them: Hydra's composition (precheck), then the run's own checks."""
-    from eant_torch.run.config import ConfigError, precheck
-    from eant_torch.run.training import main
-
-    overrides = ["generations=0", "exploitation.max_generations=2", "progress=false", "export=false",
-                 *override.split(" ")]  # should a value pass, the run is tiny
-    try:
-        precheck(str(ROOT / "conf"), overrides)
-    except ConfigError as error:
-        err = f"error: {error}\n"
-    else:
-        assert main(composed(*overrides), tmp_path / "run") == 2
-        err = capsys.readouterr().err
+    err = refusal(tmp_path / "run", [*TINY_RUN, *override.split(" ")], capsys)
     assert message in err, err
     assert err.strip().count("\n") == 0, err
     assert not (tmp_path / "run" / "history.jsonl").exists()
@@ -171,17 +162,6 @@ def test_train_py_refuses_a_bad_value_in_one_line(tmp_path: Path, override: str,
 # ------------------------------------------------------- damaged checkpoints, in-process through main()
 FAST = ["+experiment=cmaes_few", "population=2", "exploitation.max_generations=5", "progress=false",
         "export=false", "task.compiled=false"]
-
-
-def composed(*overrides: str):
-    from hydra import compose, initialize_config_dir
-
-    from eant_torch.run.config import register_resolvers, register_schemas
-
-    register_schemas()
-    register_resolvers()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=list(overrides))
 
 
 def valid_state(generation: int = 1):

@@ -254,7 +254,7 @@ class StructuralMutation:
         p_remove_recurrent: float = 0.0,
         p_add_input: float = 0.0,
         p_remove_input: float = 0.0,
-        input_fraction: float = 0.5,
+        input_fraction: float = 1.0,
         hidden_activation: str = "tanh",
         feed_all_outputs: bool = False,
         new_neurons: int = 1,

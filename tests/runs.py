@@ -1,0 +1,38 @@
+"""Runs in process, as ``train.py`` makes them: the config composed from ``conf/``, refusals read off stderr."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ["generations=0", "exploitation.max_generations=2", "progress=false", "export=false"]
+"""Put before a test's overrides: should a value it expects refused pass, the run is tiny."""
+
+
+def composed(*overrides: str) -> DictConfig:
+    """``conf/config.yaml`` with ``overrides``, composed as ``train.py`` composes the command line."""
+    from hydra import compose, initialize_config_dir
+
+    from eant_torch.run.config import register_resolvers, register_schemas
+
+    register_schemas()
+    register_resolvers()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def refusal(run_dir: Path, overrides: list[str], capsys) -> str:
+    """What ``train.py`` prints for ``overrides`` that it refuses (Hydra's composition, then the run's own
+    checks); the test fails if the run is not refused with exit code 2."""
+    from eant_torch.run.config import ConfigError, precheck
+    from eant_torch.run.training import main
+
+    try:
+        precheck(str(ROOT / "conf"), list(overrides))
+    except ConfigError as error:
+        return f"error: {error}\n"
+    capsys.readouterr()
+    assert main(composed(*overrides), run_dir) == 2
+    return capsys.readouterr().err
