@@ -61,6 +61,9 @@ def _servo_kernel_compiled_if_marked(request, monkeypatch) -> None:
 
 
 def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:  # compiling the kernel costs each test process tens of seconds on a fresh machine
+        if item.get_closest_marker("compiled"):
+            item.add_marker(pytest.mark.slow)
     if _elementwise_is_shape_invariant():
         return
     reason = "on this CPU, vectorised and scalar elementwise ops differ in the last bit (see conftest)"
