@@ -197,7 +197,11 @@ def write(rows: list[dict[str, Any]], servo: list[dict[str, Any]] | None, comman
         table.append([row["function"], row["n"], row["popsize"],
                       *(row[b]["median_evaluations"] for b in ("pycma", *OURS)), *ratios,
                       *(f"{row[b]['success_rate']:.0%}" for b in ("pycma", *OURS))])
-    text = ["# The batched CMA-ES against pycma", "", f"Command: `{command}`", "",
+    machine = machine_info()
+    text = ["# The batched CMA-ES against pycma", "", f"Command: `{command}`  ",
+            f"Date: {machine['date']}; machine: {machine['cpu']}, {machine['cores']} cores, torch {machine['torch']}, "
+            f"Python {machine['python']}, 1 torch thread. The seconds are each backend's wall time in one "
+            "process and are comparable only within one run.", "",
             __doc__.split("\n\n", 1)[1].strip(), "",
             markdown_table(["function", "n", "popsize", *(f"{b} median evals" for b in ("pycma", *OURS)),
                             *(f"{b} / pycma" for b in OURS), *(f"{b} success" for b in ("pycma", *OURS))], table)]

@@ -54,6 +54,7 @@ def test_process_pool_gives_the_serial_result(serial_result) -> None:
         assert stable(run_exploration(executor)) == serial_result
 
 
+@pytest.mark.slow  # the default backend's equality is the quick tests' (process pool, Ray)
 @pytest.mark.parametrize("backend", ["pycma", "eigen"])
 def test_every_backend_gives_the_same_result_on_every_executor(local_ray, serial_result, backend) -> None:
     reference = stable(run_exploration(SerialExecutor(), backend=backend))
