@@ -1,18 +1,17 @@
 """Evolve a controller for any Gymnasium environment (needs the ``gym`` extra).
 
 :class:`GymTask` runs every candidate on ``episodes`` episodes, all
-``P * episodes`` of them in one synchronous vector environment stepped in
-lockstep: one batched network step (``net.step``, recurrent state carried)
-and one vector-env step per time step. Fitness is the mean undiscounted
-episode return. Each episode slot counts rewards until its episode first
-ends (terminated or truncated); the vector env's next-step autoreset then
-starts a new episode in that slot, whose rewards are masked out.
+``P * episodes`` of them together: one batched network step (``net.step``,
+recurrent state carried) per time step, then one ``step`` of each episode
+still running; an episode that has ended (terminated or truncated) is not
+stepped again, so a batch costs what its episodes' own steps cost. Fitness
+is the mean undiscounted episode return.
 
 The environment is a registered id (``env_id="CartPole-v1"``, made with
-``gymnasium.make_vec``) or, for an unregistered one, ``env=``: an instance
-(each vector slot gets a ``copy.deepcopy`` of it), a factory (a callable
-returning a fresh instance, e.g. the class); either way the slots form a
-``gymnasium.vector.SyncVectorEnv``. Environments' own vectorised forms (e.g.
+``gymnasium.make``) or, for an unregistered one, ``env=``: an instance
+(each episode slot gets a ``copy.deepcopy`` of it), a factory (a callable
+returning a fresh instance, e.g. the class). Every slot is its own environment,
+reset with its episode's seed. Environments' own vectorised forms (e.g.
 CartPole's ``vector_entry_point``) are not used: they reset every slot from
 one random stream, so a candidate's start states would depend on the batch.
 
@@ -41,7 +40,6 @@ from eant_torch.tasks.base import BuiltFromArguments, checked_weights, network_d
 try:
     import gymnasium
     from gymnasium import spaces
-    from gymnasium.vector import AutoresetMode
 except ImportError:  # pragma: no cover - exercised only without the extra
     gymnasium = None
 
@@ -89,9 +87,9 @@ class GymTask(BuiltFromArguments):
         self.env_id, self.episodes, self.max_episode_steps, self.seed = env_id, episodes, max_episode_steps, int(seed)
         #: Fitness at which the exploiters ask :meth:`is_solved` (None: never solved).
         self.solve_threshold = check_finite("solve_return", solve_return, none_ok=True)
-        probe = self._make(1)
+        probe = self._make()
         try:
-            self.observation_space, self.action_space = probe.single_observation_space, probe.single_action_space
+            self.observation_space, self.action_space = probe.observation_space, probe.action_space
         finally:
             probe.close()
         if not isinstance(self.observation_space, spaces.Box):
@@ -104,7 +102,7 @@ class GymTask(BuiltFromArguments):
             self.n_outputs = int(np.prod(space.shape))
         else:
             raise ValueError(f"env {self.name}: only Discrete or Box actions are supported, got {space}")
-        self._envs: dict[int, Any] = {}  # num_envs -> vector env (training and check sizes)
+        self._envs: dict[int, list[Any]] = {}  # num_envs -> its environments (training and check sizes)
 
     # --------------------------------------------------------------- protocol
     def evaluate(self, net: nn.Module, weights: torch.Tensor) -> torch.Tensor:
@@ -142,55 +140,54 @@ class GymTask(BuiltFromArguments):
                 "episodes": self.episodes, "fresh_return_100": self.mean_return(net, w, episodes=100)}
 
     def close(self) -> None:
-        """Close the cached vector environments."""
-        envs, self._envs = self._envs, {}
-        for env in envs.values():
-            env.close()
+        """Close the cached environments."""
+        sizes, self._envs = self._envs, {}
+        for envs in sizes.values():
+            for env in envs:
+                env.close()
 
     # -------------------------------------------------------------- internals
-    def _make(self, num_envs: int):
+    def _make(self) -> Any:
+        """One environment of the task (with its episode cap)."""
         if self._factory is not None:
-            limit, factory = self.max_episode_steps, self._factory
-            make = factory if limit is None else (lambda: gymnasium.wrappers.TimeLimit(factory(), limit))
-            env = gymnasium.vector.SyncVectorEnv([make] * num_envs, autoreset_mode=AutoresetMode.NEXT_STEP)
-        else:
-            kwargs = {} if self.max_episode_steps is None else {"max_episode_steps": self.max_episode_steps}
-            env = gymnasium.make_vec(self.env_id, num_envs=num_envs, vectorization_mode="sync",
-                                     vector_kwargs={"autoreset_mode": AutoresetMode.NEXT_STEP}, **kwargs)
-        if env.metadata.get("autoreset_mode") != AutoresetMode.NEXT_STEP:  # the masking below relies on it
-            env.close()
-            raise ValueError(f"env {self.name}: expected next-step autoreset, got "
-                             f"{env.metadata.get('autoreset_mode')}")
-        return env
+            env = self._factory()
+            return env if self.max_episode_steps is None else gymnasium.wrappers.TimeLimit(env, self.max_episode_steps)
+        kwargs = {} if self.max_episode_steps is None else {"max_episode_steps": self.max_episode_steps}
+        return gymnasium.make(self.env_id, **kwargs)
 
-    def _vector_env(self, num_envs: int):
+    def _slots(self, num_envs: int) -> list[Any]:
+        """``num_envs`` environments, kept for the next batch of that size (at most two sizes alive)."""
         if num_envs not in self._envs:
-            if len(self._envs) >= 2:  # keep at most two sizes alive
-                self._envs.pop(next(iter(self._envs))).close()
-            self._envs[num_envs] = self._make(num_envs)
+            if len(self._envs) >= 2:
+                for env in self._envs.pop(next(iter(self._envs))):
+                    env.close()
+            self._envs[num_envs] = [self._make() for _ in range(num_envs)]
         return self._envs[num_envs]
 
     def _returns(self, net: nn.Module, weights: torch.Tensor, seeds: list[int]) -> np.ndarray:
-        """Returns ``[P, E]``: candidate ``p`` on episode seed ``seeds[e]`` is env slot ``p * E + e``."""
+        """Returns ``[P, E]``: candidate ``p`` on episode seed ``seeds[e]`` is slot ``p * E + e``."""
         P, E = weights.shape[0], len(seeds)
         N = P * E
-        env = self._vector_env(N)
-        observation, _ = env.reset(seed=seeds * P)
+        envs = self._slots(N)
+        observation = np.stack([np.asarray(env.reset(seed=seed)[0], dtype=np.float64).reshape(-1)
+                                for env, seed in zip(envs, seeds * P)])
         returns = np.zeros(N)
         running = np.ones(N, dtype=bool)
         hidden = None
         with torch.no_grad():
             while running.any():
-                x = torch.as_tensor(np.asarray(observation, dtype=np.float64).reshape(N, -1)).to(weights.dtype)
+                x = torch.as_tensor(observation).to(weights.dtype)
                 y, hidden = net.step(x.view(P, E, -1), hidden, weights=weights)
                 action = self._actions(y.reshape(N, -1).to(torch.float64).numpy())
-                observation, reward, terminated, truncated, _ = env.step(action)
-                returns += np.where(running, np.asarray(reward, dtype=np.float64), 0.0)
-                running &= ~(np.asarray(terminated) | np.asarray(truncated))
+                for slot in np.flatnonzero(running):
+                    seen, reward, terminated, truncated, _ = envs[slot].step(action[slot])
+                    observation[slot] = np.asarray(seen, dtype=np.float64).reshape(-1)
+                    returns[slot] += float(reward)
+                    running[slot] = not (terminated or truncated)
         return returns.reshape(P, E)
 
     def _actions(self, y: np.ndarray) -> np.ndarray:
-        """Network outputs ``[N, n_outputs]`` -> a batch of actions for the vector env."""
+        """Network outputs ``[N, n_outputs]`` -> one action per episode slot."""
         space = self.action_space
         if isinstance(space, spaces.Discrete):
             chosen = (y[:, 0] > 0).astype(np.int64) if space.n == 2 else np.argmax(y, axis=1)
@@ -224,7 +221,7 @@ def env_factory(env: Any) -> Any:
             try:
                 return copy.deepcopy(env)
             except Exception as error:  # noqa: BLE001 - any reason it cannot be copied
-                raise ValueError(f"env {describe_env(env)} cannot be copied for the vector slots ({error}); "
+                raise ValueError(f"env {describe_env(env)} cannot be copied for the episode slots ({error}); "
                                  "pass a factory (a function returning a fresh environment) instead") from None
         copy_of()  # fail now, not in the first evaluation
         return copy_of
