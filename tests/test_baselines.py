@@ -159,6 +159,7 @@ def _cli(*args: str) -> list[dict]:
     return [json.loads(line) for line in completed.stdout.splitlines()]
 
 
+@pytest.mark.slow  # the CLI in its own process over every controller
 def test_cli_prints_sane_json() -> None:
     rows = _cli("--task", "servo3dof", "--split", "test")
     names = ["no_move"] + [name + suffix for name in DEPTH_MODES for suffix in ("", "_damped")]

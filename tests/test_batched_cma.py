@@ -140,6 +140,7 @@ def test_every_backend_solves_a_regression(backend):
     assert result.fitness > 0.05 * result.stats["start_fitness"]
 
 
+@pytest.mark.slow  # 12 seeds on every backend; the validation study is the full check
 def test_backends_agree_in_distribution_on_a_regression():
     """Over 12 seeds, the batched strategies' and pycma's final fitness after 150 generations have the same median (within 25 %)."""
     task = RegressionTask.tanh_target(n_samples=48, n_inputs=3, n_outputs=2, scale=2.0, seed=1)

@@ -54,6 +54,7 @@ def test_subsamples_are_fresh_each_generation_and_differ_between_runs():
     assert np.array_equal(again.draw(), draws[0])
 
 
+@pytest.mark.slow  # a statistical check over long runs
 def test_subsampling_improves_the_network_much_like_the_full_set():
     full = max(r.fitness for r in CMAES(max_generations=60).run_batch(GENOME, TASK, seeds(1)))
     sub = max(r.fitness for r in CMAES(max_generations=60, subsample=256).run_batch(GENOME, TASK, seeds(1)))

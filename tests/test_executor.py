@@ -72,6 +72,7 @@ def test_ray_gives_the_serial_result(serial_result, local_ray) -> None:
         assert stable(run_exploration(executor)) == serial_result
 
 
+@pytest.mark.slow  # worker processes killed and respawned
 def test_a_killed_worker_has_its_job_rerun_and_the_result_is_unchanged(serial_result) -> None:
     executor = ProcessExecutor(workers=2)
     killed: list[int] = []
@@ -121,13 +122,15 @@ def test_ray_reruns_a_job_whose_worker_died(local_ray, tmp_path) -> None:
     assert (tmp_path / "marker").exists()
 
 
+@pytest.mark.slow  # worker processes killed and respawned
 def test_process_pool_reruns_a_job_whose_worker_died(tmp_path) -> None:
     with ProcessExecutor(workers=2) as executor:
         results = dict(executor.run(crash_once, [(str(tmp_path / "marker"), i) for i in range(4)]))
     assert results == {i: 2 * i for i in range(4)}
 
 
-@pytest.mark.parametrize("kind", ["serial", "process", "ray"])
+@pytest.mark.parametrize("kind", ["serial", pytest.param("process", marks=pytest.mark.slow),
+                                  pytest.param("ray", marks=pytest.mark.slow)])
 def test_a_failing_job_is_reported_with_its_index(kind, request) -> None:
     if kind == "ray":
         request.getfixturevalue("local_ray")

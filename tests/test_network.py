@@ -284,6 +284,7 @@ def test_nan_reaches_exactly_the_reference_nan_outputs() -> None:
         np.testing.assert_array_equal(got[[0, 2, 3]], compile_genome(genome, dtype=F64)(as_tensor(x[[0, 2, 3]])).numpy())
 
 
+@pytest.mark.slow  # torch.export traces the network
 # ------------------------------------------------------------------ export
 def test_export_runs_in_plain_torch(tmp_path, figure4: Genome) -> None:
     rng = np.random.default_rng(11)

@@ -118,6 +118,7 @@ def test_a_genome_of_another_task_is_refused() -> None:
         Pruner().prune(minimal(3, 1), noisy_task(4))
 
 
+@pytest.mark.slow  # a whole train.py run, then pruning
 def test_a_run_with_pruning_saves_the_pruned_champion(tmp_path) -> None:
     root = Path(__file__).resolve().parent.parent
     run_dir = tmp_path / "run"

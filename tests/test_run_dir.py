@@ -26,6 +26,19 @@ def train(*overrides: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
+def in_process(run_dir: Path, *overrides: str, capsys) -> subprocess.CompletedProcess:
+    """The run ``train.py`` would make in ``run_dir`` (its ``hydra.run.dir`` or ``resume=``), in this process."""
+    from runs import composed
+
+    from eant_torch.run.training import main
+
+    capsys.readouterr()
+    code = main(composed(*overrides), run_dir)
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(args=list(overrides), returncode=code, stdout=captured.out,
+                                       stderr=captured.err)
+
+
 def snapshot(path: Path) -> dict[str, bytes]:
     return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
 
@@ -48,18 +61,18 @@ def finished_run(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("how", ["resume", "run_dir"])
-def test_results_without_checkpoint_are_never_overwritten(finished_run: Path, how: str) -> None:
+def test_results_without_checkpoint_are_never_overwritten(finished_run: Path, how: str, capsys) -> None:
     before = snapshot(finished_run)
-    where = f"resume={finished_run}" if how == "resume" else f"hydra.run.dir={finished_run}"
-    result = train(where, *FAST)
+    where = [f"resume={finished_run}"] if how == "resume" else []
+    result = in_process(finished_run, *where, *FAST, capsys=capsys)
     words = ("no checkpoint.json",) if how == "resume" else ("holds another run's results", "overwrite=true")
     assert_one_line_error(result, str(finished_run), *words)
     assert snapshot(finished_run) == before
 
 
-def test_overwrite_true_replaces_the_old_results(finished_run: Path) -> None:
+def test_overwrite_true_replaces_the_old_results(finished_run: Path, capsys) -> None:
     (finished_run / "notes.txt").write_text("mine")
-    result = train(f"hydra.run.dir={finished_run}", "overwrite=true", *FAST)
+    result = in_process(finished_run, "overwrite=true", *FAST, capsys=capsys)
     assert result.returncode == 0, result.stderr
     assert len((finished_run / "history.jsonl").read_text().splitlines()) == 1  # this run's generation 0 only
     members = [json.loads(line) for line in (finished_run / "members.jsonl").read_text().splitlines()]
@@ -75,10 +88,10 @@ def test_resume_of_a_missing_directory_is_refused(tmp_path: Path) -> None:
     assert not missing.exists()
 
 
-def test_resume_of_a_file_is_refused(tmp_path: Path) -> None:
+def test_resume_of_a_file_is_refused(tmp_path: Path, capsys) -> None:
     path = tmp_path / "best.json"
     path.write_text("{}")
-    assert_one_line_error(train(f"resume={path}", *FAST), "a file, not a run directory")
+    assert_one_line_error(in_process(path, f"resume={path}", *FAST, capsys=capsys), "a file, not a run directory")
     assert path.read_text() == "{}"
 
 
@@ -135,29 +148,30 @@ def test_unwritable_parent_is_refused_without_root_privileges(tmp_path: Path, mo
         check_run_dir(locked)
 
 
-def test_resume_with_overwrite_is_refused(finished_run: Path) -> None:
+def test_resume_with_overwrite_is_refused(finished_run: Path, capsys) -> None:
     (finished_run / "checkpoint.json").write_text("{}")
     before = snapshot(finished_run)
-    assert_one_line_error(train(f"resume={finished_run}", "overwrite=true", *FAST), "contradict each other")
+    result = in_process(finished_run, f"resume={finished_run}", "overwrite=true", *FAST, capsys=capsys)
+    assert_one_line_error(result, "contradict each other")
     assert snapshot(finished_run) == before
 
 
-def test_overwrite_true_replaces_a_corrupt_checkpoint(tmp_path: Path) -> None:
+def test_overwrite_true_replaces_a_corrupt_checkpoint(tmp_path: Path, capsys) -> None:
     run = tmp_path / "run"
     run.mkdir()
     (run / "checkpoint.json").write_text('{"format": "eant-checkpoint/1", "state": {')
-    assert_one_line_error(train(f"hydra.run.dir={run}", *FAST), "corrupt checkpoint", "overwrite=true")
-    result = train(f"hydra.run.dir={run}", "overwrite=true", *FAST)
+    assert_one_line_error(in_process(run, *FAST, capsys=capsys), "corrupt checkpoint", "overwrite=true")
+    result = in_process(run, "overwrite=true", *FAST, capsys=capsys)
     assert result.returncode == 0, result.stderr
     assert json.loads((run / "checkpoint.json").read_text())["state"]["generation"] == 0
 
 
-def test_a_run_killed_before_its_first_generation_can_start_again(tmp_path: Path) -> None:
+def test_a_run_killed_before_its_first_generation_can_start_again(tmp_path: Path, capsys) -> None:
     run = tmp_path / "run"
     run.mkdir()
     for name in ("history.jsonl", "members.jsonl"):  # what a run writes at its start, before any result
         (run / name).write_text("")
     (run / "config.yaml").write_text("seed: 0\n")
-    result = train(f"hydra.run.dir={run}", *FAST)
+    result = in_process(run, *FAST, capsys=capsys)
     assert result.returncode == 0, result.stderr
     assert [json.loads(line)["generation"] for line in (run / "history.jsonl").read_text().splitlines()] == [0]

@@ -98,13 +98,17 @@ def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> 
     assert Genome.load(killed / "best.json") == Genome.load(reference / "best.json")
 
 
-def test_resume_refuses_a_different_configuration(tmp_path: Path) -> None:
+def test_resume_refuses_a_different_configuration(tmp_path: Path, capsys) -> None:
+    from eant_torch.run.training import main
+
     run_dir = tmp_path / "run"
-    train(run_dir, "+experiment=cmaes_few", "generations=0", "population=2", "exploitation.max_generations=10")
-    result = train(run_dir, "+experiment=cmaes_few", "generations=0", "population=2",
-                   "exploitation.max_generations=10", "seed=5", check=False)
-    assert result.returncode == 2
-    assert "seed" in result.stderr and "cannot resume" in result.stderr
+    base = ["+experiment=cmaes_few", "generations=0", "population=2", "exploitation.max_generations=10",
+            "progress=false", "export=false"]
+    assert main(composed(*base), run_dir) == 0
+    capsys.readouterr()
+    assert main(composed(*base, "seed=5"), run_dir) == 2
+    err = capsys.readouterr().err
+    assert "seed" in err and "cannot resume" in err and err.strip().count("\n") == 0, err
 
 
 def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
@@ -138,6 +142,8 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
         ("population=abc", "population: Value 'abc'"),
         ("exploitation.window=x", "exploitation.window: Value 'x'"),
         ("exploitation=es halving={rung:5}", "halving needs an exploitation whose runs can pause"),
+        ("+colour=red", "colour: unknown top-level key"),
+        ("colour=red", "colour"),
     ],
 )
 def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, message: str, capsys) -> None:
@@ -151,7 +157,7 @@ def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, mes
 @pytest.mark.parametrize(("override", "message"), [
     ("population=abc", "error: population: Value 'abc'"),  # refused as Hydra composes the config
     ("exploitation.keep=5", "error: exploitation.keep must be an integer in [1, runs=3]"),  # as the run builds it
-    ("+colour=red", "error: colour: unknown top-level key"), ("colour=red", "colour")])
+])
 def test_train_py_refuses_a_bad_value_in_one_line(tmp_path: Path, override: str, message: str) -> None:
     result = train(tmp_path / "run", override, check=False, timeout=120)
     assert result.returncode == 2, result.stderr
