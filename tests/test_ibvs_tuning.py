@@ -76,7 +76,10 @@ def test_tuning_picks_the_best_gain_on_a_small_grid(real3: ServoTask) -> None:
 
     best = max(range(len(grid)), key=lambda i: (key(results[i]), -i))
     gain, result = tune_gain(real3, "mean_matrix", grid, steps=6)
-    assert gain == grid[best] and result == results[best]
+    assert gain == grid[best] and result.success_rate == results[best].success_rate
+    # the same loop; its float sums may round differently in the last bit (see conftest's float_bits)
+    assert result.mean_steps == pytest.approx(results[best].mean_steps, rel=1e-12)
+    assert result.final_rms == pytest.approx(results[best].final_rms, rel=1e-9)
     assert results[0].success_rate < result.success_rate  # a gain of 0.05 cannot converge in 6 steps
 
 

@@ -175,9 +175,9 @@ def test_fitness_is_finite_for_any_output(values: list[float]) -> None:
 
 
 # ------------------------------------------------------------- fast = exact
-@pytest.mark.parametrize("compiled", [pytest.param(True, marks=pytest.mark.compiled), False])
+@pytest.mark.parametrize(("dof", "compiled"), [(3, False), pytest.param(3, True, marks=pytest.mark.compiled),
+                                               (6, False)])  # 6 DOF compiled: tests/test_servo_kernel.py
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-@pytest.mark.parametrize("dof", [3, 6])
 def test_fast_fitness_path_equals_the_geometric_one(dof: int, dtype: torch.dtype, compiled: bool) -> None:
     task = ServoTask(dof=dof, split="test", dtype=dtype, compiled=compiled)
     generator = torch.Generator().manual_seed(dof)
