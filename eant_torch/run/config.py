@@ -79,6 +79,7 @@ EANT_KEYS = ("offspring", "structural_mutation_probability", "crossover_probabil
              "selection", "clone_tolerance", "champion", "halving")
 """Top-level keys of EANT's search that a NEAT run (a ``neat`` node) must leave at their defaults."""
 
+
 def register_schemas() -> None:
     """Store :class:`RunConfig` as ``run_schema`` and every component's schema in its group (idempotent)."""
     ConfigStore.instance().store(name="run_schema", node=RunConfig)
