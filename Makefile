@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 # two test processes on the two cores (pytest-xdist); PYTEST_ARGS= runs in one
 PYTEST_ARGS ?= -n 2
 
-.PHONY: run test fuzz bench tensorboard clean
+.PHONY: run test test-compiled fuzz bench tensorboard clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,8 +17,12 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(PY) train.py +experiment=cmaes_few $(ARGS)
 
+# every test but those that compile the servo kernel (test-compiled: minutes of torch.compile on a cold cache)
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(PYTEST_ARGS) -m "not compiled"
+
+test-compiled: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS) -m compiled
 
 # the file readers fuzzed on purpose: fresh random damage, 10,000 genome files and 2,000 checkpoints (minutes)
 FUZZ_GENOMES     ?= 10000
