@@ -55,7 +55,7 @@ def test_process_pool_gives_the_serial_result(serial_result) -> None:
 
 
 @pytest.mark.slow  # the default backend's equality is the quick tests' (process pool, Ray)
-@pytest.mark.parametrize("backend", ["pycma", "eigen"])
+@pytest.mark.parametrize("backend", ["pycma"])  # eigen shares the default's batched state
 def test_every_backend_gives_the_same_result_on_every_executor(local_ray, serial_result, backend) -> None:
     reference = stable(run_exploration(SerialExecutor(), backend=backend))
     assert reference != serial_result  # another backend, another float trail

@@ -71,7 +71,7 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backend", ["cholesky", "pycma"])  # eigen shares cholesky's state class
+@pytest.mark.parametrize("backend", ["cholesky"])  # the other backends' paused state: tests/test_halving.py
 def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> None:
     overrides = ["+experiment=cmaes_few", "generations=3", "population=4", "exploitation.max_generations=30",
                  f"exploitation.backend={backend}", "export=false"]
