@@ -30,14 +30,20 @@ def saved_generation(run_dir: Path) -> int | None:
         return None
 
 
-@pytest.mark.slow
-def test_ctrl_c_after_a_checkpoint_saves_it_and_the_printed_command_resumes(tmp_path: Path) -> None:
-    run_dir = tmp_path / "run"
+def started(run_dir: Path, ready, poll: float) -> subprocess.Popen:
+    """``train.py`` running in ``run_dir``, once ``ready()`` holds (or it ended, or two minutes passed)."""
     command = [sys.executable, "train.py", f"hydra.run.dir={run_dir}", *OVERRIDES]
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and process.poll() is None and saved_generation(run_dir) is None:
-        time.sleep(0.05)
+    while time.time() < deadline and process.poll() is None and not ready():
+        time.sleep(poll)
+    return process
+
+
+@pytest.mark.slow
+def test_ctrl_c_after_a_checkpoint_saves_it_and_the_printed_command_resumes(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    process = started(run_dir, lambda: saved_generation(run_dir) is not None, poll=0.05)
     assert process.poll() is None, "the run ended before its first checkpoint"
     process.send_signal(signal.SIGINT)
     time.sleep(0.02)
@@ -66,11 +72,8 @@ def test_ctrl_c_after_a_checkpoint_saves_it_and_the_printed_command_resumes(tmp_
 @pytest.mark.slow
 def test_ctrl_c_before_any_checkpoint_says_nothing_is_saved(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    command = [sys.executable, "train.py", f"hydra.run.dir={run_dir}", *OVERRIDES]
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and process.poll() is None and not (run_dir / "run.json").exists():
-        time.sleep(0.02)  # the run has started writing: past its checks, in generation 0
+    # the run has started writing: past its checks, in generation 0
+    process = started(run_dir, (run_dir / "run.json").exists, poll=0.02)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, stderr
