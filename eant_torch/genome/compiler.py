@@ -45,6 +45,7 @@ agreement with the stack machine.
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -411,8 +412,8 @@ class _RecurrentController(_Controller):
         return y.contiguous(), new_state.contiguous()
 
 
-def export_network(net: CompiledNetwork, path: str | os.PathLike) -> None:
-    """Save ``net`` with its own weights as a ``torch.export`` program (batch size dynamic).
+def export_network(net: CompiledNetwork, path: str | os.PathLike | io.BytesIO) -> None:
+    """Save ``net`` with its own weights as a ``torch.export`` program (batch size dynamic) to a file or buffer.
 
     The file needs only torch to run::
 
@@ -435,4 +436,4 @@ def export_network(net: CompiledNetwork, path: str | os.PathLike) -> None:
         )
     else:
         program = torch.export.export(_Controller(net).eval(), (x,), dynamic_shapes={"x": {0: batch}})
-    torch.export.save(program, os.fspath(path))
+    torch.export.save(program, path if isinstance(path, io.BytesIO) else os.fspath(path))

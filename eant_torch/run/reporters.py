@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -20,8 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from eant_torch.run.checkpoint import (RunWriteError, atomic_write_bytes, atomic_write_text, save_checkpoint,
-                                      sync_directory)
+from eant_torch.run.checkpoint import atomic_write_bytes, atomic_write_text, save_checkpoint
 from eant_torch.search.exploration import ExplorationState, Member, Reporter
 
 HISTORY = "history.jsonl"
@@ -102,32 +100,21 @@ class BestWriter(Reporter):
     def _write(self, best: Member, generation: int) -> None:
         if self.export:
             _export(best, self.run_dir / "best_network.pt2")
-        figure = _topology_figure(best)
-        if figure is not None:
-            buffer = io.BytesIO()
-            figure.savefig(buffer, format="png", dpi=100)
-            atomic_write_bytes(self.run_dir / "best_topology.png", buffer.getvalue())
+        png = _topology_png(best)
+        if png is not None:
+            atomic_write_bytes(self.run_dir / "best_topology.png", png)
         text = json.dumps(best.genome.to_dict(record=best.record(), generation=generation), indent=1) + "\n"
         atomic_write_text(self.run_dir / BEST, text)
         self._best_id = best.id
 
 
 def _export(best: Member, path: Path) -> None:
-    """The champion as a ``torch.export`` program at ``path``, through a temporary file renamed into place."""
+    """The champion as a ``torch.export`` program at ``path``, written whole or not at all."""
     from eant_torch.genome.compiler import compile_genome, export_network
 
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        export_network(compile_genome(best.genome), tmp)
-        os.replace(tmp, path)
-    except (OSError, RuntimeError) as error:
-        tmp.unlink(missing_ok=True)
-        if isinstance(error, OSError):
-            raise RunWriteError(path, error) from None
-        if "writ" not in str(error):  # not torch's file writer: a failure of the export itself
-            raise
-        raise RunWriteError(path, OSError(str(error).strip().splitlines()[-1])) from None
-    sync_directory(path.parent)
+    buffer = io.BytesIO()
+    export_network(compile_genome(best.genome), buffer)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 class TensorBoardReporter(Reporter):
@@ -168,9 +155,11 @@ class TensorBoardReporter(Reporter):
         if row["fevals_per_second"] is not None:
             add("perf/fevals_per_second", row["fevals_per_second"], step)
         add("perf/fevals", row["fevals"], step)
-        figure = _topology_figure(state.best)
-        if figure is not None:
-            self.writer.add_figure("topology/best_network", figure, step)  # closes the figure
+        png = _topology_png(state.best)
+        if png is not None:
+            from matplotlib.image import imread
+
+            self.writer.add_image("topology/best_network", imread(io.BytesIO(png)), step, dataformats="HWC")
         self.writer.flush()
 
     def on_end(self, state: ExplorationState) -> None:
@@ -320,6 +309,26 @@ def close_bars() -> None:
 
     for bar in list(getattr(tqdm, "_instances", ())):
         bar.close()
+
+
+_drawn: list[Any] = [None, None]  # the last member drawn, its PNG
+
+
+def _topology_png(member: Member) -> bytes | None:
+    """The member's topology picture as PNG bytes (None without matplotlib), drawn once per member.
+
+    ``best_topology.png`` and TensorBoard show the same picture, and the best
+    member often stays the same for generations: a drawing costs about 0.5 s.
+    """
+    if _drawn[0] is not member:
+        figure = _topology_figure(member)
+        png = None
+        if figure is not None:
+            buffer = io.BytesIO()
+            figure.savefig(buffer, format="png", dpi=100)
+            png = buffer.getvalue()
+        _drawn[:] = [member, png]
+    return _drawn[1]
 
 
 def _topology_figure(member: Member):
