@@ -64,6 +64,8 @@ def pytest_collection_modifyitems(config, items) -> None:
     for item in items:  # compiling the kernel costs each test process tens of seconds on a fresh machine
         if item.get_closest_marker("compiled"):
             item.add_marker(pytest.mark.slow)
+    # the slow tests first: pytest-xdist hands tests out in this order, so none of them is left for the end
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
     if _elementwise_is_shape_invariant():
         return
     reason = "on this CPU, vectorised and scalar elementwise ops differ in the last bit (see conftest)"

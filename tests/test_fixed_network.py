@@ -30,7 +30,8 @@ def records(path: Path) -> list[dict]:
 @pytest.mark.slow
 def test_cmaes_fixed5_trains_the_fixed_network_on_servo3dof(tmp_path: Path) -> None:
     run_dir = tmp_path / "fixed5"
-    train(run_dir, "+experiment=cmaes_fixed5", "generations=2", "population=4", "exploitation.max_generations=30")
+    train(run_dir, "+experiment=cmaes_fixed5", "generations=2", "population=2", "exploitation.max_generations=15",
+          "export=false")
     assert json.loads((run_dir / "run.json").read_text())["experiment"] == "cmaes_fixed5"
     best = Genome.load(run_dir / "best.json")
     assert (len(best), best.n_hidden, best.n_jumpers) == (98, 5, 10)

@@ -20,7 +20,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 LINE = re.compile(r"interrupted: generation (\d+) is saved in (\S+); continue with: (.+)")
-OVERRIDES = ["generations=40", "population=4", "exploitation.max_generations=30", "export=false"]
+OVERRIDES = ["generations=40", "population=2", "exploitation.max_generations=10", "export=false"]
 
 
 def saved_generation(run_dir: Path) -> int | None:

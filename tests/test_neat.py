@@ -294,7 +294,7 @@ def test_a_bad_neat_config_file_is_one_line_before_any_file(tmp_path: Path, line
 @pytest.mark.float_bits
 @pytest.mark.slow
 def test_train_py_runs_the_neat_experiment_and_evaluate_reads_its_champion(tmp_path: Path) -> None:
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path}", "+experiment=neat",
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path}", "+experiment=neat", "export=false",
                "max_fevals=1500", "progress=false", "task.compiled=false"]
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr

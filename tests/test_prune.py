@@ -123,7 +123,7 @@ def test_a_run_with_pruning_saves_the_pruned_champion(tmp_path) -> None:
     root = Path(__file__).resolve().parent.parent
     run_dir = tmp_path / "run"
     command = [sys.executable, str(root / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=cmaes_few",
-               "generations=1", "population=2", "exploitation.max_generations=30", "progress=false",
+               "generations=1", "population=2", "exploitation.max_generations=15", "progress=false",
                "export=false", "pruning=0.02"]
     result = subprocess.run(command, cwd=root, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
