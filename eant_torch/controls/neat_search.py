@@ -60,7 +60,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from eant_torch.run.checkpoint import CHECKPOINT, CheckpointError, atomic_write_text, check_fingerprint
+from eant_torch.run.checkpoint import (CHECKPOINT, CheckpointError, atomic_write_bytes, atomic_write_text,
+                                      check_fingerprint)
 from eant_torch.checks import check_int, is_int, is_real
 from eant_torch.run.config import ConfigError, build_component, check
 from eant_torch.search.exploration import ExplorationError, Member, evaluate_genome
@@ -69,6 +70,7 @@ from eant_torch.controls.neat_genome import NEAT_ACTIVATIONS, LinearOutputGenome
 from eant_torch.genome.compiler import CompiledNetwork
 from eant_torch.genome.mixed import NetworkBatch
 from eant_torch.run.directory import check_generation_resumable, check_run_dir, start_run_dir
+from eant_torch.run.reporters import add_png, export_champion, figure_png
 from eant_torch.tasks.base import Task
 
 DEFAULT_CONFIG_FILE = Path(__file__).resolve().parents[2] / "conf" / "neat" / "default.ini"
@@ -506,13 +508,12 @@ class NeatArtefacts:
             if self.saved != state.generation:
                 self.checkpoint(state)
             if self.export:
-                from eant_torch.genome.compiler import compile_genome, export_network
-
-                export_network(compile_genome(state.champion.genome), self.run_dir / "best_network.pt2")
+                export_champion(state.champion, self.run_dir / "best_network.pt2")
             figure = _topology_figure(state.champion)
             if figure is not None:
-                figure.savefig(self.run_dir / "best_topology.png", dpi=100)
-                self.writer.add_figure("topology/best_network", figure, state.generation)
+                png = figure_png(figure)
+                atomic_write_bytes(self.run_dir / "best_topology.png", png)
+                add_png(self.writer, "topology/best_network", png, state.generation)
         self.close()
 
     def close(self) -> None:

@@ -99,7 +99,7 @@ class BestWriter(Reporter):
 
     def _write(self, best: Member, generation: int) -> None:
         if self.export:
-            _export(best, self.run_dir / "best_network.pt2")
+            export_champion(best, self.run_dir / "best_network.pt2")
         png = _topology_png(best)
         if png is not None:
             atomic_write_bytes(self.run_dir / "best_topology.png", png)
@@ -108,7 +108,7 @@ class BestWriter(Reporter):
         self._best_id = best.id
 
 
-def _export(best: Member, path: Path) -> None:
+def export_champion(best: Member, path: Path) -> None:
     """The champion as a ``torch.export`` program at ``path``, written whole or not at all."""
     from eant_torch.genome.compiler import compile_genome, export_network
 
@@ -157,9 +157,7 @@ class TensorBoardReporter(Reporter):
         add("perf/fevals", row["fevals"], step)
         png = _topology_png(state.best)
         if png is not None:
-            from matplotlib.image import imread
-
-            self.writer.add_image("topology/best_network", imread(io.BytesIO(png)), step, dataformats="HWC")
+            add_png(self.writer, "topology/best_network", png, step)
         self.writer.flush()
 
     def on_end(self, state: ExplorationState) -> None:
@@ -322,13 +320,23 @@ def _topology_png(member: Member) -> bytes | None:
     """
     if _drawn[0] is not member:
         figure = _topology_figure(member)
-        png = None
-        if figure is not None:
-            buffer = io.BytesIO()
-            figure.savefig(buffer, format="png", dpi=100)
-            png = buffer.getvalue()
+        png = None if figure is None else figure_png(figure)
         _drawn[:] = [member, png]
     return _drawn[1]
+
+
+def figure_png(figure: Any) -> bytes:
+    """A matplotlib figure as PNG bytes (100 dpi), for an atomic write or a TensorBoard image."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=100)
+    return buffer.getvalue()
+
+
+def add_png(writer: Any, tag: str, png: bytes, step: int) -> None:
+    """A PNG as a TensorBoard image."""
+    from matplotlib.image import imread
+
+    writer.add_image(tag, imread(io.BytesIO(png)), step, dataformats="HWC")
 
 
 def _topology_figure(member: Member):
