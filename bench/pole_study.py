@@ -11,6 +11,11 @@ to the end of the solving generation (``fevals``, the jobs run beside the
 solver's included), generations, the solving member's network size and its
 generalisation score (of 625 starts). ``--merge A.json B.json`` combines the
 rows of earlier invocations (e.g. two halves run side by side).
+
+``--restarts K`` restarts an unsolved run (a fresh run, seed ``100 * seed + k``
+for attempt ``k``) up to ``K`` attempts in all, as one restarts a fixed-network
+CMA-ES that stopped without solving: the seed's count is every evaluation of
+its failed attempts plus the solving attempt's ``fevals_at_solve``.
 """
 
 from __future__ import annotations
@@ -72,6 +77,21 @@ def one_run(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: 
     return row
 
 
+def restarted(task: str, seed: int, run_dir: Path, overrides: list[str], timeout: float, experiment: str,
+              attempts: int) -> dict[str, Any]:
+    """``one_run`` again on fresh seeds until one solves (at most ``attempts``), its counts summed."""
+    spent, tries = 0, []
+    for attempt in range(attempts):
+        row = one_run(task, 100 * seed + attempt, run_dir / f"attempt{attempt}", overrides, timeout, experiment)
+        tries.append({k: row.get(k) for k in ("seed", "status", "solved", "fevals", "fevals_at_solve", "wall_s")})
+        if row["solved"]:
+            return {**row, "seed": seed, "attempts": tries, "fevals_at_solve": spent + row["fevals_at_solve"],
+                    "fevals": spent + row["fevals"], "wall_s": round(sum(t["wall_s"] for t in tries), 1)}
+        spent += row.get("fevals") or 0
+    return {"seed": seed, "status": "unsolved", "solved": False, "attempts": tries, "fevals": spent,
+            "wall_s": round(sum(t["wall_s"] for t in tries), 1)}
+
+
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     solved = [r for r in rows if r["solved"]]
     out: dict[str, Any] = {"runs": len(rows), "solved": len(solved)}
@@ -100,6 +120,7 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="JSON result (default docs/results/pole/<task>.json)")
     parser.add_argument("--merge", nargs="+", default=None, help="combine these result files instead of running")
     parser.add_argument("--resume", action="store_true", help="continue runs whose directories exist")
+    parser.add_argument("--restarts", type=int, default=1, help="attempts per seed: an unsolved run is restarted")
     parser.add_argument("overrides", nargs="*", help="extra train.py overrides")
     args = parser.parse_args()
     out = Path(args.out) if args.out else ROOT / "docs" / "results" / "pole" / f"{args.task}.json"
@@ -121,14 +142,19 @@ def main() -> None:
                      "or pass --resume to continue them")
     rows = []
     for seed in seeds(args.seeds):
-        row = one_run(args.task, seed, Path(args.runs_dir) / args.task / f"seed{seed}", args.overrides, args.timeout,
-                      args.experiment)
+        run_dir = Path(args.runs_dir) / args.task / f"seed{seed}"
+        if args.restarts > 1:
+            row = restarted(args.task, seed, run_dir, args.overrides, args.timeout, args.experiment, args.restarts)
+        else:
+            row = one_run(args.task, seed, run_dir, args.overrides, args.timeout, args.experiment)
         rows.append(row)
-        print(json.dumps({k: v for k, v in row.items() if k != "network"}), flush=True)
+        print(json.dumps({k: v for k, v in row.items() if k not in ("network", "attempts")}), flush=True)
+    restarts = [f"--restarts {args.restarts}"] if args.restarts > 1 else []
     result = {"task": args.task, "experiment": args.experiment, "overrides": args.overrides,
-              "timeout_s": args.timeout,
+              "timeout_s": args.timeout, **({"restarts": args.restarts} if restarts else {}),
               "command": " ".join(["python bench/pole_study.py", f"--task {args.task}", f"--seeds {args.seeds}",
-                                   f"--experiment {args.experiment}", f"--timeout {args.timeout:g}", *args.overrides]),
+                                   f"--experiment {args.experiment}", f"--timeout {args.timeout:g}", *restarts,
+                                   *args.overrides]),
               "summary": summary(rows), "rows": rows}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
