@@ -71,6 +71,33 @@ def operations_per_step(net_macs: int) -> dict[str, int]:
     return {"flops": flops, "libm_calls": 2 * 4 * 4 + 1}
 
 
+def libm_floor_ns(steps: int = 2_000_000) -> float:
+    """Nanoseconds of one step's elementary functions alone: 16 sin, 16 cos and 1 tanh, as the loop calls them.
+
+    The compiled loop keeps libm's bits (the reference's), so these 33 calls
+    bound its speed from below whatever else is made faster. The angles
+    change from call to call (no call is hoisted), the results are summed.
+    """
+    import math
+
+    import numba
+
+    @numba.njit(cache=False)
+    def calls(n: int) -> float:  # noqa: ANN202
+        total, angle = 0.0, 0.05
+        for _ in range(n):
+            for _ in range(16):
+                total += math.sin(angle) + math.cos(angle)
+                angle = 0.999 * angle + 1e-4
+            total += math.tanh(angle)
+        return total
+
+    calls(10)
+    start = time.perf_counter()
+    calls(steps)
+    return 1e9 * (time.perf_counter() - start) / steps
+
+
 def clock_hz() -> float:
     """The CPU's clock from /proc/cpuinfo (its first 'cpu MHz'), 0 where unknown."""
     try:
@@ -138,6 +165,7 @@ def main() -> None:
         rows.append({"what": "full solve check (is_solved: 1000 steps, 625 starts, 100,000 steps)", "kernel": kernel,
                      "seconds": wall, "cpu_seconds": cpu, "fevals_per_s": None, "ns_per_step": None,
                      "note": f"solved: {solved}"})
+    floor_ns = min(libm_floor_ns() for _ in range(3))
     load_after = uptime()
     compiled_ns = rows[0]["ns_per_step"]
     hz = clock_hz()
@@ -161,7 +189,10 @@ def main() -> None:
              f"{compiled_ns:.0f} ns per step"
              + (f": {100 * share['vector']:.1f} % of one core's AVX2 FMA peak ({VECTOR_FLOPS_PER_CYCLE} flops x "
                 f"{hz / 1e9:.2f} GHz), {100 * share['scalar']:.0f} % of its scalar peak" if hz else "")
-             + f". Load before: {load_before}; after: {load_after} (2 cores, shared).")
+             + f". The 33 libm calls alone take {floor_ns:.0f} ns per step here (best of 3, numba, no other "
+               f"work): {100 * floor_ns / compiled_ns:.0f} % of the compiled step, a ceiling of "
+               f"{1e6 / floor_ns:,.0f} fevals/s for 1000-step episodes while the loop keeps libm's bits."
+             + f" Load before: {load_before}; after: {load_after} (2 cores, shared).")
     write_result("pole", title="Pole balancing: DPNV fitness, generalisation test and solve check (compiled and "
                                "Python loops)",
                  command="OMP_NUM_THREADS=1 python -m bench.bench_pole", rows=rows, markdown=table,
