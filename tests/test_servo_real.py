@@ -200,6 +200,18 @@ def test_hard_split_has_the_stated_rotations_and_every_start_is_visible(real) ->
     assert ServoTask(dof=6, split="test", compiled=False).start_rotation is None
 
 
+def test_hard_train_split_is_drawn_like_the_hard_split_from_a_stream_of_its_own() -> None:
+    hard, train = (ServoTask(dof=6, split=split, compiled=False, **REAL) for split in ("hard", "hard_train"))
+    assert train.n_tasks == 58_677 and float(camera.badness(train.marker_points, train.start_features).max()) == 0.0
+    bounds = torch.tensor([0.5, 0.5, math.pi / 2], dtype=torch.float64)
+    for rotation in (hard.start_rotation, train.start_rotation):
+        assert bool((rotation.abs() <= bounds + 1e-12).all())
+        assert float((rotation[:, 2].abs() > math.pi / 4).double().mean()) == pytest.approx(0.5, abs=0.05)
+    assert not bool(torch.isin(train.start_rotation[:, 2], hard.start_rotation[:, 2]).any())  # no hard pose reused
+    with pytest.raises(ValueError, match="split"):
+        ServoTask(dof=3, split="hard_train")
+
+
 def test_float32_simulation_is_exact_enough_on_6dof_and_named_in_the_config() -> None:
     genome = minimal(16, 6)
     net = compile_genome(genome)

@@ -10,13 +10,13 @@ from eant_torch.run.config import register_schemas
 from eant_torch.tasks.baselines import (
     CONDITIONS, SUCCESS_RMS, TUNE_TASKS, AdaptiveGain, ConstantGain, Gain, controller_table,
 )
-from eant_torch.tasks.servo import ALL_SPLITS, TASK_NAMES
+from eant_torch.tasks.servo import ALL_SPLITS, HARD_SPLITS, TASK_NAMES
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="python -m eant_torch.cli.baselines", description="The interaction-matrix baselines of a servo task.")
     parser.add_argument("--task", required=True, choices=sorted(TASK_NAMES))
-    parser.add_argument("--split", default="train", choices=ALL_SPLITS, help="hard: 6 DOF only")
+    parser.add_argument("--split", default="train", choices=ALL_SPLITS, help="hard, hard_train: 6 DOF only")
     parser.add_argument("--seed", type=integer(0), default=0)
     parser.add_argument("--conditions", default="ideal", choices=CONDITIONS,
                         help="real: noise, focal and actuation errors of conf/task/<task>_real.yaml")
@@ -33,8 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tune-tasks", type=integer(1), default=TUNE_TASKS, metavar="N",
                         help=f"training moves to tune on (a fixed random subset; default {TUNE_TASKS})")
     args = parser.parse_args(argv)
-    if args.split == "hard" and args.task != "servo6dof":
-        parser.error("--split hard exists for servo6dof only")
+    if args.split in HARD_SPLITS and args.task != "servo6dof":
+        parser.error(f"--split {args.split} exists for servo6dof only")
     if args.tune and not args.closed_loop:
         parser.error("--tune needs --closed-loop K (the gains are tuned for the closed loop)")
     gains: list[Gain] = [ConstantGain(value) for value in args.gain]

@@ -21,8 +21,8 @@ from eant_torch.tasks.sensing import Conditions, Disturbances
 from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MoveErrors, output_scale, sanitise
 from eant_torch.tasks.servo_loop import NetworkPlan, filled_weights, fused_closed_loop
 from eant_torch.tasks.servo_scene import (  # noqa: F401 (re-exported: the task's public names)
-    ALL_SPLITS, DEFAULT_PARAMS, MARKERS, N_TASKS, N_TEACH, SPLITS, Scene, SceneParams, build_scene, rms_error,
-    scene, teach_points,
+    ALL_SPLITS, DEFAULT_PARAMS, HARD_SPLITS, MARKERS, N_TASKS, N_TEACH, SPLITS, Scene, SceneParams, build_scene,
+    rms_error, scene, teach_points,
 )
 
 TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
@@ -88,7 +88,8 @@ class ServoTask(BuiltFromArguments):
     many evaluations: compiled once per network structure, minutes).
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
     (``sensing.py``; all 0, the default, is the paper's ideal setup).
-    ``split="hard"`` (6 DOF): large rotations and depth changes (``servo_scene.py``).
+    ``split="hard"`` (6 DOF): large rotations and depth changes (``servo_scene.py``);
+    ``split="hard_train"``: 58,677 moves drawn the same way from a stream of their own, to train on.
     :meth:`subset` gives the same task on a subsample of its moves (CMA-ES
     candidates scored on a fresh subsample each generation: ``exploitation.subsample``).
     """

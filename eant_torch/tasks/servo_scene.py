@@ -18,11 +18,13 @@ from eant_torch.tasks import camera
 
 N_TEACH = 29
 N_TASKS = {(3, "train"): 1023, (3, "test"): 1023, (6, "train"): 58_677, (6, "test"): 1023, (6, "hard"): 1023,
-           (3, "validation"): 1023, (6, "validation"): 1023}
+           (3, "validation"): 1023, (6, "validation"): 1023, (6, "hard_train"): 58_677}
 SPLITS = ("train", "test")  # the paper's pair; "hard" (6 DOF only) is an extra test set
 # "validation": fresh start poses from the test split's distribution, for choosing a run's champion
 # (champion=validation) without looking at the test split
-ALL_SPLITS = (*SPLITS, "hard", "validation")
+# "hard_train" (6 DOF): as many moves as "train", drawn like "hard" from a stream of its own, to train on
+ALL_SPLITS = (*SPLITS, "hard", "validation", "hard_train")
+HARD_SPLITS = ("hard", "hard_train")  # large rotations and depth changes (_starts_hard)
 
 # Marker centres in the object plane (mm, x right / y down as seen from a teach pose).
 # Deliberately not a square: the diagonals 1-3 and 2-4 are 109.8 mm and 99.2 mm long.
@@ -231,7 +233,7 @@ def build_scene(dof: int, split: str, seed: int, params: SceneParams = DEFAULT_P
     index = torch.arange(N_TASKS[dof, split]) % N_TEACH
     teach = teach_points(dof, params)[index]
     draws = _draws(dof, split, seed)
-    if split == "hard":
+    if split in HARD_SPLITS:
         start, rotation = _starts_hard(teach, draws, params)
         return Scene(start, teach, index, params.hard_lateral_spread, rotation)
     if dof == 6:
