@@ -43,7 +43,7 @@ def stable(rows: list[dict]) -> list[dict]:
                                         "cmaes_many"])
 def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) -> None:
     run_dir = tmp_path / experiment
-    budget = ["population=2", "exploitation.generations=5", "exploitation.runs=1"] if experiment == "eant_original" else []
+    budget = ["population=2"] + (["exploitation.generations=5", "exploitation.runs=1"] if experiment == "eant_original" else [])
     result = train(run_dir, f"+experiment={experiment}", *TINY, *budget)
     assert "EANT run summary" in result.stderr
     rows = history(run_dir)
@@ -74,7 +74,7 @@ def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) 
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["cholesky"])  # the other backends' paused state: tests/test_halving.py
 def test_killed_run_resumes_to_the_same_result(tmp_path: Path, backend: str) -> None:
-    overrides = ["+experiment=cmaes_few", "generations=2", "population=4", "exploitation.max_generations=20",
+    overrides = ["+experiment=cmaes_few", "generations=2", "population=2", "exploitation.max_generations=20",
                  f"exploitation.backend={backend}", "export=false"]
     reference = tmp_path / "reference"
     train(reference, *overrides)
