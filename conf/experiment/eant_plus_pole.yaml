@@ -11,8 +11,8 @@
 # - population 5: the budget buys generations of growth rather than width;
 # - successive halving of each generation's runs (halving): every offspring gets 20 CMA-ES
 #   generations, the better half of those still going 40, and so on; the last one runs to
-#   its stop (10 seeds: mean 5,212 evaluations to solve against 6,261 without it; 3,966 when
-#   rerun with the network's sigmoid-form tanh, docs/results/pole.md).
+#   its stop (10 seeds: mean 5,212 evaluations to solve against 6,261 without it).
+# 20 seeds: every one solved, mean 4,177 and median 3,649 evaluations (docs/results/pole.md).
 defaults:
   - override /exploitation: cmaes_pole
   - override /mutation: recurrent
