@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib
+import io
 import json
 import subprocess
 import sys
@@ -20,6 +23,18 @@ def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
+def cli(name: str, *args: str) -> subprocess.CompletedProcess:
+    """``python -m eant_torch.cli.<name> ARGS`` in this process (``main(argv)``): exit code, stdout, stderr."""
+    module = importlib.import_module(f"eant_torch.cli.{name}")
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = module.main(list(args))
+        except SystemExit as exit_:  # argparse's refusals
+            code = exit_.code
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
 def test_evaluate_the_zero_network_is_the_no_move_level(tmp_path: Path) -> None:
     path = tmp_path / "zero.json"
     minimal(10, 3).save(path)
@@ -35,14 +50,14 @@ def test_evaluate_the_zero_network_is_the_no_move_level(tmp_path: Path) -> None:
 def test_evaluate_refuses_bad_input_with_one_line(tmp_path: Path) -> None:
     broken = tmp_path / "broken.json"
     broken.write_text('{"format": "eant-genome/1", "n_inputs": 2, "n_outputs": 1, "genes": [')
-    result = run("-m", "eant_torch.cli.evaluate", str(broken), "--task", "servo3dof")
+    result = cli("evaluate", str(broken), "--task", "servo3dof")
     assert result.returncode == 2 and "not valid JSON" in result.stderr
     assert result.stderr.strip().count("\n") == 0
     wrong = tmp_path / "wrong.json"
     minimal(3, 1).save(wrong)
     with pytest.raises(ValueError, match="needs 10 and 3"):
         evaluate(minimal(3, 1), "servo3dof")
-    result = run("-m", "eant_torch.cli.evaluate", str(wrong), "--task", "servo3dof")
+    result = cli("evaluate", str(wrong), "--task", "servo3dof")
     assert result.returncode == 2 and "needs 10 and 3" in result.stderr
 
 
@@ -59,13 +74,13 @@ def test_report_of_a_run_writes_figures_and_table(tmp_path: Path) -> None:
     assert "Reference levels (training set): no_move -0.8500, image_jacobian -0.6137" in text
     assert (tmp_path / "fitness.png").stat().st_size > 10_000
     assert (tmp_path / "train_vs_test.png").stat().st_size > 10_000
-    assert run("-m", "eant_torch.cli.report", str(tmp_path / "nothing")).returncode == 2
+    assert cli("report", str(tmp_path / "nothing")).returncode == 2
 
 
 def test_closed_loop_of_a_pole_genome_is_refused_before_any_work(tmp_path: Path) -> None:
     path = tmp_path / "pole.json"
     minimal(3, 1).save(path)
-    result = run("-m", "eant_torch.cli.evaluate", str(path), "--task", "double_pole_nv", "--closed-loop", "3")
+    result = cli("evaluate", str(path), "--task", "double_pole_nv", "--closed-loop", "3")
     assert result.returncode == 2, result.stderr
     assert result.stdout == ""  # no fitness printed: refused before the evaluation
     assert result.stderr.strip() == ("error: --closed-loop runs look-and-move steps of the visual-servoing tasks; "
@@ -81,7 +96,7 @@ def test_report_on_a_corrupt_history_names_the_file(tmp_path: Path, content: str
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "history.jsonl").write_text(content)
-    result = run("-m", "eant_torch.cli.report", str(tmp_path))
+    result = cli("report", str(tmp_path))
     assert result.returncode == 2
     assert result.stderr.strip().startswith(f"error: {run_dir / 'history.jsonl'}"), result.stderr
     assert words in result.stderr and result.stderr.strip().count("\n") == 0, result.stderr

@@ -43,7 +43,8 @@ def stable(rows: list[dict]) -> list[dict]:
                                         "cmaes_many"])
 def test_each_experiment_leaves_every_artefact(tmp_path: Path, experiment: str) -> None:
     run_dir = tmp_path / experiment
-    budget = ["population=2"] + (["exploitation.generations=5", "exploitation.runs=1"] if experiment == "eant_original" else [])
+    budget = ["population=2"] + ([
+        "exploitation.generations=5", "exploitation.runs=1", "exploitation.population_factor=2"] if experiment == "eant_original" else [])
     result = train(run_dir, f"+experiment={experiment}", *TINY, *budget)
     assert "EANT run summary" in result.stderr
     rows = history(run_dir)
