@@ -88,11 +88,23 @@ def _init_pool_worker() -> None:
     _init_worker()
 
 
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """``forkserver`` with the package preloaded where available (POSIX), else ``spawn``."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["torch", "numpy"])
+    return context
+
+
 class ProcessExecutor(_Executor):
     """A local pool of ``workers`` processes (default: the number of cores).
 
-    Workers are started with ``spawn`` (safe with torch's thread pools) and
-    kept for the whole run. If a worker dies mid-job (killed, out of memory),
+    Workers are forked from a forkserver that has imported the package once
+    (where the platform has one, else started with ``spawn``): both are safe
+    with torch's thread pools, and a new pool (or a replaced worker) starts in
+    a fraction of a second instead of re-importing torch. They are kept for
+    the whole run. If a worker dies mid-job (killed, out of memory),
     the pool is rebuilt and the unfinished jobs are submitted again, up to
     ``max_restarts`` times per :meth:`run`.
     """
@@ -105,7 +117,7 @@ class ProcessExecutor(_Executor):
     def _ensure_pool(self) -> futures.ProcessPoolExecutor:
         if self._pool is None:
             self._pool = futures.ProcessPoolExecutor(
-                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_pool_worker)
+                max_workers=self.workers, mp_context=_worker_context(), initializer=_init_pool_worker)
         return self._pool
 
     def worker_pids(self) -> list[int]:
