@@ -89,7 +89,7 @@ def _init_pool_worker() -> None:
 
 
 def _worker_context() -> multiprocessing.context.BaseContext:
-    """``forkserver`` with the package preloaded where available (POSIX), else ``spawn``."""
+    """``forkserver`` with torch preloaded where available (POSIX), else ``spawn``."""
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
@@ -100,7 +100,7 @@ def _worker_context() -> multiprocessing.context.BaseContext:
 class ProcessExecutor(_Executor):
     """A local pool of ``workers`` processes (default: the number of cores).
 
-    Workers are forked from a forkserver that has imported the package once
+    Workers are forked from a forkserver that has imported torch once
     (where the platform has one, else started with ``spawn``): both are safe
     with torch's thread pools, and a new pool (or a replaced worker) starts in
     a fraction of a second instead of re-importing torch. They are kept for
