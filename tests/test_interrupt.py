@@ -30,10 +30,18 @@ def saved_generation(run_dir: Path) -> int | None:
         return None
 
 
+def as_a_terminal_starts_it() -> None:
+    """Ctrl-C delivered and handled by default, as in a terminal's foreground job (a child inherits an
+    ignored or blocked SIGINT from its parent, and a test process may have either)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
+
+
 def started(run_dir: Path, ready, poll: float) -> subprocess.Popen:
     """``train.py`` running in ``run_dir``, once ``ready()`` holds (or it ended, or two minutes passed)."""
     command = [sys.executable, "train.py", f"hydra.run.dir={run_dir}", *OVERRIDES]
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=as_a_terminal_starts_it)
     deadline = time.time() + 120
     while time.time() < deadline and process.poll() is None and not ready():
         time.sleep(poll)

@@ -275,3 +275,10 @@ def test_every_experiment_composes_and_builds_its_operators(experiment: str) -> 
         assert (mutation.new_neurons, mutation.into_outputs, exploitation.window, cfg.halving.rung) == (10, True, 1000, 200)
         assert cfg.champion == "validation"
         assert mutation.p_add_forward == mutation.p_remove_forward == 0.0  # one hidden layer
+
+
+def test_main_gives_the_callers_ctrl_c_back(tmp_path: Path, capsys) -> None:
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        pytest.skip("this test process does not handle Ctrl-C by default")
+    assert "population must be an integer >= 1" in refusal(tmp_path / "run", [*TINY_RUN, "population=-3"], capsys)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

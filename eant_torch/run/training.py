@@ -245,8 +245,18 @@ def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None,
     """Run and turn errors into one line on stderr: configuration/checkpoint errors exit 2, a failed job 1,
     Ctrl-C 130 (with the command that continues the run; ``overrides``: the command line's)."""
     search = EANT() if search is None else search
-    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    ours = signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    if ours:
         signal.signal(signal.SIGINT, _interrupt_once)
+    try:
+        return _main(cfg, run_dir, task_name=task_name, overrides=overrides, search=search)
+    finally:  # a caller's process gets its Ctrl-C back, also after an interrupted run
+        if ours:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None, overrides: Sequence[str],
+          search: Search) -> int:
     try:
         train(cfg, run_dir, task_name=task_name, search=search)
     except KeyboardInterrupt:
