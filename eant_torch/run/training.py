@@ -250,8 +250,8 @@ def main(cfg: DictConfig, run_dir: str | Path, *, task_name: str | None = None,
         signal.signal(signal.SIGINT, _interrupt_once)
     try:
         return _main(cfg, run_dir, task_name=task_name, overrides=overrides, search=search)
-    finally:  # a caller's process gets its Ctrl-C back, also after an interrupted run
-        if ours:
+    finally:  # the caller gets its Ctrl-C back; after a Ctrl-C a second one stays ignored while the process exits
+        if ours and signal.getsignal(signal.SIGINT) is _interrupt_once:
             signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
