@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib
+import io
+import subprocess
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -36,3 +40,15 @@ def refusal(run_dir: Path, overrides: list[str], capsys) -> str:
     capsys.readouterr()
     assert main(composed(*overrides), run_dir) == 2
     return capsys.readouterr().err
+
+
+def run_cli(tool: str, *args: str) -> subprocess.CompletedProcess:
+    """``python -m eant_torch.cli.<tool> ARGS`` in this process (its ``main(argv)``): exit code, stdout, stderr."""
+    main = importlib.import_module(f"eant_torch.cli.{tool}").main
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exit_:  # argparse's usage errors
+            code = exit_.code
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import importlib
-import io
 import json
 import subprocess
 import sys
@@ -15,24 +12,13 @@ import pytest
 from eant_torch.tasks.baselines import baseline_levels
 from eant_torch.cli.evaluate import evaluate
 from eant_torch.genome.linear import minimal
+from runs import run_cli as cli
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
-
-
-def cli(name: str, *args: str) -> subprocess.CompletedProcess:
-    """``python -m eant_torch.cli.<name> ARGS`` in this process (``main(argv)``): exit code, stdout, stderr."""
-    module = importlib.import_module(f"eant_torch.cli.{name}")
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = module.main(list(args))
-        except SystemExit as exit_:  # argparse's refusals
-            code = exit_.code
-    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def test_evaluate_the_zero_network_is_the_no_move_level(tmp_path: Path) -> None:

@@ -8,12 +8,12 @@ Nothing is written by a refused call.
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 
 import pytest
 
 from eant_torch.genome.linear import minimal
+from runs import run_cli
 
 ROOT = Path(__file__).resolve().parent.parent
 BEST_3DOF = str(ROOT / "docs" / "results" / "paper_3dof" / "cmaes_few_seed0" / "best.json")  # 10 inputs, 3 outputs
@@ -76,18 +76,13 @@ def _snapshot(path: Path) -> dict[str, bytes]:
 
 
 @pytest.mark.parametrize(("tool", "arguments", "words"), CASES, ids=[f"{c[0]}: {c[1]}" for c in CASES])
-def test_a_bad_input_is_one_line_and_exit_code_2(tool: str, arguments: str, words: str, inputs, capsys) -> None:
+def test_a_bad_input_is_one_line_and_exit_code_2(tool: str, arguments: str, words: str, inputs) -> None:
     argv = [inputs.get(word, word) for word in arguments.split()]
     argv = [inputs["OUT"] + ".json" if word == "OUT.json" else word for word in argv]
     before = _snapshot(Path(inputs["T"]))
-    main = importlib.import_module(f"eant_torch.cli.{tool}").main
-    try:
-        code = main(argv)
-    except SystemExit as exit_:  # argparse's usage errors
-        code = exit_.code
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), captured.err
+    captured = run_cli(tool, *argv)
+    lines = captured.stderr.strip().splitlines()
+    assert captured.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), captured.stderr
     assert words in lines[0], lines[0]
-    assert captured.out == ""
+    assert captured.stdout == ""
     assert _snapshot(Path(inputs["T"])) == before  # nothing written

@@ -66,13 +66,12 @@ def build(cfg: DictConfig, *, task: Task | None = None) -> Built:
     exploiter = build_component(cfg, "exploitation")
     mutation = build_component(cfg, "mutation")
     test_task = validation_task = None
-    if task is not None:
-        has_splits = False
-        task_class = type(task)
-    else:
+    if task is None:
         task = build_component(cfg, "task")
-        task_class = type(task)
-        has_splits = "split" in inspect.signature(task_class).parameters
+        has_splits = "split" in inspect.signature(type(task)).parameters
+    else:  # a task object passed in comes without its other splits
+        has_splits = False
+    task_class = type(task)
     if has_splits:
         test_task = build_component(cfg, "task", split="test")
     if cfg.champion == "validation":
