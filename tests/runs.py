@@ -5,7 +5,9 @@ from __future__ import annotations
 import contextlib
 import importlib
 import io
+import runpy
 import subprocess
+import sys
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -51,4 +53,22 @@ def run_cli(tool: str, *args: str) -> subprocess.CompletedProcess:
             code = main(list(args))
         except SystemExit as exit_:  # argparse's usage errors
             code = exit_.code
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
+
+
+def train_py(*args: str) -> subprocess.CompletedProcess:
+    """``python train.py ARGS`` in this process: the script itself (its checks, Hydra's run with its
+    callbacks, the run), without the seconds a new interpreter spends importing torch; exit code, stdout,
+    stderr. Tests that kill or interrupt a run, or start several at once, need a real process."""
+    out, err = io.StringIO(), io.StringIO()
+    argv, sys.argv = sys.argv, [str(ROOT / "train.py"), *args]
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                runpy.run_path(str(ROOT / "train.py"), run_name="__main__")
+                code = 0
+            except SystemExit as exit_:
+                code = exit_.code or 0
+    finally:
+        sys.argv = argv
     return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())

@@ -11,8 +11,7 @@ import torch
 from eant_torch.exploitation import CMAES, Exploiter, Fitness, draw_seeds, trainable_genes
 from eant_torch.exploitation.base import relative_improvement
 from eant_torch.search.exploration import JobResult, Offspring, exploit_job
-from eant_torch.genome.linear import INPUT, Genome, minimal
-from eant_torch.genome.mutation import StructuralMutation
+from eant_torch.genome.linear import Genome, minimal
 from eant_torch.tasks.regression import RegressionTask
 
 

@@ -4,20 +4,18 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from eant_torch.genome.linear import Genome
-from runs import TINY, refusal
+from runs import TINY, refusal, train_py
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def train(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", "progress=false", *overrides]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    result = train_py(f"hydra.run.dir={run_dir}", "progress=false", *overrides)
     if check and result.returncode != 0:
         raise AssertionError(f"train.py failed ({result.returncode}):\n{result.stdout}\n{result.stderr}")
     return result

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from runs import train_py
 
 from eant_torch.search.exploration import Member
 from eant_torch.genome.compiler import compile_genome
@@ -16,16 +15,13 @@ from eant_torch.genome.compiler import compile_genome
 gym_task = pytest.importorskip("eant_torch.tasks.gym")
 pytest.importorskip("gymnasium")
 
-ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.slow
 def test_train_solves_cartpole(tmp_path: Path) -> None:
     run_dir = tmp_path / "cartpole"
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=gym",
-               "task=gym", "task.env_id=CartPole-v1", "generations=4", "seed=0", "progress=false",
-               "export=false"]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    result = train_py(f"hydra.run.dir={run_dir}", "+experiment=gym", "task=gym", "task.env_id=CartPole-v1",
+                      "generations=4", "seed=0", "progress=false", "export=false")
     assert result.returncode == 0, result.stderr
     rows = [json.loads(line) for line in (run_dir / "history.jsonl").read_text().splitlines()]
     solved_by = rows[-1]["solved_by"]

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import random
-import subprocess
-import sys
 from pathlib import Path
 
 import neat
@@ -13,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from reference import step
+from runs import run_cli, train_py
 
 from eant_torch.search.exploration import evaluate_genome
 from eant_torch.genome.linear import Genome
@@ -294,16 +293,13 @@ def test_a_bad_neat_config_file_is_one_line_before_any_file(tmp_path: Path, line
 @pytest.mark.float_bits
 @pytest.mark.slow
 def test_train_py_runs_the_neat_experiment_and_evaluate_reads_its_champion(tmp_path: Path) -> None:
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path}", "+experiment=neat", "export=false",
-               "max_fevals=1500", "progress=false", "task.compiled=false"]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    result = train_py(f"hydra.run.dir={tmp_path}", "+experiment=neat", "export=false", "max_fevals=1500",
+                      "progress=false", "task.compiled=false")
     assert result.returncode == 0, result.stderr
     assert "NEAT run summary" in result.stderr
     last = rows(tmp_path / "history.jsonl")[-1]
     assert (last["generation"], last["fevals"]) == (9, 1500)
-    command = [sys.executable, "-m", "eant_torch.cli.evaluate", str(tmp_path / "best.json"), "--task", "servo3dof",
-               "--split", "test", "--json"]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    result = run_cli("evaluate", str(tmp_path / "best.json"), "--task", "servo3dof", "--split", "test", "--json")
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["fitness"] == pytest.approx(last["best_test"], rel=1e-12)
 

@@ -19,7 +19,7 @@ from eant_torch.tasks.pole import PoleTask, generalisation_starts
 
 from reference import step as reference_step
 from strategies import build_genome
-from test_pole import controller, lqr_controller
+from test_pole import lqr_controller
 
 pytestmark = pytest.mark.skipif(not pole_kernel.AVAILABLE, reason="numba is not importable")
 

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from runs import train_py
 
 from eant_torch.exploitation.cmaes import CMAES
 from eant_torch.search.exploration import Member
@@ -19,7 +18,6 @@ from eant_torch.genome.compiler import compile_genome
 from eant_torch.tasks import pole
 from eant_torch.tasks.pole import PoleTask
 
-ROOT = Path(__file__).resolve().parent.parent
 # Discrete-time LQR gains (force = -K @ state) of tests/test_pole.py: a known good double-pole controller.
 LQR_K = np.array([2.50334105, 6.34889207, 139.43816057, 36.05306963, -83.68345009, -7.02556941])
 
@@ -27,10 +25,9 @@ LQR_K = np.array([2.50334105, 6.34889207, 139.43816057, 36.05306963, -83.6834500
 @pytest.mark.slow
 def test_train_stops_at_the_first_solved_champion(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=pole",
-               "task=double_pole", "task.max_steps=2000", "+task.solve_steps=2000", "generations=5",
-               "population=4", "exploitation.max_generations=60", "progress=false", "export=false"]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    result = train_py(f"hydra.run.dir={run_dir}", "+experiment=pole", "task=double_pole", "task.max_steps=2000",
+                      "+task.solve_steps=2000", "generations=5", "population=4", "exploitation.max_generations=60",
+                      "progress=false", "export=false")
     assert result.returncode == 0, result.stderr
     rows = [json.loads(line) for line in (run_dir / "history.jsonl").read_text().splitlines()]
     last = rows[-1]

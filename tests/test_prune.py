@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference import rollout
+from runs import train_py
 from strategies import genomes
 
 from eant_torch.exploitation.cmaes import CMAES
@@ -120,12 +118,9 @@ def test_a_genome_of_another_task_is_refused() -> None:
 
 @pytest.mark.slow  # a whole train.py run, then pruning
 def test_a_run_with_pruning_saves_the_pruned_champion(tmp_path) -> None:
-    root = Path(__file__).resolve().parent.parent
     run_dir = tmp_path / "run"
-    command = [sys.executable, str(root / "train.py"), f"hydra.run.dir={run_dir}", "+experiment=cmaes_few",
-               "generations=1", "population=2", "exploitation.max_generations=15", "progress=false",
-               "export=false", "pruning=0.02"]
-    result = subprocess.run(command, cwd=root, capture_output=True, text=True, timeout=300)
+    result = train_py(f"hydra.run.dir={run_dir}", "+experiment=cmaes_few", "generations=1", "population=2",
+                      "exploitation.max_generations=15", "progress=false", "export=false", "pruning=0.02")
     assert result.returncode == 0, result.stderr
     best, pruned = Genome.load(run_dir / "best.json"), Genome.load(run_dir / "best_pruned.json")
     record = json.loads((run_dir / "best_pruned.json").read_text())["pruning"]

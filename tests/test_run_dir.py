@@ -10,20 +10,15 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from runs import train_py
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results" / "paper_3dof" / "cmaes_few_seed0"  # a finished run without checkpoint
 FAST = ["+experiment=cmaes_few", "generations=0", "population=2", "exploitation.max_generations=5",
         "progress=false", "export=false", "task.compiled=false"]
-
-
-def train(*overrides: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    command = [sys.executable, str(ROOT / "train.py"), *overrides]
-    return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
 def in_process(run_dir: Path, *overrides: str, capsys) -> subprocess.CompletedProcess:
@@ -84,7 +79,7 @@ def test_overwrite_true_replaces_the_old_results(finished_run: Path, capsys) -> 
 
 def test_resume_of_a_missing_directory_is_refused(tmp_path: Path) -> None:
     missing = tmp_path / "missing"
-    assert_one_line_error(train(f"resume={missing}", *FAST), f"resume={missing}", "no such directory")
+    assert_one_line_error(train_py(f"resume={missing}", *FAST), f"resume={missing}", "no such directory")
     assert not missing.exists()
 
 
@@ -98,7 +93,7 @@ def test_resume_of_a_file_is_refused(tmp_path: Path, capsys) -> None:
 def test_resume_into_another_directory_is_refused(finished_run: Path, tmp_path: Path) -> None:
     (finished_run / "checkpoint.json").write_text("{}")
     other = tmp_path / "other"
-    result = train(f"resume={finished_run}", f"hydra.run.dir={other}", *FAST)
+    result = train_py(f"resume={finished_run}", f"hydra.run.dir={other}", *FAST)
     assert_one_line_error(result, "resumes in its own directory")
     assert not other.exists()
 
@@ -106,16 +101,16 @@ def test_resume_into_another_directory_is_refused(finished_run: Path, tmp_path: 
 def test_run_directory_under_a_file_is_refused(tmp_path: Path) -> None:
     blocker = tmp_path / "blocker"
     blocker.write_text("")
-    result = train(f"hydra.run.dir={blocker / 'run'}", *FAST)
+    result = train_py(f"hydra.run.dir={blocker / 'run'}", *FAST)
     assert_one_line_error(result, f"{blocker} is a file")
-    assert_one_line_error(train(f"hydra.run.dir={blocker}", *FAST), f"run directory {blocker} is a file")
+    assert_one_line_error(train_py(f"hydra.run.dir={blocker}", *FAST), f"run directory {blocker} is a file")
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere: no directory is unwritable")
 def test_unwritable_run_directory_is_refused(tmp_path: Path) -> None:
     locked = tmp_path / "locked"
     locked.mkdir(mode=0o500)
-    result = train(f"hydra.run.dir={locked / 'run'}", *FAST)
+    result = train_py(f"hydra.run.dir={locked / 'run'}", *FAST)
     assert_one_line_error(result, "not writable")
 
 

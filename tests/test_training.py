@@ -15,16 +15,16 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from eant_torch.genome.linear import Genome
 from runs import TINY as TINY_RUN
-from runs import composed, refusal
+from runs import composed, refusal, train_py
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["generations=2", "population=4", "exploitation.max_generations=30"]
 VOLATILE = {"wall_seconds", "fevals_per_second"}
 
 
-def train(run_dir: Path, *overrides: str, check: bool = True, timeout: float = 300) -> subprocess.CompletedProcess:
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run_dir}", *overrides]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+def train(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    """``train.py`` in ``run_dir`` (in this process: :func:`runs.train_py`)."""
+    result = train_py(f"hydra.run.dir={run_dir}", *overrides)
     if check and result.returncode != 0:
         raise AssertionError(f"train.py failed ({result.returncode}):\n{result.stdout}\n{result.stderr}")
     return result
@@ -161,7 +161,7 @@ def test_bad_config_values_stop_with_one_line(tmp_path: Path, override: str, mes
     ("exploitation.keep=5", "error: exploitation.keep must be an integer in [1, runs=3]"),  # as the run builds it
 ])
 def test_train_py_refuses_a_bad_value_in_one_line(tmp_path: Path, override: str, message: str) -> None:
-    result = train(tmp_path / "run", override, check=False, timeout=120)
+    result = train(tmp_path / "run", override, check=False)
     assert result.returncode == 2, result.stderr
     assert message in result.stderr and result.stderr.strip().count("\n") == 0, result.stderr
     assert not (tmp_path / "run" / "history.jsonl").exists()

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eant_torch.checks import check, check_bool, check_choice, check_in_range, check_int, check_rng, is_int
+from eant_torch.checks import check, check_bool, check_choice, check_in_range, check_rng, is_int
 from eant_torch.genome.linear import (
     ACTIVATION_CODES,
     ACTIVATIONS,
