@@ -55,7 +55,7 @@ def _no_pictures(monkeypatch) -> None:
     """No topology pictures (0.5 s of matplotlib each), as where matplotlib is missing; one test below draws."""
     from eant_torch.run import reporters
 
-    monkeypatch.setattr(reporters, "_topology_figure", lambda member: None)
+    monkeypatch.setattr(reporters, "_topology_figure", lambda member, title: None)
 
 
 def _run(run_dir: Path, capsys, monkeypatch, *, fail_at: int | None = None, overrides=OVERRIDES):
@@ -152,7 +152,7 @@ def test_a_failed_picture_leaves_no_partial_file(tmp_path: Path, capsys, monkeyp
     from eant_torch.run import reporters
     from eant_torch.genome.drawing import draw_network
 
-    monkeypatch.setattr(reporters, "_topology_figure", lambda member: draw_network(member.genome))
+    monkeypatch.setattr(reporters, "_topology_figure", lambda member, title: draw_network(member.genome))
     overrides = (*OVERRIDES[:-2], "generations=0", "max_fevals=300")
     run_dir = tmp_path / "run"
     code, err, calls = _run(run_dir, capsys, monkeypatch, overrides=overrides)

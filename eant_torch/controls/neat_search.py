@@ -70,7 +70,7 @@ from eant_torch.controls.neat_genome import NEAT_ACTIVATIONS, LinearOutputGenome
 from eant_torch.genome.compiler import CompiledNetwork
 from eant_torch.genome.mixed import NetworkBatch
 from eant_torch.run.directory import check_generation_resumable, check_run_dir, start_run_dir
-from eant_torch.run.reporters import add_png, export_champion, figure_png
+from eant_torch.run.reporters import add_png, export_champion, topology_png
 from eant_torch.tasks.base import Task
 
 DEFAULT_CONFIG_FILE = Path(__file__).resolve().parents[2] / "conf" / "neat" / "default.ini"
@@ -509,9 +509,8 @@ class NeatArtefacts:
                 self.checkpoint(state)
             if self.export:
                 export_champion(state.champion, self.run_dir / "best_network.pt2")
-            figure = _topology_figure(state.champion)
-            if figure is not None:
-                png = figure_png(figure)
+            png = topology_png(state.champion, label="NEAT genome")
+            if png is not None:
                 atomic_write_bytes(self.run_dir / "best_topology.png", png)
                 add_png(self.writer, "topology/best_network", png, state.generation)
         self.close()
@@ -547,14 +546,6 @@ class NeatArtefacts:
     def _line(self, text: str) -> None:
         if self.progress:
             print(text, file=self.stream, flush=True)
-
-
-def _topology_figure(member: Member) -> Any:
-    try:
-        from eant_torch.genome.drawing import draw_network
-    except ImportError:  # matplotlib (the `plot` extra) not installed: no pictures
-        return None
-    return draw_network(member.genome, title=f"NEAT genome {member.id}: train {member.fitness:.4f}")
 
 
 # --------------------------------------------------------------- the run

@@ -100,7 +100,7 @@ class BestWriter(Reporter):
     def _write(self, best: Member, generation: int) -> None:
         if self.export:
             export_champion(best, self.run_dir / "best_network.pt2")
-        png = _topology_png(best)
+        png = topology_png(best)
         if png is not None:
             atomic_write_bytes(self.run_dir / "best_topology.png", png)
         text = json.dumps(best.genome.to_dict(record=best.record(), generation=generation), indent=1) + "\n"
@@ -155,7 +155,7 @@ class TensorBoardReporter(Reporter):
         if row["fevals_per_second"] is not None:
             add("perf/fevals_per_second", row["fevals_per_second"], step)
         add("perf/fevals", row["fevals"], step)
-        png = _topology_png(state.best)
+        png = topology_png(state.best)
         if png is not None:
             add_png(self.writer, "topology/best_network", png, step)
         self.writer.flush()
@@ -312,14 +312,15 @@ def close_bars() -> None:
 _drawn: list[Any] = [None, None]  # the last member drawn, its PNG
 
 
-def _topology_png(member: Member) -> bytes | None:
+def topology_png(member: Member, *, label: str = "member") -> bytes | None:
     """The member's topology picture as PNG bytes (None without matplotlib), drawn once per member.
 
     ``best_topology.png`` and TensorBoard show the same picture, and the best
     member often stays the same for generations: a drawing costs about 0.5 s.
+    ``label`` names the member in the title (``"NEAT genome"`` for the control).
     """
     if _drawn[0] is not member:
-        figure = _topology_figure(member)
+        figure = _topology_figure(member, f"{label} {member.id}: train {member.fitness:.4f}")
         png = None if figure is None else figure_png(figure)
         _drawn[:] = [member, png]
     return _drawn[1]
@@ -339,10 +340,9 @@ def add_png(writer: Any, tag: str, png: bytes, step: int) -> None:
     writer.add_image(tag, imread(io.BytesIO(png)), step, dataformats="HWC")
 
 
-def _topology_figure(member: Member):
+def _topology_figure(member: Member, title: str) -> Any:
     try:
         from eant_torch.genome.drawing import draw_network
     except ImportError:  # matplotlib (the `plot` extra) not installed: no pictures
         return None
-    return draw_network(member.genome, title=f"member {member.id}: train {member.fitness:.4f}")
-
+    return draw_network(member.genome, title=title)
