@@ -68,3 +68,15 @@ def test_task_options_and_train_cases_set_the_objective_and_the_sample(tmp_path:
         assert main([str(genome), "--task", "servo3dof", *bad, "--out", str(tmp_path / "bad")]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_network_trained_on_hard_train_is_judged_on_the_hard_split(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setenv(servo_kernel.COMPILE_ENV, "0")
+    genome = tmp_path / "net.json"
+    minimal(16, 6).with_weights(np.linspace(-0.1, 0.1, 102)).save(genome)
+    out = tmp_path / "hard"
+    assert main([str(genome), "--task", "servo6dof", "--seeds", "1", "--max-fevals", "30", "--train-cases", "100",
+                 "--task-option", "split=hard_train", "--out", str(out)]) == 0
+    record = json.loads((out / "curves.json").read_text())
+    best = Genome.load(out / "best.json")
+    assert record["best_test_fitness"] == evaluate_genome(make_task("servo6dof", split="hard"), best)

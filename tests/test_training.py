@@ -282,3 +282,10 @@ def test_main_gives_the_callers_ctrl_c_back(tmp_path: Path, capsys) -> None:
         pytest.skip("this test process does not handle Ctrl-C by default")
     assert "population must be an integer >= 1" in refusal(tmp_path / "run", [*TINY_RUN, "population=-3"], capsys)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_run_on_hard_train_reports_its_test_fitness_on_the_hard_split() -> None:
+    from eant_torch.run.training import build
+
+    built = build(composed("task=servo6dof", "task.split=hard_train", "task.compiled=false"))
+    assert (built.task.split, built.test_task.split) == ("hard_train", "hard")

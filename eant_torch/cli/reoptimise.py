@@ -42,6 +42,7 @@ from eant_torch.search.exploration import evaluate_genome
 from eant_torch.genome.linear import Genome, GenomeError
 from eant_torch.genome.mutation import StructuralMutation
 from eant_torch.tasks.base import Subsampled
+from eant_torch.tasks.servo_scene import TEST_SPLITS
 
 MAX_GROW = 100_000  # --grow-to: weights (CMA-ES on more is out of reach)
 PAPER_MUTATION = StructuralMutation(p_add_subnetwork=1.0, p_add_forward=1.0, p_remove_forward=0.5,
@@ -148,7 +149,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  f"got {args.train_cases}")
             cases = np.sort(np.random.default_rng(0).choice(task.n_tasks, size=args.train_cases, replace=False))
             task = task.subset(cases)
-        test = make_task(args.task, split="test", **options) if "split" in task_options(args.task) else None
+        test = (make_task(args.task, **{**options, "split": TEST_SPLITS.get(options.get("split", "train"), "test")})
+                if "split" in task_options(args.task) else None)
     except (OSError, GenomeError, ValueError) as error:
         return fail(error)
     torch.set_num_threads(1)

@@ -34,6 +34,7 @@ from eant_torch.run.search import RunState, Search
 from eant_torch.run.reporters import (BestWriter, CheckpointWriter, HistoryWriter, ProgressBars,
                                      TensorBoardReporter, close_bars)
 from eant_torch.tasks.base import Task
+from eant_torch.tasks.servo_scene import TEST_SPLITS
 from eant_torch.run.directory import check_generation_resumable, check_run_dir, claim_run_dir, start_run_dir
 
 # Keys that do not change a run's result; all others must match to resume.
@@ -73,7 +74,7 @@ def build(cfg: DictConfig, *, task: Task | None = None) -> Built:
         has_splits = False
     task_class = type(task)
     if has_splits:
-        test_task = build_component(cfg, "task", split="test")
+        test_task = build_component(cfg, "task", split=TEST_SPLITS.get(cfg.task.get("split", "train"), "test"))
     if cfg.champion == "validation":
         if not has_splits:
             raise ConfigError(f"champion=validation: the task {task_class.__name__} has no validation split")

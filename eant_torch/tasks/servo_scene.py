@@ -25,6 +25,7 @@ SPLITS = ("train", "test")  # the paper's pair; "hard" (6 DOF only) is an extra 
 # "hard_train" (6 DOF): as many moves as "train", drawn like "hard" from a stream of its own, to train on
 ALL_SPLITS = (*SPLITS, "hard", "validation", "hard_train")
 HARD_SPLITS = ("hard", "hard_train")  # large rotations and depth changes (_starts_hard)
+TEST_SPLITS = {"train": "test", "hard_train": "hard"}  # the split a run trained on a split is judged on
 
 # Marker centres in the object plane (mm, x right / y down as seen from a teach pose).
 # Deliberately not a square: the diagonals 1-3 and 2-4 are 109.8 mm and 99.2 mm long.
