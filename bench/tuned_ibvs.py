@@ -3,13 +3,16 @@
 ``python -m bench.tuned_ibvs [--task servo6dof] [--splits test hard] [--conditions real]``
 runs :func:`eant_torch.tasks.baselines.controller_table` with ``tune=True``
 for 10 look-and-move steps: every interaction-matrix choice at gain 1 (for
-reference), damped (the one-step alpha), and at the constant and the adaptive
-(ViSP ``vpAdaptiveGain``) gain tuned on a fixed subset of the training moves
-for closed-loop success first and mean steps second, under the conditions it
-is judged under; beside them the committed closed-loop networks of
-``docs/results/closed_loop/`` for that task. Writes ``tuned_ibvs.json``,
-``tuned_ibvs.md`` and one success@k plot per split
-(``success_at_k_<task>_<split>_<conditions>.png``).
+reference), damped (the one-step alpha), and at the constant, the adaptive
+(ViSP ``vpAdaptiveGain``) and the two-level gain tuned on a fixed subset of
+the training moves of the judged split's distribution (``hard_train`` for
+``hard``) for closed-loop success first and mean steps second, under the
+conditions it is judged under. The depth-free matrices are also tuned on the
+judged split itself (rows ``..._on_<split>``): the best a practitioner could
+do who tuned on the very tasks, an upper bound for IBVS. Beside them the
+committed closed-loop networks of ``docs/results/closed_loop/`` for that
+task. Writes ``tuned_ibvs.json``, ``tuned_ibvs.md`` and one success@k plot
+per split (``success_at_k_<task>_<split>_<conditions>.png``).
 """
 
 from __future__ import annotations
@@ -30,14 +33,16 @@ from eant_torch.genome.compiler import compile_genome
 from eant_torch.genome.linear import Genome
 from eant_torch.run.config import register_schemas
 from eant_torch.tasks.baselines import (
-    ADAPTIVE_LEVELS, ADAPTIVE_SLOPES, CONSTANT_GAINS, DEPTH_MODES, SUCCESS_RMS, TUNE_TASKS, NetworkController, closed_loop,
-    conditions_task, controller_table,
+    ADAPTIVE_LEVELS, ADAPTIVE_SLOPES, CONSTANT_GAINS, DEPTH_MODES, SUCCESS_RMS, TUNE_TASKS, TWO_LEVEL_FAR,
+    TWO_LEVEL_NEAR, TWO_LEVEL_SWITCH, InteractionController, NetworkController, closed_loop, conditions_task,
+    controller_table, gain_fields, tuned_gains,
 )
 
 OUT = ROOT / "docs" / "results" / "closed_loop"
 STEPS = 10
-NETWORKS = {"servo6dof": ("servo6dof_closed_loop_real_k10", "servo6dof_closed_loop_weighted_real"),
-            "servo3dof": ("servo3dof_closed_loop_real_k10", "servo3dof_closed_loop_real_longer")}
+NETWORKS = {"servo6dof": ("servo6dof_real", "servo6dof_hard_real", "servo6dof_closed_loop_real_k10"),
+            "servo3dof": ("servo3dof_real", "servo3dof_closed_loop_real_k10")}
+DEPTH_FREE = ("desired_depth", "mean_matrix")  # the matrices a practitioner without depth sensing can build
 
 
 def network_row(name: str, task_name: str, split: str, conditions: str) -> dict[str, Any]:
@@ -61,6 +66,8 @@ def shown(row: dict[str, Any]) -> bool:
 def gain_text(row: dict[str, Any]) -> str:
     if row["adaptive"] is not None:
         return "adaptive " + ", ".join(f"{v:g}" for v in row["adaptive"])
+    if str(row["gain"]).startswith("two-level"):
+        return row["gain"]
     return "-" if row["alpha"] is None else f"{row['alpha']:g}"
 
 
@@ -88,6 +95,21 @@ def tuned_text(row: dict[str, Any]) -> str:
     return f"{100 * tuned['success_rate']:.1f} %, {steps}"
 
 
+def tuned_on_the_split(task_name: str, split: str, conditions: str, tune_tasks: int) -> list[dict[str, Any]]:
+    """The depth-free matrices with every gain kind tuned on the judged split itself (an upper bound)."""
+    task = conditions_task(task_name, split=split, conditions=conditions)
+    tuned = tuned_gains(task_name, conditions=conditions, steps=STEPS, tune_tasks=tune_tasks, split=split,
+                        modes=DEPTH_FREE)
+    rows = []
+    for mode, kinds in tuned.items():
+        for kind, (gain, _) in kinds.items():
+            result = closed_loop(task, InteractionController(task=task, mode=mode, gain=gain), steps=STEPS)
+            rows.append({"task": task_name, "split": split, "conditions": conditions,
+                         "controller": f"{mode}_tuned_{kind}_on_{split}", **gain_fields(gain), "one_step": None,
+                         **asdict(result)})
+    return rows
+
+
 def plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
     import matplotlib
 
@@ -103,7 +125,8 @@ def plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
         name = row["controller"]
         network = name.startswith("network")
         mode = next((m for m in DEPTH_MODES if name.startswith(m)), None)
-        style = ("-" if network or name.endswith("_adaptive") else "--" if name.endswith("_constant") else ":")
+        style = ("-" if network or "_adaptive" in name else "--" if "_constant" in name
+                 else "-." if "_two_level" in name else ":")
         ax.plot(range(1, STEPS + 1), [100 * v for v in row["success_at"]], marker="o" if network else None,
                 color=next(networks) if network else colours[mode], lw=2.2 if network else 1.3, ls=style,
                 label=name.removeprefix("network: ") + f" ({gain_text(row)})" * (not network))
@@ -138,6 +161,7 @@ def main() -> None:
                 if (OUT / name / "best.json").exists()]
         part += controller_table(args.task, split=split, conditions=args.conditions, steps=STEPS, tune=True,
                                  tune_tasks=args.tune_tasks)
+        part += tuned_on_the_split(args.task, split, args.conditions, args.tune_tasks)
         rows += part
         name = f"success_at_k_{args.task}_{split}_{args.conditions}.png"
         plot(part, out / name, f"{args.task}, {split} split, {args.conditions} conditions")
@@ -155,7 +179,8 @@ def main() -> None:
             f"Date: {machine['date']}; machine: {machine['cpu']}, {machine['cores']} cores, torch {machine['torch']}, "
             f"Python {platform.python_version()}, 1 torch thread; {seconds:.0f} s; load average at the end: {load}.",
             "", __doc__.split("\n\n", 1)[1].strip(), "",
-            f"Tuning: {args.tune_tasks:,} training moves (a fixed random subset of the "
+            f"Tuning: {args.tune_tasks:,} training moves of the judged split's distribution (`train` for `test`, "
+            f"`hard_train` for `hard`; a fixed random subset of the "
             f"{'58,677' if args.task == 'servo6dof' else '1,023'}; all of them where there are fewer) under the "
             f"conditions the splits are judged under (`{args.conditions}`: the training split's own draws); "
             "constant gains "
@@ -163,9 +188,12 @@ def main() -> None:
             f"||e|| / (l0 - linf)) + linf` with `(l0, linf)` every ordered pair of distinct values of "
             f"{', '.join(f'{g:g}' for g in ADAPTIVE_LEVELS)} and `|slope|` in "
             f"{', '.join(f'{g:g}' for g in ADAPTIVE_SLOPES)} per mm of `||e||` (the seen feature error's norm "
-            "on the sensor), signed as `l0 - linf`; the best by success, then by mean steps. The hard split is "
-            "judged with the gains tuned on the (ordinary) training split. The `_damped` rows (the one-step "
-            "alpha) are in `tuned_ibvs.json` only.", "",
+            "on the sensor), signed as `l0 - linf`; two-level gains `far/near@switch`: `far` while the seen RMS "
+            f"marker error is above `switch` mm, then `near`, with far in {', '.join(f'{g:g}' for g in TWO_LEVEL_FAR)}, "
+            f"near in {', '.join(f'{g:g}' for g in TWO_LEVEL_NEAR)} (below far) and switch in "
+            f"{', '.join(f'{g:g}' for g in TWO_LEVEL_SWITCH)} mm; the best by success, then by mean steps. Rows "
+            "`..._on_<split>`: the depth-free matrices tuned the same way on the judged split itself (an upper "
+            "bound for IBVS). The `_damped` rows (the one-step alpha) are in `tuned_ibvs.json` only.", "",
             f"success@k: the share of tasks that end below {SUCCESS_RMS} mm RMS after {STEPS} steps with no "
             "badness on the way and are below it at every step from k on (success@10 is the success rate); mean "
             "steps: over the successes, the first step below the threshold; final RMS: the true image's RMS "

@@ -10,12 +10,15 @@ import torch
 from eant_torch.tasks.baselines import (
     AdaptiveGain,
     ConstantGain,
+    TUNING_SPLITS,
     InteractionController,
+    TwoLevelGain,
     adaptive_grid,
     closed_loop,
     interaction_motion,
     tune_gain,
     tuning_subset,
+    two_level_grid,
 )
 from eant_torch.tasks.servo import ServoTask
 
@@ -42,6 +45,19 @@ def test_adaptive_gain_against_a_hand_computation() -> None:
     values = low_near_goal(torch.tensor([0.0, 0.1, 0.3], dtype=torch.float64))
     assert abs(float(values[0]) - 0.3) < 1e-15 and 0.3 < float(values[1]) < float(values[2]) < 1.0
     assert ConstantGain(0.5)(norms).tolist() == [0.5] * 4
+
+
+def test_two_level_gain_switches_at_the_seen_rms_error() -> None:
+    gain = TwoLevelGain(far=0.8, near=0.4, switch=0.05)
+    # ||e|| over the 8 coordinates of 4 markers: RMS per marker = ||e|| / 2
+    norms = torch.tensor([0.0, 0.099, 0.1, 0.101, 2.0], dtype=torch.float64)
+    assert gain(norms).tolist() == [0.4, 0.4, 0.4, 0.8, 0.8]
+    assert gain(norms).dtype == torch.float64 and gain.label() == "0.8/0.4@0.05"
+    with pytest.raises(ValueError, match="two-level gain switch"):
+        TwoLevelGain(far=0.8, near=0.4, switch=0.0)
+    grid = two_level_grid((0.5, 1.0), (0.5,), (0.1,))
+    assert grid == [TwoLevelGain(far=1.0, near=0.5, switch=0.1)]
+    assert TUNING_SPLITS["hard"] == "hard_train" and TUNING_SPLITS["test"] == "train"
 
 
 def test_gains_reject_bad_values() -> None:
@@ -117,6 +133,7 @@ def test_success_at_k_against_a_hand_count(real3: ServoTask) -> None:
     (["--closed-loop", "3", "--adaptive", "1,0.3"], "--adaptive must be L0,LINF,SLOPE"),
     (["--closed-loop", "3", "--adaptive", "0.3,1,5"], "sign of at_zero - at_infinity"),
     (["--closed-loop", "3", "--gain", "0"], "--gain"),
+    (["--closed-loop", "3", "--two-level", "0.8,0.4"], "--two-level must be FAR,NEAR,SWITCH"),
 ])
 def test_cli_refuses_bad_gain_arguments(argv: list[str], message: str, capsys) -> None:
     from eant_torch.cli.baselines import main

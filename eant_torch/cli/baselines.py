@@ -8,7 +8,8 @@ import sys
 from eant_torch.cli import ArgumentParser, integer, number
 from eant_torch.run.config import register_schemas
 from eant_torch.tasks.baselines import (
-    CONDITIONS, SUCCESS_RMS, TUNE_TASKS, AdaptiveGain, ConstantGain, Gain, controller_table,
+    CONDITIONS, SUCCESS_RMS, TUNE_TASKS, TUNING_SPLITS, AdaptiveGain, ConstantGain, Gain, TwoLevelGain,
+    controller_table,
 )
 from eant_torch.tasks.servo import ALL_SPLITS, HARD_SPLITS, TASK_NAMES
 
@@ -27,9 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--adaptive", action="append", default=[], metavar="L0,LINF,SLOPE",
                         help="also at ViSP's adaptive gain: the gain at zero error, far from it, and the slope at "
                              "zero per mm of ||e|| (repeatable)")
+    parser.add_argument("--two-level", action="append", default=[], metavar="FAR,NEAR,SWITCH",
+                        help="also at gain FAR while the seen RMS marker error is above SWITCH mm, then NEAR "
+                             "(repeatable)")
     parser.add_argument("--tune", action="store_true",
-                        help="also the constant and adaptive gains tuned on the training split for the closed loop "
-                             "(needs --closed-loop)")
+                        help="also the constant, adaptive and two-level gains tuned for the closed loop on the "
+                             "training moves of the split's distribution (hard_train for hard; needs --closed-loop)")
     parser.add_argument("--tune-tasks", type=integer(1), default=TUNE_TASKS, metavar="N",
                         help=f"training moves to tune on (a fixed random subset; default {TUNE_TASKS})")
     args = parser.parse_args(argv)
@@ -44,6 +48,12 @@ def main(argv: list[str] | None = None) -> int:
             gains.append(AdaptiveGain(at_zero=at_zero, at_infinity=at_infinity, slope=slope))
         except ValueError as error:
             parser.error(f"--adaptive must be L0,LINF,SLOPE (three numbers), got {text!r}: {error}")
+    for text in args.two_level:
+        try:
+            far, near, switch = (float(part) for part in text.split(","))
+            gains.append(TwoLevelGain(far=far, near=near, switch=switch))
+        except ValueError as error:
+            parser.error(f"--two-level must be FAR,NEAR,SWITCH (three numbers), got {text!r}: {error}")
     register_schemas()  # conf/task/<task>_real.yaml extends the task's structured config (run/config.py)
     try:
         rows = controller_table(args.task, split=args.split, seed=args.seed, conditions=args.conditions,
@@ -59,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.task} ({args.split}, seed {args.seed}, {args.conditions} conditions): one-step fitness, eq. (1)"
           + (f"; closed loop, {args.closed_loop} steps (success: RMS < {SUCCESS_RMS} mm, no badness)"
              if args.closed_loop else "") + "; damped alpha fitted on train (one step)"
-          + (f"; tuned gains: closed loop on {args.tune_tasks} training moves" if args.tune else ""))
+          + (f"; tuned gains: closed loop on {args.tune_tasks} moves of {TUNING_SPLITS[args.split]}"
+             if args.tune else ""))
     print(format_table(rows, args.closed_loop))
     return 0
 

@@ -11,15 +11,17 @@
   ``u = L*^+ (y* - y)``), the mean of the current matrix (at Z*) and the
   desired one (Malis), and one constant coarse depth; each undamped and damped;
 - the gains practitioners run them with (ViSP's ``vpServo``): a constant
-  ``lambda`` (:class:`ConstantGain`) or the adaptive ``lambda(||e||)`` of
-  ``vpAdaptiveGain`` (:class:`AdaptiveGain`), each tuned for the closed loop
-  on the training split (:func:`tune_gain`: success first, mean steps second);
+  ``lambda`` (:class:`ConstantGain`), the adaptive ``lambda(||e||)`` of
+  ``vpAdaptiveGain`` (:class:`AdaptiveGain`) or a high gain far from the goal
+  and a low one near it (:class:`TwoLevelGain`), each tuned for the closed loop
+  on the training moves of the judged split's distribution (:func:`tune_gain`:
+  success first, mean steps second);
 - :func:`closed_loop`: up to K look-and-move steps of any controller from the
   start poses (success@k, steps to success, final RMS error and its spread,
   badness by kind, the worst task).
 
 CLI: ``python -m eant_torch.cli.baselines --task servo3dof --split test [--json] [--closed-loop K]
-[--conditions real] [--gain G] [--adaptive L0,LINF,SLOPE] [--tune]``.
+[--conditions real] [--gain G] [--adaptive L0,LINF,SLOPE] [--two-level FAR,NEAR,SWITCH] [--tune]``.
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ from torch import Tensor, nn
 
 from eant_torch.tasks import camera
 from eant_torch.tasks.registry import make_task
-from eant_torch.tasks.servo import ALL_SPLITS, DEFAULT_PARAMS, TASK_NAMES, ServoTask, make_servo_task, rms_error
+from eant_torch.tasks.servo import (ALL_SPLITS, DEFAULT_PARAMS, MARKERS, N_TASKS, TASK_NAMES, ServoTask, make_servo_task,
+                                    rms_error)
 
 SUCCESS_RMS = 0.02  # mm: a task is solved when the RMS marker error is below this (about 5 px of a VGA sensor)
 ALPHA_RANGE = (1e-3, 1.5)
@@ -50,8 +53,14 @@ CONDITIONS = ("ideal", "real")  # real: the task config <task>_real (conf/task/s
 CONSTANT_GAINS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # the tuning grid of lambda
 # the tuning grid of (lambda_0, lambda_inf, lambda'_0): lambda_0 at zero error, lambda_inf far from it, the slope
 # at zero in gain per mm of ||e||, signed so that the gain moves from lambda_0 towards lambda_inf
-ADAPTIVE_LEVELS = (0.3, 0.5, 0.7, 1.0)
-ADAPTIVE_SLOPES = (1.0, 5.0, 20.0)
+ADAPTIVE_LEVELS = (0.2, 0.3, 0.5, 0.7, 1.0)
+ADAPTIVE_SLOPES = (0.3, 1.0, 5.0, 20.0)
+# the tuning grid of (far, near, switch): far while the seen RMS marker error is above switch (mm), then near
+TWO_LEVEL_FAR = (0.7, 0.8, 0.9, 1.0)
+TWO_LEVEL_NEAR = (0.3, 0.4, 0.5)
+TWO_LEVEL_SWITCH = (0.02, 0.05, 0.1)
+TUNING_SPLITS = {"train": "train", "test": "train", "validation": "train", "hard": "hard_train",
+                 "hard_train": "hard_train"}  # the training moves of each split's distribution, to tune on
 TUNE_TASKS = 2000  # training moves the gains are tuned on (a fixed random subset where the split is larger)
 
 
@@ -154,6 +163,33 @@ class AdaptiveGain:
 
     def label(self) -> str:
         return f"{self.at_zero:g},{self.at_infinity:g},{self.slope:g}"
+
+
+@dataclass(frozen=True)
+class TwoLevelGain:
+    """``far`` while the seen RMS marker error is above ``switch`` (mm), ``near`` from there on.
+
+    The schedule a practitioner writes by hand: converge fast far from the
+    goal, then average the image noise down with a low gain near it.
+    """
+
+    far: float
+    near: float
+    switch: float
+
+    def __post_init__(self) -> None:
+        for key in ("far", "near", "switch"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"two-level gain {key} must be a finite number > 0, got {value!r}")
+
+    def __call__(self, error_norm: Tensor) -> Tensor:
+        rms = error_norm / math.sqrt(len(MARKERS))  # ||y* - y|| over the 2M coordinates -> RMS per marker
+        far, near = torch.full_like(error_norm, self.far), torch.full_like(error_norm, self.near)
+        return torch.where(rms > self.switch, far, near)
+
+    def label(self) -> str:
+        return f"{self.far:g}/{self.near:g}@{self.switch:g}"
 
 
 class InteractionController:
@@ -403,6 +439,12 @@ def adaptive_grid(levels: tuple[float, ...] = ADAPTIVE_LEVELS, slopes: tuple[flo
             for a in levels for b in levels if a != b for slope in slopes]
 
 
+def two_level_grid(far: tuple[float, ...] = TWO_LEVEL_FAR, near: tuple[float, ...] = TWO_LEVEL_NEAR,
+                   switch: tuple[float, ...] = TWO_LEVEL_SWITCH) -> list[TwoLevelGain]:
+    """Every ``(far, near, switch)`` with ``near < far``."""
+    return [TwoLevelGain(far=f, near=n, switch=w) for f in far for n in near if n < f for w in switch]
+
+
 def tuning_subset(task: ServoTask, n_tasks: int = TUNE_TASKS, *, seed: int = 0) -> ServoTask:
     """``task`` itself if it has at most ``n_tasks`` tasks, else a fixed random subset of that many."""
     if task.n_tasks <= n_tasks:
@@ -437,21 +479,25 @@ def tune_gain(task: ServoTask, mode: str, gains: list[Gain] | tuple[Gain, ...], 
 
 @functools.lru_cache(maxsize=8)
 def tuned_gains(name: str, *, conditions: str = "ideal", seed: int = 0, steps: int = 10,
-                tune_tasks: int = TUNE_TASKS) -> dict[str, dict[str, tuple[Gain, ClosedLoopResult]]]:
-    """Per :data:`DEPTH_MODES` mode: the ``constant`` (:data:`CONSTANT_GAINS`) and ``adaptive``
-    (:func:`adaptive_grid`) gain tuned by :func:`tune_gain` on ``tune_tasks`` training moves, with
-    their result there. Cached per process (every split is judged with the same tuned gains)."""
-    train = conditions_task(name, split="train", seed=seed, conditions=conditions)
+                tune_tasks: int = TUNE_TASKS, split: str = "train", modes: tuple[str, ...] = tuple(DEPTH_MODES)
+                ) -> dict[str, dict[str, tuple[Gain, ClosedLoopResult]]]:
+    """Per mode of ``modes`` (:data:`DEPTH_MODES`): the ``constant`` (:data:`CONSTANT_GAINS`), ``adaptive``
+    (:func:`adaptive_grid`) and ``two_level`` (:func:`two_level_grid`) gain tuned by :func:`tune_gain`
+    on ``tune_tasks`` moves of ``split``, with their result there. Cached per process (each split of a
+    distribution is judged with the same tuned gains)."""
+    train = conditions_task(name, split=split, seed=seed, conditions=conditions)
     tuning = tuning_subset(train, tune_tasks, seed=seed)
     grids: dict[str, list[Gain]] = {"constant": [ConstantGain(g) for g in CONSTANT_GAINS],
-                                    "adaptive": list(adaptive_grid())}
+                                    "adaptive": list(adaptive_grid()), "two_level": two_level_grid()}
     return {mode: {kind: tune_gain(tuning, mode, grid, steps=steps) for kind, grid in grids.items()}
-            for mode in DEPTH_MODES}
+            for mode in modes}
 
 
-def _gain_fields(gain: Gain) -> dict[str, Any]:
+def gain_fields(gain: Gain) -> dict[str, Any]:
     if isinstance(gain, AdaptiveGain):
         return {"alpha": None, "gain": "adaptive", "adaptive": [gain.at_zero, gain.at_infinity, gain.slope]}
+    if isinstance(gain, TwoLevelGain):
+        return {"alpha": None, "gain": f"two-level {gain.label()}", "adaptive": None}
     return {"alpha": float(gain.value) if isinstance(gain, ConstantGain) else None, "gain": gain.label(),
             "adaptive": None}
 
@@ -465,11 +511,13 @@ def controller_table(name: str, *, split: str = "test", seed: int = 0, condition
     variants is fitted on the training split (same conditions); with ``steps``
     the row also holds :func:`closed_loop`'s fields for that many steps.
     ``gains``: further rows ``<mode>_gain_<label>`` with those gains
-    (:class:`ConstantGain`, :class:`AdaptiveGain`); ``tune`` (needs
-    ``steps``): rows ``<mode>_tuned_constant`` and ``<mode>_tuned_adaptive``,
-    their gains tuned by :func:`tune_gain` on ``tune_tasks`` training moves
-    over :data:`CONSTANT_GAINS` and :func:`adaptive_grid` (``tuned_on``:
-    those moves' success and mean steps). The gain-1 rows stay for reference.
+    (:class:`ConstantGain`, :class:`AdaptiveGain`, :class:`TwoLevelGain`); ``tune``
+    (needs ``steps``): rows ``<mode>_tuned_constant``, ``_tuned_adaptive`` and
+    ``_tuned_two_level``, their gains tuned by :func:`tune_gain` on ``tune_tasks``
+    moves of the training split of ``split``'s distribution (:data:`TUNING_SPLITS`:
+    ``hard_train`` for ``hard``) over :data:`CONSTANT_GAINS`, :func:`adaptive_grid`
+    and :func:`two_level_grid` (``tuned_on``: the split, those moves' success and
+    mean steps). The gain-1 rows stay for reference.
     """
     if tune and not steps:
         raise ValueError("tune needs steps >= 1 (the gains are tuned for the closed loop)")
@@ -481,7 +529,8 @@ def controller_table(name: str, *, split: str = "test", seed: int = 0, condition
              "one_step": float(task.fitness_of_motion(zero))}]
     if steps:
         rows[0].update(asdict(closed_loop(task, lambda inputs: zero, steps=steps)))
-    tuned = tuned_gains(name, conditions=conditions, seed=seed, steps=steps, tune_tasks=tune_tasks) if tune else {}
+    tuned = tuned_gains(name, conditions=conditions, seed=seed, steps=steps, tune_tasks=tune_tasks,
+                        split=TUNING_SPLITS[split]) if tune else {}
     for mode in DEPTH_MODES:
         alpha = damped_alpha(train, interaction_motion(train, mode))
         motion = interaction_motion(task, mode)
@@ -490,10 +539,11 @@ def controller_table(name: str, *, split: str = "test", seed: int = 0, condition
         variants += [(f"{mode}_gain_{gain.label()}", gain, {}) for gain in gains]
         for kind, (gain, result) in tuned.get(mode, {}).items():
             variants.append((f"{mode}_tuned_{kind}", gain, {"tuned_on": {
-                "tasks": min(tune_tasks, train.n_tasks), "success_rate": result.success_rate,
+                "split": TUNING_SPLITS[split], "tasks": min(tune_tasks, N_TASKS[task.dof, TUNING_SPLITS[split]]),
+                "success_rate": result.success_rate,
                 "mean_steps": result.mean_steps}}))
         for label, gain, extra in variants:
-            row = {**head, "controller": label, **_gain_fields(gain), **extra}
+            row = {**head, "controller": label, **gain_fields(gain), **extra}
             # one step from the start image: the gain at that image's error norm
             seen = task.sense(task.start_features)
             lam = gain(torch.linalg.vector_norm(task.desired_features - seen, dim=-1))
