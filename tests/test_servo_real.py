@@ -140,13 +140,18 @@ def test_closed_loop_objective_equals_explicit_steps_with_the_network_in_between
     assert net.n_state == dof
     weights = 0.2 * torch.randn(3, len(genome), generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     expected = torch.zeros(3, dtype=torch.float64)
+    expected_log = torch.zeros(3, dtype=torch.float64)
     points, features, state = task.marker_points, task.start_features, None
     for look in range(steps):
         x = task.observe(task.sense(features, look))
         u, state = net.step(x, state, weights)
         points, features, bad = task.step(u, points, look)
-        expected += -task.task_errors(features, bad).mean(dim=-1).sqrt()
+        rms = task.task_errors(features, bad).mean(dim=-1).sqrt()
+        expected += -rms
+        expected_log += -rms.log()
     torch.testing.assert_close(task.evaluate(net, weights), expected / steps, rtol=1e-10, atol=1e-12)
+    log = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop_log", steps=steps, **conditions)
+    torch.testing.assert_close(log.evaluate(net, weights), expected_log / steps, rtol=1e-10, atol=1e-12)
     weighted = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop", steps=steps,
                          one_step_weight=0.25, **conditions)
     one = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop", steps=1, **conditions)

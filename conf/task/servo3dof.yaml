@@ -9,7 +9,7 @@ split: train
 seed: 0
 compiled: true  # fused fitness kernel via torch.compile (false: eager, no start-up compile)
 dtype: float64  # simulation precision; float32: faster on 6 DOF, fitness within 3e-7 relative (docs/servo.md measures both)
-objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps (docs/servo.md)
+objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps; closed_loop_log: its log (docs/servo.md)
 steps: 10  # look-and-move steps of the closed-loop objective
 one_step_weight: 0.0  # closed loop: weight of the first step (the one-step fitness) beside the mean over the steps
 # Realistic sensing and actuation (all 0: the paper's ideal camera and robot; see servo*dof_real.yaml):

@@ -28,7 +28,8 @@ from eant_torch.tasks.servo_scene import (  # noqa: F401 (re-exported: the task'
 TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
 # Output and input scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
-OBJECTIVES = ("one_step", "closed_loop")
+OBJECTIVES = ("one_step", "closed_loop", "closed_loop_log")
+LOG_FLOOR = 1e-12  # mm: closed_loop_log's floor under an RMS error (none is reached with sensing noise)
 LOOPS = ("stepwise", "fused")  # how a closed loop runs a CompiledNetwork (closed_loop_fitness)
 SIM_DTYPES = {"float32": torch.float32, "float64": torch.float64}  # the config's names of the simulation dtype
 
@@ -83,7 +84,8 @@ class ServoTask(BuiltFromArguments):
 
     ``objective``: ``"one_step"`` (the paper's eq. (1) after one move) or
     ``"closed_loop"``: eq. (1) after each of ``steps`` look-and-move steps,
-    averaged over the steps (see :meth:`closed_loop_fitness`); ``loop="fused"``
+    averaged over the steps, or ``"closed_loop_log"``: the mean over the steps of
+    ``-log(-F_k)`` (see :meth:`closed_loop_fitness`); ``loop="fused"``
     runs it through the fused loop of ``servo_loop.py`` (a fixed structure,
     many evaluations: compiled once per network structure, minutes).
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
@@ -151,7 +153,7 @@ class ServoTask(BuiltFromArguments):
         self._source: tuple[ServoTask, Tensor] | None = None  # a subset: the full task and these tasks' rows in it
 
     def __repr__(self) -> str:
-        extra = "" if self.objective == "one_step" else f", objective='closed_loop', steps={self.steps}"
+        extra = "" if self.objective == "one_step" else f", objective={self.objective!r}, steps={self.steps}"
         extra += f", one_step_weight={self.one_step_weight}" if self.objective != "one_step" and self.one_step_weight else ""
         extra += "" if self.conditions.ideal else f", {self.conditions}"
         extra += "" if self._source is None else f", subset of {self._source[0].n_tasks}"
@@ -307,7 +309,7 @@ class ServoTask(BuiltFromArguments):
         """
         weights = checked_weights(net, weights, n_inputs=self.n_inputs, n_outputs=self.n_outputs,
                                   task=f"the {self.dof} DOF servo task")
-        if self.objective == "closed_loop":
+        if self.objective != "one_step":
             return self.closed_loop_fitness(net, weights)
         dtype = weights.dtype
         with torch.no_grad():
@@ -325,6 +327,11 @@ class ServoTask(BuiltFromArguments):
         one-step fitness. ``w = one_step_weight`` (default 0) weighs the first
         step, the paper's one-step fitness, beside the average: a controller
         then pays for a poor first move even where later steps correct it.
+        ``objective="closed_loop_log"`` averages ``-log(-F_k)`` (the log of each
+        step's RMS error, in mm) instead: the first moves' errors are some 100
+        times the last ones', so the plain mean ignores the precision at the
+        goal that decides success; on a log scale halving the error counts the
+        same at every step.
         With ``fused`` (default: ``loop == "fused"``) a :class:`CompiledNetwork`
         runs through the fused loop of ``servo_loop.py`` (network, actuation,
         move and next image in one compiled call a step, nothing but the pose
@@ -337,15 +344,10 @@ class ServoTask(BuiltFromArguments):
         to rounding. ``weights`` in the network's dtype.
         """
         if (self.loop == "fused" if fused is None else fused) and isinstance(net, CompiledNetwork):
-            per_step = self._fused_fitness(net, weights)
-            total = per_step[0].clone()
-            for fitness in per_step[1:]:  # step by step, in the reference loop's order
-                total += fitness
-            return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * per_step[0]
+            return self._combined(list(self._fused_fitness(net, weights)))
         dtype = weights.dtype
         inputs, pose, state = self.inputs_as(dtype), None, None
-        total = torch.zeros(weights.shape[0], dtype=torch.float64)
-        first = total
+        per_step = []
         stepper = getattr(net, "step", None)
         with torch.no_grad():
             for look in range(self.steps):
@@ -359,10 +361,17 @@ class ServoTask(BuiltFromArguments):
                                                               dtype=dtype)
                 else:
                     fitness = self._errors.last_step(commands, pose)
-                total += fitness.to(torch.float64)
-                if look == 0:
-                    first = fitness.to(torch.float64)
-        return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * first
+                per_step.append(fitness.to(torch.float64))
+        return self._combined(per_step)
+
+    def _combined(self, per_step: list[Tensor]) -> Tensor:
+        """The closed-loop fitness ``[P]`` from eq. (1) after each step (``K`` tensors ``[P]``, float64)."""
+        if self.objective == "closed_loop_log":
+            per_step = [-torch.log((-fitness).clamp_min(LOG_FLOOR)) for fitness in per_step]
+        total = per_step[0].clone()
+        for fitness in per_step[1:]:  # step by step, in one fixed order
+            total += fitness
+        return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * per_step[0]
 
     def _fused_fitness(self, net: CompiledNetwork, weights: Tensor) -> Tensor:
         """Eq. (1) after each step ``[K, P]`` (float64) through ``servo_loop.fused_closed_loop``."""
