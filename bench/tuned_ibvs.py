@@ -1,4 +1,4 @@
-"""Interaction-matrix controllers with tuned gains in closed loop (docs/results/closed_loop/tuned_ibvs.md).
+"""Interaction-matrix controllers with tuned gains in closed loop (docs/results/closed_loop/tuned_ibvs_<task>.md).
 
 ``python -m bench.tuned_ibvs [--task servo6dof] [--splits test hard] [--conditions real]``
 runs :func:`eant_torch.tasks.baselines.controller_table` with ``tune=True``
@@ -11,8 +11,8 @@ conditions it is judged under. The depth-free matrices are also tuned on the
 judged split itself (rows ``..._on_<split>``): the best a practitioner could
 do who tuned on the very tasks, an upper bound for IBVS. Beside them the
 committed closed-loop networks of ``docs/results/closed_loop/`` for that
-task. Writes ``tuned_ibvs.json``, ``tuned_ibvs.md`` and one success@k plot
-per split (``success_at_k_<task>_<split>_<conditions>.png``).
+task. Writes ``tuned_ibvs_<task>.json``, ``tuned_ibvs_<task>.md`` and one success@k
+plot per split (``success_at_k_<task>_<split>_<conditions>.png``).
 """
 
 from __future__ import annotations
@@ -149,6 +149,8 @@ def main() -> None:
     parser.add_argument("--conditions", default="real", choices=("ideal", "real"))
     parser.add_argument("--tune-tasks", type=int, default=TUNE_TASKS)
     parser.add_argument("--out", type=Path, default=OUT, help="where the table and plots go")
+    parser.add_argument("--networks-only", action="store_true",
+                        help="keep the interaction-matrix rows of OUT/tuned_ibvs_<task>.json, evaluate the networks anew")
     args = parser.parse_args()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -156,24 +158,28 @@ def main() -> None:
     register_schemas()  # conf/task/<task>_real.yaml extends the task's structured config (run/config.py)
     start = time.perf_counter()
     rows: list[dict[str, Any]] = []
+    kept = json.loads((out / f"tuned_ibvs_{args.task}.json").read_text()) if args.networks_only else None
     for split in args.splits:
         part = [network_row(name, args.task, split, args.conditions) for name in NETWORKS[args.task]
                 if (OUT / name / "best.json").exists()]
-        part += controller_table(args.task, split=split, conditions=args.conditions, steps=STEPS, tune=True,
-                                 tune_tasks=args.tune_tasks)
-        part += tuned_on_the_split(args.task, split, args.conditions, args.tune_tasks)
+        if kept is not None:
+            part += [r for r in kept["rows"] if r["split"] == split and not r["controller"].startswith("network")]
+        else:
+            part += controller_table(args.task, split=split, conditions=args.conditions, steps=STEPS, tune=True,
+                                     tune_tasks=args.tune_tasks)
+            part += tuned_on_the_split(args.task, split, args.conditions, args.tune_tasks)
         rows += part
         name = f"success_at_k_{args.task}_{split}_{args.conditions}.png"
         plot(part, out / name, f"{args.task}, {split} split, {args.conditions} conditions")
         print(f"{split}: done ({time.perf_counter() - start:.0f} s)", flush=True)
-    seconds = time.perf_counter() - start
+    seconds = time.perf_counter() - start if kept is None else kept["seconds"]
     command = (f"python -m bench.tuned_ibvs --task {args.task} --splits {' '.join(args.splits)} "
                f"--conditions {args.conditions}" + (f" --tune-tasks {args.tune_tasks}"
                                                     if args.tune_tasks != TUNE_TASKS else ""))
-    machine = machine_info()
-    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    (out / "tuned_ibvs.json").write_text(json.dumps({"command": command, "machine": machine, "seconds": seconds,
-                                                     "rows": rows}, indent=1) + "\n")
+    machine = machine_info() if kept is None else kept["machine"]
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if kept is None else kept["load"]
+    (out / f"tuned_ibvs_{args.task}.json").write_text(json.dumps(
+        {"command": command, "machine": machine, "seconds": seconds, "load": load, "rows": rows}, indent=1) + "\n")
     text = ["# Interaction-matrix controllers with tuned gains, in closed loop", "",
             f"Command: `{command}`  ",
             f"Date: {machine['date']}; machine: {machine['cpu']}, {machine['cores']} cores, torch {machine['torch']}, "
@@ -193,7 +199,7 @@ def main() -> None:
             f"near in {', '.join(f'{g:g}' for g in TWO_LEVEL_NEAR)} (below far) and switch in "
             f"{', '.join(f'{g:g}' for g in TWO_LEVEL_SWITCH)} mm; the best by success, then by mean steps. Rows "
             "`..._on_<split>`: the depth-free matrices tuned the same way on the judged split itself (an upper "
-            "bound for IBVS). The `_damped` rows (the one-step alpha) are in `tuned_ibvs.json` only.", "",
+            f"bound for IBVS). The `_damped` rows (the one-step alpha) are in `tuned_ibvs_{args.task}.json` only.", "",
             f"success@k: the share of tasks that end below {SUCCESS_RMS} mm RMS after {STEPS} steps with no "
             "badness on the way and are below it at every step from k on (success@10 is the success rate); mean "
             "steps: over the successes, the first step below the threshold; final RMS: the true image's RMS "
@@ -204,7 +210,7 @@ def main() -> None:
         text += [f"## {args.task}, {split} split, {args.conditions} conditions", "",
                  table([r for r in rows if r["split"] == split]), "",
                  f"![success@k]({f'success_at_k_{args.task}_{split}_{args.conditions}.png'})", ""]
-    (out / "tuned_ibvs.md").write_text("\n".join(text))
+    (out / f"tuned_ibvs_{args.task}.md").write_text("\n".join(text))
     print("\n".join(text))
 
 
