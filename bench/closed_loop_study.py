@@ -68,6 +68,10 @@ SERVO6DOF_RUN = ROOT / "docs" / "results" / "servo6dof"
 # eq. (1) averaged over 10 steps; the 3 DOF weighted realistic network likewise for 10 steps
 CLOSED_LOOP_6DOF = ["--task", "servo6dof_real", "--seeds", "1", "--max-fevals", "150000", "--train-cases", "4096",
                     "--task-option", "objective=closed_loop", "--task-option", "dtype=float32"]
+LOG_OPTIONS = ["--task-option", "objective=closed_loop_log", "--task-option", "steps=10", "--task-option",
+               "dtype=float32", "--task-option", "loop=fused"]
+LOG_6DOF = ["--task", "servo6dof_real", "--seeds", "1", "--max-fevals", "200000", "--train-cases", "8192",
+            *LOG_OPTIONS]
 TUNED: dict[str, tuple[Path, list[str]]] = {
     "servo6dof_closed_loop_weighted_real": (SERVO6DOF_RUN / "best.json", [
         *CLOSED_LOOP_6DOF, "--sigma0", "0.05", "--task-option", "steps=5", "--task-option", "one_step_weight=0.5"]),
@@ -76,6 +80,19 @@ TUNED: dict[str, tuple[Path, list[str]]] = {
     "servo3dof_closed_loop_real_k10": (OUT / "servo3dof_closed_loop_weighted_real" / "best.json", [
         "--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "300000", "--sigma0", "0.02",
         "--task-option", "objective=closed_loop", "--task-option", "steps=10"]),
+    # the networks a roboticist is offered: the mean log error over 10 steps (closed_loop_log) in the fused loop
+    "servo6dof_real": (OUT / "servo6dof_closed_loop_real_k10" / "best.json", [*LOG_6DOF, "--sigma0", "0.01"]),
+    "servo6dof_real_plain_objective": (OUT / "servo6dof_closed_loop_real_k10" / "best.json", [  # its control
+        *LOG_6DOF, "--sigma0", "0.01", "--task-option", "objective=closed_loop"]),
+    "servo6dof_hard_real": (OUT / "servo6dof_real" / "best.json", [
+        *LOG_6DOF, "--sigma0", "0.02", "--task-option", "split=hard_train"]),
+    "servo3dof_real": (OUT / "servo3dof_closed_loop_real_k10" / "best.json", [
+        "--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "300000", "--sigma0", "0.01", *LOG_OPTIONS]),
+}
+# fixed-network controls: a layer of tanh neurons added to a network of TUNED (silent at the start, so both start
+# from the same controller), its weights re-optimised with the same arguments and budget
+CONTROLS: dict[str, tuple[str, int, list[str]]] = {
+    "servo6dof_real_fixed16": ("servo6dof_real", 16, [*LOG_6DOF, "--sigma0", "0.01"]),
 }
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
 # and the documented 6 DOF run
@@ -109,6 +126,41 @@ def tune(name: str, source: Path, arguments: list[str]) -> Path:
     for file in ("best.json", "curves.json", "fitness_vs_fevals.png"):
         shutil.copy2(run_dir / file, target / file)
     return target / "best.json"
+
+
+def with_hidden_layer(linear: Genome, hidden: int) -> Genome:
+    """``linear`` (outputs reading the inputs only) with a fully connected layer of ``hidden`` tanh neurons
+    (:class:`~eant_torch.genome.initial.Layered`) whose weights are 0: it computes what ``linear`` computes."""
+    from eant_torch.genome.initial import Layered
+
+    genes = linear.to_dict()["genes"]
+    if any(gene["kind"] not in ("neuron", "input") for gene in genes) or linear.n_hidden:
+        raise ValueError("with_hidden_layer needs a network whose outputs read the inputs only")
+    own: dict[int, dict[str, Any]] = {}  # per output: its neuron weight, its input weights
+    for gene in genes:
+        if gene["kind"] == "neuron":
+            own[gene["id"]] = {"weight": gene["weight"], "inputs": {}}
+            current = gene["id"]
+        else:
+            own[current]["inputs"][gene["input"]] = gene["weight"]
+    layered = Layered(hidden=hidden, direct=True).build(n_inputs=linear.n_inputs, n_outputs=linear.n_outputs)
+    data = layered.to_dict()
+    parent: list[int | None] = []  # each gene's neuron (prefix order: a neuron reads the next `inputs` subtrees)
+    open_slots: list[list[int]] = []  # [neuron id, inputs still to read]
+    for gene in data["genes"]:
+        while open_slots and open_slots[-1][1] == 0:
+            open_slots.pop()
+        parent.append(open_slots[-1][0] if open_slots else None)
+        if open_slots:
+            open_slots[-1][1] -= 1
+        if gene["kind"] == "neuron":
+            open_slots.append([gene["id"], gene["inputs"]])
+    for gene, reader in zip(data["genes"], parent):
+        if gene["kind"] == "neuron" and gene["id"] in own:
+            gene["weight"] = own[gene["id"]]["weight"]
+        elif gene["kind"] == "input" and reader in own:
+            gene["weight"] = own[reader]["inputs"][gene["input"]]
+    return Genome.from_dict(data)
 
 
 def task_of(name: str) -> str:
@@ -182,6 +234,12 @@ def main() -> None:
                for name, overrides in NETWORKS.items()}
     for name, (source, arguments) in TUNED.items():  # in order: a source may be an earlier one's result
         genomes[name] = Genome.load(committed(name) or tune(name, source, arguments))
+    for name, (base, hidden, arguments) in CONTROLS.items():
+        start = RUNS / f"{name}_start.json"
+        if not committed(name):
+            RUNS.mkdir(parents=True, exist_ok=True)
+            with_hidden_layer(genomes[base], hidden).save(start)
+        genomes[name] = Genome.load(committed(name) or tune(name, start, arguments))
     genomes.update({name: Genome.load(run / "best.json") for name, run in EXISTING.items()})
     rows: list[dict[str, Any]] = []
     for task in ("servo3dof", "servo6dof"):
@@ -194,6 +252,8 @@ def main() -> None:
     command = "python -m bench.closed_loop_study" + (f" --workers {args.workers}" if args.workers > 1 else "")
     command += " --committed" * args.committed
     tuned = {name: [str(source.relative_to(ROOT)), *arguments] for name, (source, arguments) in TUNED.items()}
+    tuned.update({name: [f"{base} with a layer of {hidden} tanh neurons", *arguments]
+                  for name, (base, hidden, arguments) in CONTROLS.items()})
     (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS, "tuned": tuned,
                                                   "rows": rows}, indent=1) + "\n")
     plot(rows, OUT / "rms_per_step.png")
