@@ -150,7 +150,8 @@ def main() -> None:
     parser.add_argument("--tune-tasks", type=int, default=TUNE_TASKS)
     parser.add_argument("--out", type=Path, default=OUT, help="where the table and plots go")
     parser.add_argument("--networks-only", action="store_true",
-                        help="keep the interaction-matrix rows of OUT/tuned_ibvs_<task>.json, evaluate the networks anew")
+                        help="keep the interaction-matrix rows of OUT/tuned_ibvs_<task>.json, evaluate the "
+                             "networks anew")
     args = parser.parse_args()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -195,7 +196,8 @@ def main() -> None:
             f"{', '.join(f'{g:g}' for g in ADAPTIVE_LEVELS)} and `|slope|` in "
             f"{', '.join(f'{g:g}' for g in ADAPTIVE_SLOPES)} per mm of `||e||` (the seen feature error's norm "
             "on the sensor), signed as `l0 - linf`; two-level gains `far/near@switch`: `far` while the seen RMS "
-            f"marker error is above `switch` mm, then `near`, with far in {', '.join(f'{g:g}' for g in TWO_LEVEL_FAR)}, "
+            "marker error is above `switch` mm, then `near`, with far in "
+            f"{', '.join(f'{g:g}' for g in TWO_LEVEL_FAR)}, "
             f"near in {', '.join(f'{g:g}' for g in TWO_LEVEL_NEAR)} (below far) and switch in "
             f"{', '.join(f'{g:g}' for g in TWO_LEVEL_SWITCH)} mm; the best by success, then by mean steps. Rows "
             "`..._on_<split>`: the depth-free matrices tuned the same way on the judged split itself (an upper "

@@ -37,8 +37,10 @@ from torch import Tensor, nn
 
 from eant_torch.tasks import camera
 from eant_torch.tasks.registry import make_task
-from eant_torch.tasks.servo import (ALL_SPLITS, DEFAULT_PARAMS, MARKERS, N_TASKS, TASK_NAMES, ServoTask, make_servo_task,
-                                    rms_error)
+from eant_torch.tasks.servo import (
+    DEFAULT_PARAMS, MARKERS, N_TASKS, ServoTask, make_servo_task, rms_error,
+)
+from eant_torch.tasks.servo_scene import TEST_SPLITS
 
 SUCCESS_RMS = 0.02  # mm: a task is solved when the RMS marker error is below this (about 5 px of a VGA sensor)
 ALPHA_RANGE = (1e-3, 1.5)
@@ -59,8 +61,9 @@ ADAPTIVE_SLOPES = (0.3, 1.0, 5.0, 20.0)
 TWO_LEVEL_FAR = (0.7, 0.8, 0.9, 1.0)
 TWO_LEVEL_NEAR = (0.3, 0.4, 0.5)
 TWO_LEVEL_SWITCH = (0.02, 0.05, 0.1)
-TUNING_SPLITS = {"train": "train", "test": "train", "validation": "train", "hard": "hard_train",
-                 "hard_train": "hard_train"}  # the training moves of each split's distribution, to tune on
+# the training moves of each split's distribution, to tune on (hard_train for hard)
+TUNING_SPLITS = {"validation": "train",
+                 **{split: train for train, test in TEST_SPLITS.items() for split in (train, test)}}
 TUNE_TASKS = 2000  # training moves the gains are tuned on (a fixed random subset where the split is larger)
 
 
