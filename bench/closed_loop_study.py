@@ -30,12 +30,13 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from bench.common import ROOT, markdown_table
 from bench.search_study import METHODS
 from eant_torch.tasks.baselines import NetworkController, closed_loop, conditions_task, controller_table
-from eant_torch.genome.linear import Genome
+from eant_torch.genome.linear import INPUT, NEURON, Genome
 from eant_torch.genome.compiler import compile_genome
 
 OUT = ROOT / "docs" / "results" / "closed_loop"
@@ -135,34 +136,21 @@ def with_hidden_layer(linear: Genome, hidden: int) -> Genome:
     (:class:`~eant_torch.genome.initial.Layered`) whose weights are 0: it computes what ``linear`` computes."""
     from eant_torch.genome.initial import Layered
 
-    genes = linear.to_dict()["genes"]
-    if any(gene["kind"] not in ("neuron", "input") for gene in genes) or linear.n_hidden:
+    if linear.n_hidden or np.any((linear.kind != NEURON) & (linear.kind != INPUT)):
         raise ValueError("with_hidden_layer needs a network whose outputs read the inputs only")
-    own: dict[int, dict[str, Any]] = {}  # per output: its neuron weight, its input weights
-    for gene in genes:
-        if gene["kind"] == "neuron":
-            own[gene["id"]] = {"weight": gene["weight"], "inputs": {}}
-            current = gene["id"]
-        else:
-            own[current]["inputs"][gene["input"]] = gene["weight"]
+    neurons, inputs = np.flatnonzero(linear.kind == NEURON), np.flatnonzero(linear.kind == INPUT)
+    reader = linear.parents()
+    neuron_weight = {int(linear.ref[g]): linear.weights[g] for g in neurons}  # an output's own weight
+    input_weight = {(int(linear.ref[reader[g]]), int(linear.ref[g])): linear.weights[g] for g in inputs}
     layered = Layered(hidden=hidden, direct=True).build(n_inputs=linear.n_inputs, n_outputs=linear.n_outputs)
-    data = layered.to_dict()
-    parent: list[int | None] = []  # each gene's neuron (prefix order: a neuron reads the next `inputs` subtrees)
-    open_slots: list[list[int]] = []  # [neuron id, inputs still to read]
-    for gene in data["genes"]:
-        while open_slots and open_slots[-1][1] == 0:
-            open_slots.pop()
-        parent.append(open_slots[-1][0] if open_slots else None)
-        if open_slots:
-            open_slots[-1][1] -= 1
-        if gene["kind"] == "neuron":
-            open_slots.append([gene["id"], gene["inputs"]])
-    for gene, reader in zip(data["genes"], parent):
-        if gene["kind"] == "neuron" and gene["id"] in own:
-            gene["weight"] = own[gene["id"]]["weight"]
-        elif gene["kind"] == "input" and reader in own:
-            gene["weight"] = own[reader]["inputs"][gene["input"]]
-    return Genome.from_dict(data)
+    parent = layered.parents()
+    weights = layered.weights.copy()
+    for g, kind in enumerate(layered.kind):
+        if kind == NEURON:
+            weights[g] = neuron_weight.get(int(layered.ref[g]), weights[g])
+        elif kind == INPUT:  # an output's direct input keeps its weight; a hidden neuron's stays 0
+            weights[g] = input_weight.get((int(layered.ref[parent[g]]), int(layered.ref[g])), weights[g])
+    return layered.with_weights(weights)
 
 
 def task_of(name: str) -> str:

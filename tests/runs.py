@@ -8,6 +8,7 @@ import io
 import runpy
 import subprocess
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -44,31 +45,32 @@ def refusal(run_dir: Path, overrides: list[str], capsys) -> str:
     return capsys.readouterr().err
 
 
-def run_cli(tool: str, *args: str) -> subprocess.CompletedProcess:
-    """``python -m eant_torch.cli.<tool> ARGS`` in this process (its ``main(argv)``): exit code, stdout, stderr."""
-    main = importlib.import_module(f"eant_torch.cli.{tool}").main
+def _captured(args: Sequence[str], call: Callable[[], int | None]) -> subprocess.CompletedProcess:
+    """``call()`` with stdout and stderr captured, its return value or ``sys.exit`` code as the exit code."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
-            code = main(list(args))
-        except SystemExit as exit_:  # argparse's usage errors
-            code = exit_.code
+            code = call() or 0
+        except SystemExit as exit_:  # argparse's usage errors, train.py's exits
+            code = exit_.code or 0
     return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
+
+
+def run_cli(tool: str, *args: str) -> subprocess.CompletedProcess:
+    """``python -m eant_torch.cli.<tool> ARGS`` in this process (its ``main(argv)``): exit code, stdout, stderr."""
+    main = importlib.import_module(f"eant_torch.cli.{tool}").main
+    return _captured(args, lambda: main(list(args)))
 
 
 def train_py(*args: str) -> subprocess.CompletedProcess:
     """``python train.py ARGS`` in this process: the script itself (its checks, Hydra's run with its
     callbacks, the run), without the seconds a new interpreter spends importing torch; exit code, stdout,
     stderr. Tests that kill or interrupt a run, or start several at once, need a real process."""
-    out, err = io.StringIO(), io.StringIO()
+    def script() -> None:
+        runpy.run_path(str(ROOT / "train.py"), run_name="__main__")
+
     argv, sys.argv = sys.argv, [str(ROOT / "train.py"), *args]
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                runpy.run_path(str(ROOT / "train.py"), run_name="__main__")
-                code = 0
-            except SystemExit as exit_:
-                code = exit_.code or 0
+        return _captured(args, script)
     finally:
         sys.argv = argv
-    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 
@@ -42,18 +43,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.tune and not args.closed_loop:
         parser.error("--tune needs --closed-loop K (the gains are tuned for the closed loop)")
     gains: list[Gain] = [ConstantGain(value) for value in args.gain]
-    for text in args.adaptive:
-        try:
-            at_zero, at_infinity, slope = (float(part) for part in text.split(","))
-            gains.append(AdaptiveGain(at_zero=at_zero, at_infinity=at_infinity, slope=slope))
-        except ValueError as error:
-            parser.error(f"--adaptive must be L0,LINF,SLOPE (three numbers), got {text!r}: {error}")
-    for text in args.two_level:
-        try:
-            far, near, switch = (float(part) for part in text.split(","))
-            gains.append(TwoLevelGain(far=far, near=near, switch=switch))
-        except ValueError as error:
-            parser.error(f"--two-level must be FAR,NEAR,SWITCH (three numbers), got {text!r}: {error}")
+    for flag, texts, form, kind in (("--adaptive", args.adaptive, "L0,LINF,SLOPE", AdaptiveGain),
+                                    ("--two-level", args.two_level, "FAR,NEAR,SWITCH", TwoLevelGain)):
+        fields = [field.name for field in dataclasses.fields(kind)]  # its three parameters, in FORM's order
+        for text in texts:
+            try:
+                values = [float(part) for part in text.split(",")]
+                if len(values) != len(fields):
+                    raise ValueError(f"{len(values)} values")
+                gains.append(kind(**dict(zip(fields, values))))
+            except ValueError as error:
+                parser.error(f"{flag} must be {form} (three numbers), got {text!r}: {error}")
     register_schemas()  # conf/task/<task>_real.yaml extends the task's structured config (run/config.py)
     try:
         rows = controller_table(args.task, split=args.split, seed=args.seed, conditions=args.conditions,
