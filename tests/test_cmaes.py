@@ -96,6 +96,21 @@ def test_count_start_or_only_the_runs_own_candidates(task, genome):
     assert counting.fitness == own.fitness == optimum.fitness  # neither beat the start: the start is the result
 
 
+def test_without_inherited_weights_the_runs_start_from_zero(task, genome):
+    # an offspring of a trained parent: inheriting, its runs start at the parent's optimum; otherwise at
+    # zero weights, the same point whatever the parent learned (only the structure is passed on)
+    (trained,) = CMAES(runs=1, sigma0=0.5, max_generations=60).run_batch(genome, task, seeds(1))
+    kwargs = dict(runs=1, sigma0=0.5, max_generations=3)
+    (inherited,) = CMAES(**kwargs).run_batch(trained.genome, task, seeds(1, 3))
+    (fresh,) = CMAES(inherit_weights=False, **kwargs).run_batch(trained.genome, task, seeds(1, 3))
+    (from_zero,) = CMAES(**kwargs).run_batch(genome, task, seeds(1, 3))  # the untrained minimal net: 0 weights
+    assert inherited.stats["start_fitness"] == pytest.approx(trained.fitness, rel=1e-5)  # one row, not a batch
+    assert fresh.stats["start_fitness"] == from_zero.stats["start_fitness"] < trained.fitness
+    assert same(fresh, from_zero)  # the same draws from the same point: the same run
+    outputs = genome.output_genes()
+    assert np.array_equal(fresh.genome.weights[outputs], trained.genome.weights[outputs])  # not optimised
+
+
 def test_optimises_output_weights_only_when_asked(task, genome):
     outputs = genome.output_genes()
     (fixed,) = CMAES(runs=1, max_generations=5).run_batch(genome, task, seeds(1))
@@ -182,7 +197,7 @@ def test_genome_task_mismatch(task):
 @pytest.mark.parametrize("key, value", [
     ("sigma0", 0.0), ("sigma0", float("nan")), ("popsize", 1), ("window", 0), ("tol_improvement", -1.0),
     ("tol_std", -1e-3), ("max_generations", 0), ("runs", 0), ("keep", 0), ("keep", 1.5), ("outputs", "yes"),
-    ("count_start", 1), ("keep", 4), ("backend", "native"),
+    ("count_start", 1), ("inherit_weights", 0), ("keep", 4), ("backend", "native"),
     ("progress_every", 0),
 ])
 def test_config_errors_name_the_key(key, value):

@@ -271,6 +271,7 @@ def test_every_experiment_composes_and_builds_its_operators(experiment: str) -> 
     mutation, exploitation = instantiate(cfg.mutation), instantiate(cfg.exploitation)
     if experiment == "eant_plus_pole":
         assert mutation.self_recurrent and exploitation.runs == 1 and not exploitation.count_start
+        assert not exploitation.inherit_weights and exploitation.sigma0 == 0.5  # docs/results/pole.md
     if experiment == "eant_plus":  # the settings docs/results/search/ measured as eant_plus
         assert (mutation.new_neurons, mutation.into_outputs, exploitation.window, cfg.halving.rung) == (10, True, 1000, 200)
         assert cfg.champion == "validation"
