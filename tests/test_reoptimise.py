@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import pytest
 
 from eant_torch.search.exploration import evaluate_genome
 from eant_torch.genome.linear import Genome, minimal
-from eant_torch.cli.reoptimise import grow, main
+from eant_torch.cli.reoptimise import Progress, grow, main, reoptimise
 from eant_torch.tasks import servo_kernel
 from eant_torch.tasks.registry import make_task
 
@@ -29,6 +30,16 @@ def test_reoptimise_writes_curves_plot_and_a_better_network(tmp_path: Path, caps
     assert Genome.load(out / "best.json").n_inputs == 10
     assert main([str(genome), "--task", "servo3dof", "--out", str(out)]) == 2  # never into a results directory
     assert "already holds files" in capsys.readouterr().err
+
+
+def test_a_long_reoptimisation_reports_its_progress_off_a_terminal() -> None:
+    stream = io.StringIO()  # a log file, not a terminal: plain lines, here one at every report (every=0)
+    progress = Progress(seeds=2, max_fevals=300, stream=stream, every=0.0)
+    curves, _ = reoptimise(minimal(10, 3), make_task("servo3dof"), seeds=2, max_fevals=300, sigma0=0.3,
+                           subsample=None, progress=progress)
+    lines = stream.getvalue().splitlines()
+    assert lines[0].startswith("seed 1/2: ") and lines[-1].startswith("seed 2/2: ")
+    assert lines[-1].endswith(f"best {curves[1]['best'][-1]:.6g}") and "of 300 evaluations" in lines[-1]
 
 
 def test_grow_to_reaches_the_size_and_keeps_the_fitness(tmp_path: Path) -> None:

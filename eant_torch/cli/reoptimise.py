@@ -28,8 +28,9 @@ import io
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 import torch
@@ -72,16 +73,49 @@ def reoptimiser(*, seeds: int, sigma0: float, subsample: int | None, progress_ev
                  tol_std=0.0, subsample=subsample, progress_every=progress_every)
 
 
+class Progress:
+    """The evaluations spent against the budget: a tqdm bar on a terminal, else a line every ``every`` seconds."""
+
+    def __init__(self, *, seeds: int, max_fevals: int, stream: TextIO | None = None, every: float = 30.0):
+        self.stream, self.seeds, self.max_fevals, self.every = stream or sys.stderr, seeds, max_fevals, every
+        self.last = time.monotonic()
+        self.bar = None
+        if self.stream.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=seeds * max_fevals, unit="fevals", file=self.stream, dynamic_ncols=True,
+                            leave=False)
+
+    def update(self, seed: int, fevals: int, best: float) -> None:
+        """Seed ``seed`` (from 0) has spent ``fevals``; its best fitness so far is ``best``."""
+        if self.bar is not None:
+            self.bar.n = seed * self.max_fevals + min(fevals, self.max_fevals)
+            self.bar.set_postfix(seed=seed, best=f"{best:.6g}", refresh=True)
+        elif time.monotonic() - self.last >= self.every:
+            self.last = time.monotonic()
+            print(f"seed {seed + 1}/{self.seeds}: {fevals:,} of {self.max_fevals:,} evaluations, best {best:.6g}",
+                  file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def reoptimise(genome: Genome, task, *, seeds: int, max_fevals: int, sigma0: float, subsample: int | None,
-               progress_every: int = 10) -> tuple[list[dict], float]:
+               progress_every: int = 10, progress: Progress | None = None) -> tuple[list[dict], float]:
     """One CMA-ES run per seed; each run's best-so-far against its evaluations, and the seconds it all took."""
     cma = reoptimiser(seeds=seeds, sigma0=sigma0, subsample=subsample, progress_every=progress_every)
     curves = []
     started = time.perf_counter()
-    for seed in np.random.SeedSequence(0).spawn(seeds):
+    for index, seed in enumerate(np.random.SeedSequence(0).spawn(seeds)):
         trace: list[tuple[int, float]] = []
-        (result,) = cma.run_batch(genome, task, [seed], max_fevals=max_fevals,
-                                  progress=lambda info: trace.append((int(info["fevals"]), float(info["best"]))))
+
+        def report(info: Mapping[str, float], index: int = index, trace: list = trace) -> None:
+            trace.append((int(info["fevals"]), float(info["best"])))
+            if progress is not None:
+                progress.update(index, *trace[-1])
+
+        (result,) = cma.run_batch(genome, task, [seed], max_fevals=max_fevals, progress=report)
         curves.append({"fevals": [f for f, _ in trace], "best": [b for _, b in trace], "final": result.fitness,
                        "genome": result.genome})
     return curves, time.perf_counter() - started
@@ -155,8 +189,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(error)
     torch.set_num_threads(1)
     start = evaluate_genome(task, genome)
-    curves, seconds = reoptimise(genome, task, seeds=args.seeds, max_fevals=args.max_fevals, sigma0=args.sigma0,
-                                 subsample=args.subsample)
+    progress = Progress(seeds=args.seeds, max_fevals=args.max_fevals)
+    try:
+        curves, seconds = reoptimise(genome, task, seeds=args.seeds, max_fevals=args.max_fevals,
+                                     sigma0=args.sigma0, subsample=args.subsample, progress=progress)
+    finally:
+        progress.close()
     best = max(curves, key=lambda c: c["final"])
     record = {"genome": str(args.genome), "task": args.task, "task_options": options, "weights": len(genome),
               "start_fitness": start,
