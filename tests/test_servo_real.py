@@ -141,7 +141,7 @@ def test_closed_loop_objective_equals_explicit_steps_with_the_network_in_between
     weights = 0.2 * torch.randn(3, len(genome), generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     expected = torch.zeros(3, dtype=torch.float64)
     expected_log = torch.zeros(3, dtype=torch.float64)
-    points, features, state = task.marker_points, task.start_features, None
+    points, features, state, per_step = task.marker_points, task.start_features, None, []
     for look in range(steps):
         x = task.observe(task.sense(features, look))
         u, state = net.step(x, state, weights)
@@ -149,9 +149,17 @@ def test_closed_loop_objective_equals_explicit_steps_with_the_network_in_between
         rms = task.task_errors(features, bad).mean(dim=-1).sqrt()
         expected += -rms
         expected_log += -rms.log()
+        per_step.append(rms)
     torch.testing.assert_close(task.evaluate(net, weights), expected / steps, rtol=1e-10, atol=1e-12)
     log = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop_log", steps=steps, **conditions)
     torch.testing.assert_close(log.evaluate(net, weights), expected_log / steps, rtol=1e-10, atol=1e-12)
+    floor = float(torch.stack(per_step).median())  # some steps below it, some above
+    floored = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop_log", steps=steps,
+                        log_floor=floor, **conditions)
+    expected_floored = sum(-rms.clamp_min(floor).log() for rms in per_step) / steps
+    torch.testing.assert_close(floored.evaluate(net, weights), expected_floored, rtol=1e-10, atol=1e-12)
+    gain = log.evaluate(net, weights) - floored.evaluate(net, weights)  # the precision below the floor
+    assert (gain >= 0).all() and (gain > 0).any()
     weighted = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop", steps=steps,
                          one_step_weight=0.25, **conditions)
     one = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop", steps=1, **conditions)
@@ -163,6 +171,12 @@ def test_closed_loop_objective_equals_explicit_steps_with_the_network_in_between
 def test_one_step_weight_is_checked(value) -> None:
     with pytest.raises(ValueError, match="one_step_weight"):
         ServoTask(dof=3, compiled=False, objective="closed_loop", one_step_weight=value)
+
+
+@pytest.mark.parametrize("value", [-0.01, float("inf"), "0.01", True])
+def test_log_floor_is_checked(value) -> None:
+    with pytest.raises(ValueError, match="log_floor"):
+        ServoTask(dof=3, compiled=False, objective="closed_loop_log", log_floor=value)
 
 
 def test_closed_loop_with_one_step_is_the_one_step_fitness_and_rewards_converging() -> None:

@@ -12,6 +12,7 @@ dtype: float64  # simulation precision; float32: faster on 6 DOF, fitness within
 objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps; closed_loop_log: its log (docs/servo.md)
 steps: 10  # look-and-move steps of the closed-loop objective
 one_step_weight: 0.0  # closed loop: weight of the first step (the one-step fitness) beside the mean over the steps
+log_floor: 0.0  # closed_loop_log: a step's RMS error below this (mm) counts as this (precision beyond it earns nothing)
 # Realistic sensing and actuation (all 0: the paper's ideal camera and robot; see servo*dof_real.yaml):
 feature_noise: 0.0  # px of a 640 x 480 sensor, std per image coordinate
 focal_error: 0.0  # true focal length = nominal x U(1 +- this), per task

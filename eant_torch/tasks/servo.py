@@ -9,6 +9,8 @@ Scene, calibration and constants: ``docs/servo.md``; geometry: ``camera.py``.
 
 from __future__ import annotations
 
+import math
+
 from typing import Any
 
 import torch
@@ -102,7 +104,7 @@ class ServoTask(BuiltFromArguments):
     def __init__(
         self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype | str = "float64",
         params: SceneParams = DEFAULT_PARAMS, compiled: bool = True, objective: str = "one_step", steps: int = 10,
-        one_step_weight: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
+        one_step_weight: float = 0.0, log_floor: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
         turn_noise: float = 0.0, loop: str = "stepwise",
     ):
         if dof not in (3, 6):
@@ -121,11 +123,15 @@ class ServoTask(BuiltFromArguments):
         if not (isinstance(one_step_weight, (int, float)) and not isinstance(one_step_weight, bool)
                 and 0.0 <= one_step_weight <= 1.0):
             raise ValueError(f"task.one_step_weight must be a number in [0, 1], got {one_step_weight!r}")
+        if not (isinstance(log_floor, (int, float)) and not isinstance(log_floor, bool)
+                and math.isfinite(log_floor) and log_floor >= 0.0):
+            raise ValueError(f"task.log_floor must be a finite number >= 0 (mm), got {log_floor!r}")
         self.conditions = Conditions(feature_noise=feature_noise, focal_error=focal_error, gain_error=gain_error,
                                      move_noise=move_noise, turn_noise=turn_noise)
         data = scene(dof, split, int(seed), params)
         self.dof, self.split, self.seed, self.dtype, self.params = dof, split, int(seed), dtype, params
         self.objective, self.steps, self.one_step_weight = objective, steps, float(one_step_weight)
+        self.log_floor = float(log_floor)
         self.loop = loop
         self.n_inputs, self.n_outputs = (10, 3) if dof == 3 else (16, 6)
         self.n_tasks = len(data.start_points)
@@ -155,6 +161,7 @@ class ServoTask(BuiltFromArguments):
     def __repr__(self) -> str:
         extra = "" if self.objective == "one_step" else f", objective={self.objective!r}, steps={self.steps}"
         extra += f", one_step_weight={self.one_step_weight}" if self.objective != "one_step" and self.one_step_weight else ""
+        extra += f", log_floor={self.log_floor}" if self.objective == "closed_loop_log" and self.log_floor else ""
         extra += "" if self.conditions.ideal else f", {self.conditions}"
         extra += "" if self._source is None else f", subset of {self._source[0].n_tasks}"
         return f"ServoTask(dof={self.dof}, split={self.split!r}, seed={self.seed}, n_tasks={self.n_tasks}{extra})"
@@ -331,7 +338,10 @@ class ServoTask(BuiltFromArguments):
         step's RMS error, in mm) instead: the first moves' errors are some 100
         times the last ones', so the plain mean ignores the precision at the
         goal that decides success; on a log scale halving the error counts the
-        same at every step.
+        same at every step. ``log_floor`` (mm) counts a step's RMS error below it
+        as the floor itself: precision beyond it earns nothing, so the objective
+        rewards reaching it in fewer steps rather than filtering the sensing noise
+        at the goal.
         With ``fused`` (default: ``loop == "fused"``) a :class:`CompiledNetwork`
         runs through the fused loop of ``servo_loop.py`` (network, actuation,
         move and next image in one compiled call a step, nothing but the pose
@@ -367,7 +377,8 @@ class ServoTask(BuiltFromArguments):
     def _combined(self, per_step: list[Tensor]) -> Tensor:
         """The closed-loop fitness ``[P]`` from eq. (1) after each step (``K`` tensors ``[P]``, float64)."""
         if self.objective == "closed_loop_log":
-            per_step = [-torch.log((-fitness).clamp_min(LOG_FLOOR)) for fitness in per_step]
+            floor = max(self.log_floor, LOG_FLOOR)
+            per_step = [-torch.log((-fitness).clamp_min(floor)) for fitness in per_step]
         total = per_step[0].clone()
         for fitness in per_step[1:]:  # step by step, in one fixed order
             total += fitness
