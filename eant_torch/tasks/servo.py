@@ -10,7 +10,6 @@ Scene, calibration and constants: ``docs/servo.md``; geometry: ``camera.py``.
 from __future__ import annotations
 
 import math
-
 from typing import Any
 
 import torch
