@@ -29,8 +29,9 @@ from eant_torch.tasks.servo_scene import (  # noqa: F401 (re-exported: the task'
 TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
 # Output and input scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
-OBJECTIVES = ("one_step", "closed_loop", "closed_loop_log")
-LOG_FLOOR = 1e-12  # mm: closed_loop_log's floor under an RMS error (none is reached with sensing noise)
+OBJECTIVES = ("one_step", "closed_loop", "closed_loop_log", "closed_loop_task_log")
+LOG_OBJECTIVES = ("closed_loop_log", "closed_loop_task_log")
+LOG_FLOOR = 1e-12  # mm: the log objectives' floor under an RMS error (none is reached with sensing noise)
 LOOPS = ("stepwise", "fused")  # how a closed loop runs a CompiledNetwork (closed_loop_fitness)
 SIM_DTYPES = {"float32": torch.float32, "float64": torch.float64}  # the config's names of the simulation dtype
 
@@ -86,7 +87,8 @@ class ServoTask(BuiltFromArguments):
     ``objective``: ``"one_step"`` (the paper's eq. (1) after one move) or
     ``"closed_loop"``: eq. (1) after each of ``steps`` look-and-move steps,
     averaged over the steps, or ``"closed_loop_log"``: the mean over the steps of
-    ``-log(-F_k)`` (see :meth:`closed_loop_fitness`); ``loop="fused"``
+    ``-log(-F_k)``, or ``"closed_loop_task_log"``: the mean over the steps and
+    the tasks of each task's log error (see :meth:`closed_loop_fitness`); ``loop="fused"``
     runs it through the fused loop of ``servo_loop.py`` (a fixed structure,
     many evaluations: compiled once per network structure, minutes).
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
@@ -119,6 +121,8 @@ class ServoTask(BuiltFromArguments):
             raise ValueError(f"task.steps must be an integer >= 1, got {steps!r}")
         if loop not in LOOPS:
             raise ValueError(f"task.loop must be one of {LOOPS}, got {loop!r}")
+        if objective == "closed_loop_task_log" and loop != "fused":
+            raise ValueError("task.objective=closed_loop_task_log runs in the fused loop only: set task.loop=fused")
         if not (isinstance(one_step_weight, (int, float)) and not isinstance(one_step_weight, bool)
                 and 0.0 <= one_step_weight <= 1.0):
             raise ValueError(f"task.one_step_weight must be a number in [0, 1], got {one_step_weight!r}")
@@ -160,7 +164,7 @@ class ServoTask(BuiltFromArguments):
     def __repr__(self) -> str:
         extra = "" if self.objective == "one_step" else f", objective={self.objective!r}, steps={self.steps}"
         extra += f", one_step_weight={self.one_step_weight}" if self.objective != "one_step" and self.one_step_weight else ""
-        extra += f", log_floor={self.log_floor}" if self.objective == "closed_loop_log" and self.log_floor else ""
+        extra += f", log_floor={self.log_floor}" if self.objective in LOG_OBJECTIVES and self.log_floor else ""
         extra += "" if self.conditions.ideal else f", {self.conditions}"
         extra += "" if self._source is None else f", subset of {self._source[0].n_tasks}"
         return f"ServoTask(dof={self.dof}, split={self.split!r}, seed={self.seed}, n_tasks={self.n_tasks}{extra})"
@@ -340,7 +344,10 @@ class ServoTask(BuiltFromArguments):
         same at every step. ``log_floor`` (mm) counts a step's RMS error below it
         as the floor itself: precision beyond it earns nothing, so the objective
         rewards reaching it in fewer steps rather than filtering the sensing noise
-        at the goal.
+        at the goal. ``objective="closed_loop_task_log"`` averages each task's own
+        ``-log(max(RMS_i, log_floor))`` over the tasks and steps (the fused loop
+        only): eq. (1) is an RMS over the tasks, so a few tasks that lose a
+        marker dominate it; on each task's log scale they count as one task each.
         With ``fused`` (default: ``loop == "fused"``) a :class:`CompiledNetwork`
         runs through the fused loop of ``servo_loop.py`` (network, actuation,
         move and next image in one compiled call a step, nothing but the pose
@@ -354,6 +361,9 @@ class ServoTask(BuiltFromArguments):
         """
         if (self.loop == "fused" if fused is None else fused) and isinstance(net, CompiledNetwork):
             return self._combined(list(self._fused_fitness(net, weights)))
+        if self.objective == "closed_loop_task_log":
+            raise ValueError(f"task.objective=closed_loop_task_log needs the fused loop and a compiled network, "
+                             f"got {type(net).__name__}")
         dtype = weights.dtype
         inputs, pose, state = self.inputs_as(dtype), None, None
         per_step = []
@@ -375,7 +385,7 @@ class ServoTask(BuiltFromArguments):
 
     def _combined(self, per_step: list[Tensor]) -> Tensor:
         """The closed-loop fitness ``[P]`` from eq. (1) after each step (``K`` tensors ``[P]``, float64)."""
-        if self.objective == "closed_loop_log":
+        if self.objective == "closed_loop_log":  # the task log objective's steps come out of the loop as logs
             floor = max(self.log_floor, LOG_FLOOR)
             per_step = [-torch.log((-fitness).clamp_min(floor)) for fitness in per_step]
         total = per_step[0].clone()
@@ -384,7 +394,8 @@ class ServoTask(BuiltFromArguments):
         return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * per_step[0]
 
     def _fused_fitness(self, net: CompiledNetwork, weights: Tensor) -> Tensor:
-        """Eq. (1) after each step ``[K, P]`` (float64) through ``servo_loop.fused_closed_loop``."""
+        """Eq. (1) after each step ``[K, P]`` (float64) through ``servo_loop.fused_closed_loop``; for
+        ``closed_loop_task_log`` each step's mean over the tasks of their log errors."""
         if "inputs" not in self._loop or self._loop["inputs"].dtype != weights.dtype:
             full, rows = (self, None) if self._source is None else self._source
             block = full._loop_block()
@@ -402,7 +413,8 @@ class ServoTask(BuiltFromArguments):
             per_step = fused_closed_loop(
                 plan, self.steps, self._errors.shared_depth, self._errors.compiled, filled_weights(net, weights),
                 self._loop["inputs"], self._errors.rows, self._errors.target, self._errors.focal,
-                self._loop["gain"], self._loop["moves"], self._loop["looks"])
+                self._loop["gain"], self._loop["moves"], self._loop["looks"],
+                task_log_floor=max(self.log_floor, LOG_FLOOR) if self.objective == "closed_loop_task_log" else None)
         return per_step.to(torch.float64)
 
     def _loop_block(self) -> Tensor:

@@ -190,11 +190,15 @@ def _project(points: Tensor, offset: Tensor | None, focal: Tensor | None) -> lis
     return seen
 
 
-def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, filled: Tensor,
+def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool,
+              task_log_floor: float | None, filled: Tensor,
               inputs: Tensor | None, state: Tensor | None, points: Tensor, offset: Tensor | None, target: Tensor,
               focal: Tensor | None, gain: Tensor | None, move_noise: Tensor | None, feature_noise: Tensor | None,
               seen: list[Tensor] | None = None) -> tuple[Tensor, list[Tensor], list[Tensor], list[Tensor]]:
     """One look-and-move step of ``P`` candidates: eq. (1) ``[P]`` and the planes of the new pose, state and image.
+
+    With ``task_log_floor`` (mm) the step's value is instead the mean over the
+    tasks of ``-log(max(RMS_i, floor))``, each task's own log error.
 
     The camera looks at the pose (``inputs [n_inputs, s]`` given: the start
     image's; else the image of ``points`` moved by ``offset``, plus
@@ -222,16 +226,21 @@ def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_
     shape = (filled.shape[0], target.shape[-1])
     commands = [c.expand(shape) for c in commands]
     errors, pose, image = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
-    return (-errors.mean(dim=-1).sqrt(), [p.expand(shape) for p in pose], [s.expand(shape) for s in new_state],
-            image)
+    if task_log_floor is None:
+        value = -errors.mean(dim=-1).sqrt()
+    else:  # -log(max(sqrt(e), floor)) = -log(max(e, floor^2)) / 2
+        value = errors.clamp_min(task_log_floor * task_log_floor).log().mean(dim=-1) * -0.5
+    return value, [p.expand(shape) for p in pose], [s.expand(shape) for s in new_state], image
 
 
 def loop_steps(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, dof: int,
-               filled: Tensor,
+               task_log_floor: float | None, filled: Tensor,
                inputs: Tensor | None, state: Tensor | None, points: Tensor, offset: Tensor | None, target: Tensor,
                focal: Tensor | None, gain: Tensor | None, move_noise: list[Tensor | None],
                feature_noise: list[Tensor | None]) -> tuple[Tensor, Tensor, Tensor | None]:
     """``len(move_noise)`` look-and-move steps (:func:`_one_step`): eq. (1) ``[n, P]``, the pose, the state.
+
+    ``task_log_floor``: None, eq. (1); a floor (mm), the mean per-task log error instead (:func:`_one_step`).
 
     ``inputs``: the first step's (the start image's) or None; ``move_noise[j]``,
     ``feature_noise[j]``: step j's move and image noise (``feature_noise[0]``
@@ -241,7 +250,8 @@ def loop_steps(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared
     planes = None if state is None else list(state.unbind(0))
     fitness, image = [], None
     for j, moves in enumerate(move_noise):  # the image of a step is the next one's (no projecting twice)
-        value, pose, planes, image = _one_step(network, shared_depth, filled, inputs if j == 0 else None, planes,
+        value, pose, planes, image = _one_step(network, shared_depth, task_log_floor, filled,
+                                               inputs if j == 0 else None, planes,
                                                points, offset, target, focal, gain, moves, feature_noise[j], image)
         fitness.append(value)
         if dof == 3:  # planes between the steps of a call: nothing stacked (no buffer) until the end
@@ -274,8 +284,11 @@ def _step_function(plan: NetworkPlan, compiled: bool) -> Callable[..., tuple[Ten
 
 def fused_closed_loop(plan: NetworkPlan, steps: int, shared_depth: bool, compiled: bool, filled: Tensor,
                       inputs: Tensor, rows: Tensor, target: Tensor, focal: Tensor | None, gain: Tensor | None,
-                      move_noise: list[Tensor | None], feature_noise: list[Tensor | None]) -> Tensor:
+                      move_noise: list[Tensor | None], feature_noise: list[Tensor | None], *,
+                      task_log_floor: float | None = None) -> Tensor:
     """Eq. (1) ``[K, P]`` after each of ``K = steps`` steps: :func:`loop_steps` on :data:`STEPS_PER_CALL` steps a call.
+
+    With ``task_log_floor`` (mm), each step's mean over the tasks of ``-log(max(RMS_i, floor))`` instead.
 
     ``inputs [n_inputs, s]``: the start image's network inputs; ``rows [3M,
     s]``, ``target [2M, s]``, ``focal [s]``: the kernel's columns
@@ -293,7 +306,7 @@ def fused_closed_loop(plan: NetworkPlan, steps: int, shared_depth: bool, compile
         arguments = (filled, inputs if look == 0 else None, state, points, offset, target, focal, gain,
                      move_noise[look:end], feature_noise[look:end])
         try:
-            value, pose, state = step(shared_depth, dof, *arguments)
+            value, pose, state = step(shared_depth, dof, task_log_floor, *arguments)
         except Exception as error:  # no C++ compiler, unsupported platform, ...
             if step.func is loop_steps:  # type: ignore[attr-defined]
                 raise
@@ -302,6 +315,6 @@ def fused_closed_loop(plan: NetworkPlan, steps: int, shared_depth: bool, compile
             warnings.warn(f"torch.compile failed ({type(error).__name__}: {first_line}); the closed loop runs "
                           f"eagerly (slower).", RuntimeWarning, stacklevel=2)
             step = _step_function(plan, False)
-            value, pose, state = step(shared_depth, dof, *arguments)
+            value, pose, state = step(shared_depth, dof, task_log_floor, *arguments)
         fitness.append(value)
     return torch.cat(fitness)
