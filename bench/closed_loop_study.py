@@ -38,6 +38,7 @@ from bench.search_study import METHODS
 from eant_torch.tasks.baselines import NetworkController, closed_loop, conditions_task, controller_table
 from eant_torch.genome.linear import INPUT, NEURON, Genome
 from eant_torch.genome.compiler import compile_genome
+from eant_torch.genome.initial import Layered
 
 OUT = ROOT / "docs" / "results" / "closed_loop"
 RUNS = ROOT / "outputs" / "closed_loop"
@@ -93,10 +94,14 @@ TUNED: dict[str, tuple[Path, list[str]]] = {
         "--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "300000", "--sigma0", "0.01", *LOG_OPTIONS]),
 }
 # fixed-network controls: a layer of tanh neurons added to a network of TUNED (silent at the start, so both start
-# from the same controller), its weights re-optimised with the same arguments and budget
-CONTROLS: dict[str, tuple[str, int, list[str]]] = {
+# from the same controller), its weights re-optimised with the same arguments and budget; or (base None) the
+# fixed layered network from zero weights, trained by the same CMA-ES on the same objective and conditions
+CONTROLS: dict[str, tuple[str | None, int, list[str]]] = {
     "servo6dof_real_fixed16": ("servo6dof_real", 16, [*LOG_6DOF, "--sigma0", "0.01"]),
+    "servo3dof_real_fixed16": (None, 16, ["--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "450000",
+                                          "--sigma0", "0.5", *LOG_OPTIONS]),
 }
+SIZES = {"servo3dof": (10, 3), "servo6dof": (16, 6)}  # network inputs and outputs of each task
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
 # and the documented 6 DOF run
 EXISTING = {"servo3dof_one_step_ideal_readme_run": ROOT / "docs" / "results" / "paper_3dof" / "cmaes_few_seed0",
@@ -134,8 +139,6 @@ def tune(name: str, source: Path, arguments: list[str]) -> Path:
 def with_hidden_layer(linear: Genome, hidden: int) -> Genome:
     """``linear`` (outputs reading the inputs only) with a fully connected layer of ``hidden`` tanh neurons
     (:class:`~eant_torch.genome.initial.Layered`) whose weights are 0: it computes what ``linear`` computes."""
-    from eant_torch.genome.initial import Layered
-
     if linear.n_hidden or np.any((linear.kind != NEURON) & (linear.kind != INPUT)):
         raise ValueError("with_hidden_layer needs a network whose outputs read the inputs only")
     neurons, inputs = np.flatnonzero(linear.kind == NEURON), np.flatnonzero(linear.kind == INPUT)
@@ -228,7 +231,9 @@ def main() -> None:
         start = RUNS / f"{name}_start.json"
         if not committed(name):
             RUNS.mkdir(parents=True, exist_ok=True)
-            with_hidden_layer(genomes[base], hidden).save(start)
+            (Layered(hidden=hidden, direct=True).build(n_inputs=SIZES[task_of(name)][0],
+                                                       n_outputs=SIZES[task_of(name)][1])
+             if base is None else with_hidden_layer(genomes[base], hidden)).save(start)
         genomes[name] = Genome.load(committed(name) or tune(name, start, arguments))
     genomes.update({name: Genome.load(run / "best.json") for name, run in EXISTING.items()})
     rows: list[dict[str, Any]] = []
@@ -242,7 +247,8 @@ def main() -> None:
     command = "python -m bench.closed_loop_study" + (f" --workers {args.workers}" if args.workers > 1 else "")
     command += " --committed" * args.committed
     tuned = {name: [str(source.relative_to(ROOT)), *arguments] for name, (source, arguments) in TUNED.items()}
-    tuned.update({name: [f"{base} with a layer of {hidden} tanh neurons", *arguments]
+    tuned.update({name: [f"a layer of {hidden} tanh neurons beside direct connections, from zero weights"
+                         if base is None else f"{base} with a layer of {hidden} tanh neurons", *arguments]
                   for name, (base, hidden, arguments) in CONTROLS.items()})
     (OUT / "results.json").write_text(json.dumps({"command": command, "networks": NETWORKS, "tuned": tuned,
                                                   "rows": rows}, indent=1) + "\n")
