@@ -39,6 +39,7 @@ from eant_torch.tasks.baselines import NetworkController, closed_loop, condition
 from eant_torch.genome.linear import INPUT, NEURON, Genome
 from eant_torch.genome.compiler import compile_genome
 from eant_torch.genome.initial import Layered
+from eant_torch.tasks.servo import IO_SIZES, TASK_NAMES
 
 OUT = ROOT / "docs" / "results" / "closed_loop"
 RUNS = ROOT / "outputs" / "closed_loop"
@@ -101,7 +102,6 @@ CONTROLS: dict[str, tuple[str | None, int, list[str]]] = {
     "servo3dof_real_fixed16": (None, 16, ["--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "450000",
                                           "--sigma0", "0.5", *LOG_OPTIONS]),
 }
-SIZES = {"servo3dof": (10, 3), "servo6dof": (16, 6)}  # network inputs and outputs of each task
 # networks evolved elsewhere, evaluated beside them: the README's one-step run (8 generations, population 10)
 # and the documented 6 DOF run
 EXISTING = {"servo3dof_one_step_ideal_readme_run": ROOT / "docs" / "results" / "paper_3dof" / "cmaes_few_seed0",
@@ -231,8 +231,8 @@ def main() -> None:
         start = RUNS / f"{name}_start.json"
         if not committed(name):
             RUNS.mkdir(parents=True, exist_ok=True)
-            (Layered(hidden=hidden, direct=True).build(n_inputs=SIZES[task_of(name)][0],
-                                                       n_outputs=SIZES[task_of(name)][1])
+            n_inputs, n_outputs = IO_SIZES[TASK_NAMES[task_of(name)]]
+            (Layered(hidden=hidden, direct=True).build(n_inputs=n_inputs, n_outputs=n_outputs)
              if base is None else with_hidden_layer(genomes[base], hidden)).save(start)
         genomes[name] = Genome.load(committed(name) or tune(name, start, arguments))
     genomes.update({name: Genome.load(run / "best.json") for name, run in EXISTING.items()})

@@ -27,6 +27,7 @@ from eant_torch.tasks.servo_scene import (  # noqa: F401 (re-exported: the task'
 )
 
 TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
+IO_SIZES = {3: (10, 3), 6: (16, 6)}  # the network's inputs and outputs per DOF (the paper's)
 # Output and input scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
 OBJECTIVES = ("one_step", "closed_loop", "closed_loop_log", "closed_loop_task_log")
@@ -105,8 +106,8 @@ class ServoTask(BuiltFromArguments):
     def __init__(
         self, *, dof: int = 3, split: str = "train", seed: int = 0, dtype: torch.dtype | str = "float64",
         params: SceneParams = DEFAULT_PARAMS, compiled: bool = True, objective: str = "one_step", steps: int = 10,
-        one_step_weight: float = 0.0, log_floor: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0, gain_error: float = 0.0, move_noise: float = 0.0,
-        turn_noise: float = 0.0, loop: str = "stepwise",
+        one_step_weight: float = 0.0, log_floor: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0,
+        gain_error: float = 0.0, move_noise: float = 0.0, turn_noise: float = 0.0, loop: str = "stepwise",
     ):
         if dof not in (3, 6):
             raise ValueError(f"dof must be 3 or 6, got {dof!r}")
@@ -136,7 +137,7 @@ class ServoTask(BuiltFromArguments):
         self.objective, self.steps, self.one_step_weight = objective, steps, float(one_step_weight)
         self.log_floor = float(log_floor)
         self.loop = loop
-        self.n_inputs, self.n_outputs = (10, 3) if dof == 3 else (16, 6)
+        self.n_inputs, self.n_outputs = IO_SIZES[dof]
         self.n_tasks = len(data.start_points)
         self.lateral = data.lateral
         self.start_rotation = data.rotation
@@ -386,12 +387,16 @@ class ServoTask(BuiltFromArguments):
     def _combined(self, per_step: list[Tensor]) -> Tensor:
         """The closed-loop fitness ``[P]`` from eq. (1) after each step (``K`` tensors ``[P]``, float64)."""
         if self.objective == "closed_loop_log":  # the task log objective's steps come out of the loop as logs
-            floor = max(self.log_floor, LOG_FLOOR)
-            per_step = [-torch.log((-fitness).clamp_min(floor)) for fitness in per_step]
+            per_step = [-torch.log((-fitness).clamp_min(self._floor)) for fitness in per_step]
         total = per_step[0].clone()
         for fitness in per_step[1:]:  # step by step, in one fixed order
             total += fitness
         return (1.0 - self.one_step_weight) * total / self.steps + self.one_step_weight * per_step[0]
+
+    @property
+    def _floor(self) -> float:
+        """The log objectives' floor under an RMS error (mm): ``log_floor``, or :data:`LOG_FLOOR` where that is 0."""
+        return max(self.log_floor, LOG_FLOOR)
 
     def _fused_fitness(self, net: CompiledNetwork, weights: Tensor) -> Tensor:
         """Eq. (1) after each step ``[K, P]`` (float64) through ``servo_loop.fused_closed_loop``; for
@@ -414,7 +419,7 @@ class ServoTask(BuiltFromArguments):
                 plan, self.steps, self._errors.shared_depth, self._errors.compiled, filled_weights(net, weights),
                 self._loop["inputs"], self._errors.rows, self._errors.target, self._errors.focal,
                 self._loop["gain"], self._loop["moves"], self._loop["looks"],
-                task_log_floor=max(self.log_floor, LOG_FLOOR) if self.objective == "closed_loop_task_log" else None)
+                task_log_floor=self._floor if self.objective == "closed_loop_task_log" else None)
         return per_step.to(torch.float64)
 
     def _loop_block(self) -> Tensor:
