@@ -75,6 +75,19 @@ def wieland_reference(s: np.ndarray, force: float, p: cp.CartPoleParams) -> np.n
     return out
 
 
+def test_sin_cos_is_accurate_and_the_same_on_floats_and_arrays():
+    """Within 2 ulp of libm (whose own error is under 1 ulp) up to |x| = 1e5; the same bits on both kinds."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal(scale=0.1, size=2000), rng.uniform(-7, 7, 2000), rng.uniform(-1e5, 1e5, 500),
+                        [0.0, math.pi / 4, -math.pi / 2, math.pi, 3 * math.pi / 2]])
+    s, c = cp.sin_cos(x)
+    np.testing.assert_array_less(np.abs(s - np.sin(x)), 2.01 * np.spacing(np.abs(np.sin(x))) + 1e-300)
+    np.testing.assert_array_less(np.abs(c - np.cos(x)), 2.01 * np.spacing(np.abs(np.cos(x))) + 1e-300)
+    assert all(cp.sin_cos(float(v)) == (a, b) for v, a, b in zip(x[::7], s[::7], c[::7]))
+    assert all(math.isnan(v) for v in cp.sin_cos(math.nan) + cp.sin_cos(math.inf))
+    assert cp.sin_cos(0.0) == (0.0, 1.0) and cp.sin_cos(math.pi / 2)[0] == 1.0
+
+
 def test_derivatives_at_rest_by_hand():
     # upright, at rest: x_acc = F / (M + m1/4 + m2/4), theta_i_acc = -3/4 x_acc / l_i
     d = cp.derivatives(np.zeros((1, 6)), np.array([10.0]))[0]

@@ -194,6 +194,25 @@ def test_wide_batches_agree_to_rounding() -> None:
     np.testing.assert_allclose(ja, jb, rtol=1e-13, atol=0)
 
 
+def test_episodes_side_by_side_equal_episodes_one_at_a_time() -> None:
+    """More episodes than lanes, ending at different steps: each lane's numbers as if run alone."""
+    net, good = lqr_controller(PoleTask(variant="double_pole_nv"), dtype=torch.float64)
+    rng = np.random.default_rng(5)
+    n = pole_kernel.LANES + 9
+    noise = np.linspace(0.0, 0.3, n)[:, None] * rng.normal(size=(n, good.shape[1]))
+    weights = (good * torch.tensor(1 + noise)).numpy()
+    task = PoleTask(variant="double_pole_nv", kernel="compiled")
+    starts = generalisation_starts()[::200]
+    steps, jiggle, _ = pole_kernel.run_episodes(net.layout(), weights, starts, task._spec, max_steps=400,
+                                                track_jiggle=True)
+    assert len(np.unique(steps)) > 5 and steps.max() == 400  # refills and early ends both happen
+    for p in range(0, len(weights), 7):
+        for b in range(len(starts)):
+            alone, alone_jiggle, _ = pole_kernel.run_episodes(net.layout(), weights[p:p + 1], starts[b:b + 1],
+                                                              task._spec, max_steps=400, track_jiggle=True)
+            assert (alone[0, 0], alone_jiggle[0, 0]) == (steps[p, b], jiggle[p, b])
+
+
 def test_layout_arrays_are_read_only_and_describe_the_network() -> None:
     net = compile_genome(TRAINED_DPNV)
     layout = net.layout()

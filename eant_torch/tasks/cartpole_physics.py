@@ -24,12 +24,12 @@ held fixed. The equations are written once (:func:`_derivs`) over the state's
 columns; a handful of rows runs them on Python floats (the long single-episode
 checks, where numpy's per-call overhead would dominate), wider batches on
 numpy rows: the same floating-point operations in the same order, so the two
-give the same numbers.
+give the same numbers. Sine and cosine are :func:`sin_cos`, arithmetic that
+gives the same bits on floats, numpy rows and in the compiled episode loop.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -153,20 +153,65 @@ def _sign(v: float) -> float:
     return 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
 
 
-#: (cos, sin, sign) for the two kinds of column: Python floats and numpy rows.
-_Ops = tuple[Callable[[Any], Any], Callable[[Any], Any], Callable[[Any], Any]]
-_SCALAR: _Ops = (math.cos, math.sin, _sign)
-_NUMPY: _Ops = (np.cos, np.sin, np.sign)
+# sin_cos: pi/2 in three parts (33, 33 and 53 bits: k * part is exact for |k| < 2**20), the Taylor
+# coefficients of sin (x^3 .. x^17) and cos (x^2 .. x^18), and 1.5 * 2**52 (adding and subtracting
+# it rounds to the nearest integer).
+_TWO_OVER_PI = 0.6366197723675814
+_PIO2_1, _PIO2_2, _PIO2_3 = 1.5707963267341256, 6.077100506303966e-11, 2.0222662487959506e-21
+_S3, _S5, _S7, _S9 = -0.16666666666666666, 0.008333333333333333, -0.0001984126984126984, 2.7557319223985893e-06
+_S11, _S13, _S15, _S17 = -2.505210838544172e-08, 1.6059043836821613e-10, -7.647163731819816e-13, 2.8114572543455206e-15
+_C2, _C4, _C6, _C8 = -0.5, 0.041666666666666664, -0.001388888888888889, 2.48015873015873e-05
+_C10, _C12, _C14, _C16 = -2.755731922398589e-07, 2.08767569878681e-09, -1.1470745597729725e-11, 4.779477332387385e-14
+_C18 = -1.5619206968586225e-16
+_ROUND = 6755399441055744.0
+
+
+def sin_cos(x: Any) -> tuple[Any, Any]:
+    """``(sin x, cos x)`` within 1.3 ulp, in the same bits on Python floats, numpy arrays and in numba.
+
+    Only ``+ - *``, no library call and no branch: the angle is reduced by
+    the nearest multiple ``k`` of pi/2 (Cody-Waite, accurate for
+    ``|x| < 2**20``), the two Taylor polynomials are evaluated on the
+    remainder (``|r| <= pi/4``), and the quadrant ``k mod 4`` picks and signs
+    them by multiplying with 0 or 1. The same operations in the same order
+    give the same numbers on every kind of operand, so the compiled episode
+    loop (``pole_kernel``) can vectorise over episodes and still equal the
+    Python loop bit for bit. Library sines cannot promise that: libm's,
+    numpy's and a vectorised one differ in the last bit for some inputs.
+    """
+    k = (x * _TWO_OVER_PI + _ROUND) - _ROUND
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    z = r * r
+    z2 = z * z
+    z4 = z2 * z2  # Estrin's scheme: short dependency chains, so that lanes overlap
+    s = r + (r * z) * (((_S3 + z * _S5) + z2 * (_S7 + z * _S9))
+                       + z4 * ((_S11 + z * _S13) + z2 * (_S15 + z * _S17)))
+    c = 1.0 + z * (((_C2 + z * _C4) + z2 * (_C6 + z * _C8))
+                   + z4 * (((_C10 + z * _C12) + z2 * (_C14 + z * _C16)) + z4 * _C18))
+    quarter = (((k - 1.5) * 0.25 + _ROUND) - _ROUND)  # floor(k / 4)
+    q = k - 4.0 * quarter  # the quadrant, 0 .. 3
+    half = (((q - 0.5) * 0.5 + _ROUND) - _ROUND)  # 0, 0, 1, 1
+    odd = q - 2.0 * half  # 0, 1, 0, 1
+    even = 1.0 - odd
+    sine = (1.0 - 2.0 * half) * (even * s + odd * c)
+    cosine = (1.0 - 2.0 * (half + odd - 2.0 * half * odd)) * (even * c + odd * s)
+    return sine, cosine
+
+
+#: (sin_cos, sign) for the two kinds of column: Python floats and numpy rows.
+_Ops = tuple[Callable[[Any], tuple[Any, Any]], Callable[[Any], Any]]
+_SCALAR: _Ops = (sin_cos, _sign)
+_NUMPY: _Ops = (sin_cos, np.sign)
 
 
 def _derivs(s: Sequence[Any], f: Any, k: _Constants, ops: _Ops) -> list[Any]:
     """Derivative of the columns ``s = [x, x_dot, theta_i, theta_i_dot per pole]`` (floats or numpy rows)."""
-    cos, sin, sign = ops
+    sin_cos_, sign = ops
     fsum = msum = 0.0
     terms = []
     for i in range(len(k.m)):
         th, w = s[2 + 2 * i], s[3 + 2 * i]
-        c, sn = cos(th), sin(th)
+        sn, c = sin_cos_(th)
         gs, q = k.g * sn, k.q[i] * w
         fsum = fsum + (k.ml[i] * w * w * sn + 0.75 * k.m[i] * c * (q - gs))
         msum = msum + k.m[i] * (1.0 - 0.75 * c * c)
