@@ -130,8 +130,8 @@ class ProcessExecutor(_Executor):
         restarts = 0
         while remaining:
             pool = self._ensure_pool()
-            pending = {pool.submit(fn, *jobs[i]): i for i in sorted(remaining)}
-            try:
+            try:  # submit raises too where a worker died since the last run
+                pending = {pool.submit(fn, *jobs[i]): i for i in sorted(remaining)}
                 for future in futures.as_completed(pending):
                     index = pending[future]
                     try:

@@ -129,6 +129,20 @@ def test_process_pool_reruns_a_job_whose_worker_died(tmp_path) -> None:
     assert results == {i: 2 * i for i in range(4)}
 
 
+@pytest.mark.slow  # worker processes killed and respawned
+def test_a_worker_killed_between_two_runs_is_replaced() -> None:
+    """The pool notices the dead worker only when the next run submits: that run still completes."""
+    with ProcessExecutor(workers=2) as executor:
+        assert dict(executor.run(fail_on_one, [(0,), (2,)])) == {0: 0, 1: 2}
+        pid = executor.worker_pids()[0]
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.time() + 30
+        while pid in executor.worker_pids() and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the pool's manager thread marks itself broken
+        assert dict(executor.run(fail_on_one, [(3,), (4,), (5,)])) == {0: 3, 1: 4, 2: 5}
+
+
 @pytest.mark.parametrize("kind", ["serial", pytest.param("process", marks=pytest.mark.slow),
                                   pytest.param("ray", marks=pytest.mark.slow)])
 def test_a_failing_job_is_reported_with_its_index(kind, request) -> None:
