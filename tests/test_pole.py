@@ -84,6 +84,10 @@ def test_sin_cos_is_accurate_and_the_same_on_floats_and_arrays():
     np.testing.assert_array_less(np.abs(s - np.sin(x)), 2.01 * np.spacing(np.abs(np.sin(x))) + 1e-300)
     np.testing.assert_array_less(np.abs(c - np.cos(x)), 2.01 * np.spacing(np.abs(np.cos(x))) + 1e-300)
     assert all(cp.sin_cos(float(v)) == (a, b) for v, a, b in zip(x[::7], s[::7], c[::7]))
+    rows = cp._sin_cos_rows(x)  # compiled by numba where it is installed: still the same bits
+    np.testing.assert_array_equal(rows[0], s)
+    np.testing.assert_array_equal(rows[1], c)
+    assert all(cp._sin_cos_float(float(v)) == (a, b) for v, a, b in zip(x[::7], s[::7], c[::7]))
     assert all(math.isnan(v) for v in cp.sin_cos(math.nan) + cp.sin_cos(math.inf))
     assert cp.sin_cos(0.0) == (0.0, 1.0) and cp.sin_cos(math.pi / 2)[0] == 1.0
 

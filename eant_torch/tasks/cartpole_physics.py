@@ -37,6 +37,11 @@ from typing import Any
 
 import numpy as np
 
+try:
+    import numba
+except ImportError:  # sin_cos runs as plain Python
+    numba = None
+
 from eant_torch.checks import check_finite, check_int, check_positive
 
 #: At most this many rows are simulated with Python floats, more with numpy rows
@@ -198,10 +203,22 @@ def sin_cos(x: Any) -> tuple[Any, Any]:
     return sine, cosine
 
 
+if numba is None:
+    _sin_cos_float = _sin_cos_rows = sin_cos  # plain Python; on numpy rows, numpy's elementwise operations
+else:  # the same operations compiled: the same bits, without Python's cost per operation
+    _sin_cos_float = numba.njit(cache=True, error_model="numpy")(sin_cos)
+
+    @numba.njit(cache=True, error_model="numpy")
+    def _sin_cos_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        sine, cosine = np.empty_like(x), np.empty_like(x)
+        for i in range(x.shape[0]):
+            sine[i], cosine[i] = _sin_cos_float(x[i])
+        return sine, cosine
+
 #: (sin_cos, sign) for the two kinds of column: Python floats and numpy rows.
 _Ops = tuple[Callable[[Any], tuple[Any, Any]], Callable[[Any], Any]]
-_SCALAR: _Ops = (sin_cos, _sign)
-_NUMPY: _Ops = (sin_cos, np.sign)
+_SCALAR: _Ops = (_sin_cos_float, _sign)
+_NUMPY: _Ops = (_sin_cos_rows, np.sign)
 
 
 def _derivs(s: Sequence[Any], f: Any, k: _Constants, ops: _Ops) -> list[Any]:
