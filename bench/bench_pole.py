@@ -14,7 +14,7 @@ candidates end early and cost less). For both loops (``PoleTask(kernel=...)``):
 * the full solve check, ``is_solved`` on a fresh task: 1000 steps from the
   start, the generalisation test, then 100,000 steps;
 * the compiled balancing row again in 5 fresh processes: with the same code
-  and inputs, a process runs it at 3,800 to 5,900 fevals/s on this machine.
+  and inputs, a process ran it at 3,200 to 5,900 fevals/s on this machine.
 
 Wall and CPU (``time.process_time``) seconds per call: the compiled loop's
 short calls best of 5 rounds of about 0.5 s each, the rest best of 3 calls
