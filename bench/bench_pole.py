@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from bench.common import load_average, markdown_table, write_result
-from eant_torch.genome.compiler import compile_genome
+from eant_torch.genome.compiler import CompiledNetwork, compile_genome
 from eant_torch.genome.linear import Genome
 from eant_torch.tasks.pole import PoleTask
 
@@ -129,14 +129,19 @@ def uptime() -> str:
 PROCESSES = 5  # fresh processes timing the compiled P = 64 row: its speed varies from process to process here
 
 
+def balancing_case() -> tuple[Genome, CompiledNetwork, torch.Tensor, torch.Generator]:
+    """The LQR controller, its float32 network, the ``P`` balancing weight rows and the generator that drew them."""
+    genome = dpnv_controller(PoleTask(variant="double_pole_nv"))
+    generator = torch.Generator().manual_seed(0)
+    good = torch.tensor(genome.weights, dtype=torch.float32) + 1e-4 * torch.randn(P, len(genome), generator=generator)
+    return genome, compile_genome(genome), good, generator
+
+
 def balancing_fevals_per_s() -> float:
     """The compiled loop's fevals/s on the balancing P = 64 row, in this process (best of 5 rounds of 0.5 s)."""
     torch.set_num_threads(1)
+    _, net, good, _ = balancing_case()
     task = PoleTask(variant="double_pole_nv", kernel="compiled")
-    genome = dpnv_controller(task)
-    net = compile_genome(genome)
-    good = torch.tensor(genome.weights, dtype=torch.float32) + 1e-4 * torch.randn(
-        P, len(genome), generator=torch.Generator().manual_seed(0))
     wall, _, _ = best_of(lambda: task.evaluate(net, good), 5, min_time=0.5)
     return P / wall
 
@@ -154,11 +159,8 @@ def main() -> None:
     if hasattr(os, "sched_setaffinity"):  # one core for the whole run: no migration mid-measurement
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     load_before = uptime()
-    genome = dpnv_controller(PoleTask(variant="double_pole_nv"))
-    net = compile_genome(genome)
+    genome, net, good, generator = balancing_case()
     base = torch.tensor(genome.weights, dtype=torch.float32)
-    generator = torch.Generator().manual_seed(0)
-    good = base + 1e-4 * torch.randn(P, len(genome), generator=generator)
     rand = torch.randn(P, len(genome), generator=generator)
     first = time.perf_counter()
     PoleTask(variant="double_pole_nv", kernel="compiled").evaluate(net, good[:1])  # numba: compile or load its cache
@@ -170,23 +172,26 @@ def main() -> None:
     rows: list[dict[str, Any]] = []
     for kernel in ("compiled", "python"):
         task = PoleTask(variant="double_pole_nv", kernel=kernel)
-        fill = 0.5 if kernel == "compiled" else 0.0  # seconds per round for the short calls
-        wall, cpu, _ = best_of(lambda: task.evaluate(net, good), 5 if fill else 3, min_time=fill)
+
+        def timed(fn: Callable[[], Any], compiled: bool = kernel == "compiled") -> tuple[float, float, Any]:
+            return best_of(fn, 5, min_time=0.5) if compiled else best_of(fn)  # the compiled calls are short
+
+        wall, cpu, _ = timed(lambda: task.evaluate(net, good))
         balanced = int(task.balanced_steps(net, good, max_steps=1000).min())
         rows.append({"what": f"DPNV fitness, P={P} balancing x 1000 steps", "kernel": kernel, "seconds": wall,
                      "cpu_seconds": cpu, "fevals_per_s": P / wall, "ns_per_step": 1e9 * wall / (P * 1000),
                      "note": f"all balance ({balanced} steps min)"})
         small = good[:SMALL_P]
-        wall, cpu, _ = best_of(lambda: task.evaluate(net, small), 5 if fill else 3, min_time=fill)
+        wall, cpu, _ = timed(lambda: task.evaluate(net, small))
         rows.append({"what": f"DPNV fitness, P={SMALL_P} balancing x 1000 steps", "kernel": kernel, "seconds": wall,
                      "cpu_seconds": cpu, "fevals_per_s": SMALL_P / wall, "ns_per_step": 1e9 * wall / (SMALL_P * 1000),
                      "note": "a CMA-ES population: fewer lanes filled"})
-        wall, cpu, _ = best_of(lambda: task.evaluate(net, rand), 5 if fill else 3, min_time=fill)
+        wall, cpu, _ = timed(lambda: task.evaluate(net, rand))
         steps = task.balanced_steps(net, rand, max_steps=1000)
         rows.append({"what": f"DPNV fitness, P={P} random weights", "kernel": kernel, "seconds": wall,
                      "cpu_seconds": cpu, "fevals_per_s": P / wall, "ns_per_step": 1e9 * wall / int(steps.sum() + P),
                      "note": f"longest episode {int(steps.max())} steps"})
-        wall, cpu, score = best_of(lambda: task.generalisation_score(net, base), 5 if fill else 3, min_time=fill)
+        wall, cpu, score = timed(lambda: task.generalisation_score(net, base))
         rows.append({"what": "generalisation test, 625 starts x 1000 steps", "kernel": kernel, "seconds": wall,
                      "cpu_seconds": cpu, "fevals_per_s": None, "ns_per_step": None, "note": f"score {score}/625"})
         wall, cpu, solved = best_of(lambda: PoleTask(variant="double_pole_nv", kernel=kernel).is_solved(net, base),
@@ -199,7 +204,7 @@ def main() -> None:
     compiled_ns = rows[0]["ns_per_step"]
     hz = clock_hz()
     gflops = ops["flops"] / compiled_ns
-    share = {"vector": gflops * 1e9 / (VECTOR_FLOPS_PER_CYCLE * hz) if hz else None}
+    share = gflops * 1e9 / (VECTOR_FLOPS_PER_CYCLE * hz) if hz else None
     for r in rows:
         same = next(o for o in rows if o["what"] == r["what"] and o["kernel"] == "python")
         r["speedup"] = same["seconds"] / r["seconds"] if r["kernel"] == "compiled" else None
@@ -216,7 +221,7 @@ def main() -> None:
              f"action is {ops['flops']} floating-point operations (RK4, 2 substeps, 2 poles, 16 sin_cos) and "
              f"{ops['library_calls']} library call (the force's tanh), so {gflops:.2f} GFLOP/s at the balancing "
              f"row's {compiled_ns:.0f} ns per step"
-             + (f": {100 * share['vector']:.0f} % of one core's AVX2 FMA peak ({VECTOR_FLOPS_PER_CYCLE} flops x "
+             + (f": {100 * share:.0f} % of one core's AVX2 FMA peak ({VECTOR_FLOPS_PER_CYCLE} flops x "
                 f"{hz / 1e9:.2f} GHz; the loop has no fused multiply-adds, so half that is its ceiling)"
                 if hz else "")
              + f". The balancing P = {P} row in {PROCESSES} fresh processes: "

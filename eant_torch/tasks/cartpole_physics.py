@@ -210,6 +210,7 @@ else:  # the same operations compiled: the same bits, without Python's cost per 
 
     @numba.njit(cache=True, error_model="numpy")
     def _sin_cos_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`sin_cos` of a numpy row, element by element."""
         sine, cosine = np.empty_like(x), np.empty_like(x)
         for i in range(x.shape[0]):
             sine[i], cosine[i] = _sin_cos_float(x[i])
