@@ -10,7 +10,7 @@ import torch
 from eant_torch.genome.compiler import compile_genome
 from eant_torch.genome.linear import Genome, minimal
 from eant_torch.tasks.servo import ServoTask
-from eant_torch.tasks.servo_loop import NetworkPlan, pass_source
+from eant_torch.tasks.servo_loop import LANES, NetworkPlan, plan_arrays
 
 REAL3 = {"feature_noise": 1.0, "focal_error": 0.05, "gain_error": 0.03, "move_noise": 0.1}
 REAL6 = {**REAL3, "turn_noise": 0.0005}
@@ -125,11 +125,47 @@ def test_loop_option_is_checked() -> None:
         ServoTask(dof=3, compiled=False, objective="closed_loop", loop="unrolled")
 
 
-def test_plan_writes_one_multiply_add_per_gene() -> None:
+def test_the_plan_reads_every_gene_once() -> None:
     genome = grown(10, 3)
     net = compile_genome(genome)
-    plan = NetworkPlan.of(net)
-    source = pass_source(plan)
-    assert source.count("None]") == len(genome)  # each gene's weight once (outputs' own weights included)
-    assert "sigmoid(a" in source and "state[0]" in source
+    groups, terms, levels, kinds, outputs, state = plan_arrays(NetworkPlan.of(net))
+    assert len(terms) + len(outputs) == len(genome)  # each gene's weight once (outputs' own weights included)
+    assert sorted(terms[:, 0].tolist() + outputs[:, 1].tolist()) == sorted(set(net._slots.tolist()))
+    assert kinds[1, 1] > kinds[1, 0] and len(state)  # the recurrent jumper
+    assert levels[:, 5].sum() == 1 and levels[:, 3].sum() == 1  # the sigmoid and the tanh neuron
     assert NetworkPlan.cached(net) is NetworkPlan.cached(net)
+
+
+@pytest.mark.parametrize("dof, split", [(3, "test"), (6, "hard")])
+def test_fused_loop_equals_the_stepwise_loop_over_many_blocks_with_badness(dof: int, split: str) -> None:
+    """More tasks than a block of lanes (the last block partial); on the hard split markers are lost and the
+    camera comes close, so the exact badness runs in some lanes; a candidate with a NaN weight is not executed."""
+    conditions = REAL3 if dof == 3 else REAL6
+    full = ServoTask(dof=dof, split=split, compiled=False, objective="closed_loop", steps=3, **conditions)
+    task = full.subset(torch.arange(0, 2 * LANES + 37))
+    genome = grown(task.n_inputs, dof)
+    net = compile_genome(genome, dtype=torch.float64)
+    weights = torch.tensor(genome.weights, dtype=torch.float64) + 0.5 * torch.randn(
+        3, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(7))
+    weights[2, 0] = float("nan")
+    with torch.inference_mode():
+        fused = task.closed_loop_fitness(net, weights, fused=True)
+        reference = task.closed_loop_fitness(net, weights)
+        y, _ = net.step(task.observe(task.sense(task.start_features, 0)), None, weights[:1])
+        _, _, bad = task.step(y[0], task.marker_points, 0)
+    assert 0 < int((bad > 0).sum()) < task.n_tasks  # the first move is bad in some lanes, not in all
+    torch.testing.assert_close(fused, reference, rtol=1e-12, atol=0.0)
+
+
+def test_fused_loop_runs_a_float32_network_in_a_float64_simulation() -> None:
+    """The training setting of a float64 task: the network in float32 (the CMA-ES rows), the camera in float64."""
+    full = ServoTask(dof=6, split="test", compiled=False, objective="closed_loop", steps=4, **REAL6)
+    task = full.subset(torch.arange(0, full.n_tasks, 3))
+    genome = grown(task.n_inputs, 6)
+    net = compile_genome(genome)
+    weights = (torch.tensor(genome.weights, dtype=torch.float64) + 0.05 * torch.randn(
+        4, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(3))).float()
+    with torch.inference_mode():
+        fused = task.closed_loop_fitness(net, weights, fused=True)
+        reference = task.closed_loop_fitness(net, weights)
+    torch.testing.assert_close(fused, reference, rtol=1e-6, atol=0.0)

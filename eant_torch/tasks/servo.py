@@ -90,8 +90,8 @@ class ServoTask(BuiltFromArguments):
     averaged over the steps, or ``"closed_loop_log"``: the mean over the steps of
     ``-log(-F_k)``, or ``"closed_loop_task_log"``: the mean over the steps and
     the tasks of each task's log error (see :meth:`closed_loop_fitness`); ``loop="fused"``
-    runs it through the fused loop of ``servo_loop.py`` (a fixed structure,
-    many evaluations: compiled once per network structure, minutes).
+    runs it through the fused loop of ``servo_loop.py`` (one compiled loop
+    for every network structure, about twice as fast as ``"stepwise"``).
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
     (``sensing.py``; all 0, the default, is the paper's ideal setup).
     ``split="hard"`` (6 DOF): large rotations and depth changes (``servo_scene.py``);
@@ -351,8 +351,8 @@ class ServoTask(BuiltFromArguments):
         marker dominate it; on each task's log scale they count as one task each.
         With ``fused`` (default: ``loop == "fused"``) a :class:`CompiledNetwork`
         runs through the fused loop of ``servo_loop.py`` (network, actuation,
-        move and next image in one compiled call a step, nothing but the pose
-        between steps); other networks, and ``fused=False``, through the
+        move and next image of all K steps in one compiled loop over blocks of
+        tasks); other networks, and ``fused=False``, through the
         reference loop: ``K`` network
         passes (``net.step``, so recurrent state is carried from step to step) and ``K`` fused kernel
         calls for the whole population, each of which also makes the next
@@ -404,23 +404,13 @@ class ServoTask(BuiltFromArguments):
         if "inputs" not in self._loop or self._loop["inputs"].dtype != weights.dtype:
             full, rows = (self, None) if self._source is None else self._source
             block = full._loop_block()
-            columns = (block if rows is None else block.index_select(0, rows)).t().contiguous()
-            dof, width, steps = self.dof, 2 * len(MARKERS), self.steps
+            self._loop["columns"] = (block if rows is None else block.index_select(0, rows)).t().contiguous()
             self._loop["inputs"] = self.inputs_as(weights.dtype).t().contiguous()
-            self._loop["gain"] = columns[:dof] if full.disturbances.gain is not None else None
-            moving = full._loop["moving"]
-            self._loop["moves"] = [columns[dof * (1 + k): dof * (2 + k)] if moving else None for k in range(steps)]
-            base = dof * (1 + steps)
-            self._loop["looks"] = [None if k == 0 or not full._loop["noisy"]
-                                   else columns[base + width * k: base + width * (k + 1)] for k in range(steps)]
-        plan = NetworkPlan.cached(net)
         with torch.no_grad():
-            per_step = fused_closed_loop(
-                plan, self.steps, self._errors.shared_depth, self._errors.compiled, filled_weights(net, weights),
-                self._loop["inputs"], self._errors.rows, self._errors.target, self._errors.focal,
-                self._loop["gain"], self._loop["moves"], self._loop["looks"],
+            return fused_closed_loop(
+                NetworkPlan.cached(net), filled_weights(net, weights), self._loop["inputs"], self._errors.rows,
+                self._errors.target, self._errors.focal, self._loop["columns"], steps=self.steps,
                 task_log_floor=self._floor if self.objective == "closed_loop_task_log" else None)
-        return per_step.to(torch.float64)
 
     def _loop_block(self) -> Tensor:
         """The fused loop's per-task rows ``[s, dof (1 + K) + 2M K]`` (simulation dtype, made once per full
@@ -435,8 +425,7 @@ class ServoTask(BuiltFromArguments):
             zeros_looks = torch.zeros(self.n_tasks, 2 * len(MARKERS), dtype=self.dtype)
             parts += [zeros_moves if m is None else m.to(self.dtype) / self.output_scale for m in moves]
             parts += [zeros_looks if f is None else f.to(self.dtype) for f in looks]
-            self._loop.update(block=torch.cat(parts, dim=1), moving=moves[0] is not None,
-                              noisy=looks[0] is not None)
+            self._loop["block"] = torch.cat(parts, dim=1)
         return self._loop["block"]
 
     def _noise_rows(self, look: int) -> Tensor | None:

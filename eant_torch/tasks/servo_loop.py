@@ -1,39 +1,50 @@
-"""The fused closed-loop fitness: look-and-move steps of P candidates, a few per compiled call.
+"""The fused closed-loop fitness: K look-and-move steps of P candidates in one compiled loop (numba).
 
 :meth:`ServoTask.closed_loop_fitness` with ``loop="stepwise"`` steps a network
 and the kernel of ``servo_kernel.py`` K times from Python: every step writes
 the poses and the next image's inputs of all candidate-task pairs to memory,
 runs the network's batched matmuls, and the actuation errors as separate ops.
-Here a step is one function of ``[P, s]`` planes: the camera's image of the
-pose (plus that look's noise) makes the inputs, the network is written out
-gene by gene (one multiply-add per gene, :class:`NetworkPlan`,
-:func:`pass_source`), the command is actuated (per-task gain, per-move
-noise), moved and projected by the same ``servo_kernel._errors`` geometry,
-and eq. (1) is reduced over the tasks; :data:`STEPS_PER_CALL` such steps make
-one compiled function, which ``torch.compile`` fuses into one loop over the
-candidate-task pairs, only the pose (and recurrent state) written between
-calls. Compiled once per network structure, first or later call, task count
-and dtype (static shapes: minutes per structure on a cold cache);
-``compiled=False`` runs the same code eagerly (tests, or where compiling is
-unavailable). The numbers equal K explicit steps of the reference loop up to
-rounding (a neuron's inputs are summed in another order than the matmuls').
+Here :func:`fused_closed_loop` takes :data:`LANES` tasks at a time and runs
+one candidate through all K steps on them before the next candidate: the
+network pass (gene by gene, :class:`NetworkPlan`), the actuation error, the
+move, the projection, eq. (1)'s summand and the next image's network inputs.
+Everything a block of lanes needs lives in two scratch arrays (one in the
+simulation's dtype, one in the network's), and every step is a series of
+short loops over the lanes in straight-line arithmetic, which LLVM
+vectorises.
+
+The network is data, not code: one machine code serves every structure, so a
+structure search pays no compile per network (the numba cache, ``cache=True``,
+keeps it in ``__pycache__``: a process compiles it once per pair of dtypes,
+some seconds, then loads it). The geometry is ``servo_kernel._errors``'
+operation for operation, badness included; the rotation's sine and cosine
+are plain arithmetic (:func:`~eant_torch.tasks.cartpole_physics.sin_cos` in
+float64, :func:`_sin_cos32` in float32) so that their loops vectorise too.
+The sums over the tasks are accumulated in float64. The numbers equal K
+explicit steps of the reference loop up to rounding
+(tests/test_closed_loop_kernel.py).
 """
 
 from __future__ import annotations
 
-import functools
-import types
-import warnings
+import math
 import weakref
-from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
+import numpy as np
 import torch
 from torch import Tensor
 
 from eant_torch.genome.compiler import CompiledNetwork
-from eant_torch.tasks import camera, servo_kernel
-from eant_torch.tasks.servo_kernel import INPUT_SCALE, _errors
+from eant_torch.tasks import camera
+from eant_torch.tasks.cartpole_physics import sin_cos
+from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MAX_MOVE, _scales
+
+#: Tasks stepped side by side (longer rows amortise each short loop's start; 256 measured fastest).
+LANES = 256
+#: Scratch rows of a step's partial results, besides ``3M`` for the moved markers.
+WORK_ROWS = 19
 
 
 @dataclass(frozen=True)
@@ -101,220 +112,401 @@ def filled_weights(net: CompiledNetwork, weights: Tensor) -> Tensor:
     return weights.new_zeros(weights.shape[0], net._n_slots).index_add_(1, net._slots, weights)
 
 
-def _sum_source(terms: tuple[tuple[int, int], ...], source: str) -> str | None:
-    """Python source of ``sum_t F[:, slot_t, None] * source[t]`` (None for no terms)."""
-    if not terms:
-        return None
-    return " + ".join(f"F[:, {slot}, None] * {source}[{index}]" for slot, index in terms)
+def _njit(fn):  # noqa: ANN001, ANN202 - numba's decorator with this module's options
+    # error_model="numpy": a division by zero gives inf instead of raising, so the lane loops vectorise
+    return numba.njit(cache=True, error_model="numpy")(fn)
 
 
-def pass_source(plan: NetworkPlan) -> str:
-    """Source of ``network_pass(F, x, state) -> (outputs, state)`` for ``plan``, one multiply-add per gene.
+_sin_cos = numba.njit(inline="always", error_model="numpy")(sin_cos)
 
-    ``F [P, n_slots]``: :func:`filled_weights`; ``x``: the input planes
-    (``[s]`` or ``[P, s]`` each); ``state``: the state planes of the last
-    step (None: zeros). The same sums as ``CompiledNetwork.step`` (tanh as
-    ``2 sigmoid(2 a) - 1``, its weights doubled in ``F``), written out as
-    literals so that compiling it installs no guards on the structure.
+_F = np.float32
+_TWO_OVER_PI32, _ROUND32 = _F(0.636619772), _F(12582912.0)  # 1.5 * 2**23: adding it rounds to an integer
+_PIO2_A, _PIO2_B, _PIO2_C = _F(1.5703125), _F(4.837512969970703125e-4), _F(7.54978995489188216e-8)
+_S3, _S5, _S7 = _F(-1.6666654611e-1), _F(8.3321608736e-3), _F(-1.9515295891e-4)
+_C4, _C6, _C8 = _F(4.166664568298827e-2), _F(-1.388731625493765e-3), _F(2.443315711809948e-5)
+_HALF, _ONE, _TWO, _QUARTER, _FOUR = _F(0.5), _F(1.0), _F(2.0), _F(0.25), _F(4.0)
+_ONE_HALF32 = _F(1.5)
+
+
+def _sin_cos32(x):  # noqa: ANN001, ANN202
+    """``(sin x, cos x)`` in float32 arithmetic (Cephes' sinf and cosf polynomials), within 2 ulp for
+    ``|x| < 8192``: :func:`~eant_torch.tasks.cartpole_physics.sin_cos`' plan (a Cody-Waite reduction by
+    pi/2, the quadrant picked by multiplying with 0 or 1), so that a loop of it vectorises 8 wide."""
+    k = (x * _TWO_OVER_PI32 + _ROUND32) - _ROUND32
+    r = ((x - k * _PIO2_A) - k * _PIO2_B) - k * _PIO2_C
+    z = r * r
+    s = r + (r * z) * (_S3 + z * (_S5 + z * _S7))
+    c = (_ONE - _HALF * z) + (z * z) * (_C4 + z * (_C6 + z * _C8))
+    quarter = ((k - _ONE_HALF32) * _QUARTER + _ROUND32) - _ROUND32  # floor(k / 4)
+    q = k - _FOUR * quarter  # the quadrant, 0 .. 3
+    half = ((q - _HALF) * _HALF + _ROUND32) - _ROUND32  # 0, 0, 1, 1
+    odd = q - _TWO * half  # 0, 1, 0, 1
+    even = _ONE - odd
+    sine = (_ONE - _TWO * half) * (even * s + odd * c)
+    cosine = (_ONE - _TWO * (half + odd - _TWO * half * odd)) * (even * c + odd * s)
+    return sine, cosine
+
+
+_sin_cos32 = numba.njit(inline="always", error_model="numpy")(_sin_cos32)
+
+
+def plan_arrays(plan: NetworkPlan) -> tuple[np.ndarray, ...]:
+    """``plan`` as the loop reads it.
+
+    ``groups [G, 3]``: ``(column, first term, end)``, each column's terms of
+    one kind in ``terms [T, 2]`` ``(slot, source)``, summed in order and added
+    to the column: first the input groups, then the recurrent ones, then each
+    level's; ``levels [L, 6]``: ``(first group, end, tanh start, n_tanh,
+    sigmoid start, n_sigmoid)``; ``kinds [2, 2]``: the input and the
+    recurrent groups' ranges; ``outputs [dof, 2]``:
+    ``(column, slot)``; ``state [n_state]``: the state columns.
     """
-    lines = ["def network_pass(F, x, state):", "    zero = F[:, :1] * 0.0"]
-    defined: set[int] = set()
+    groups: list[tuple[int, int, int]] = []
+    terms: list[tuple[int, int]] = []
 
-    def add(column: int, expression: str | None) -> None:
-        if expression is None:
-            return
-        lines.append(f"    a{column} = " + (f"a{column} + {expression}" if column in defined else expression))
-        defined.add(column)
+    def add(column: int, column_terms) -> None:  # noqa: ANN001
+        if column_terms:
+            groups.append((column, len(terms), len(terms) + len(column_terms)))
+            terms.extend(column_terms)
 
-    for column, terms in enumerate(plan.inputs):
-        add(column, _sum_source(terms, "x"))
-    if any(plan.recurrent):  # zero state (None) adds nothing
-        for column, terms in enumerate(plan.recurrent):
-            if terms and column not in defined:
-                lines.append(f"    a{column} = zero")
-                defined.add(column)
-        lines.append("    if state is not None:")
-        lines += [f"        a{column} = a{column} + {_sum_source(terms, 'state')}"
-                  for column, terms in enumerate(plan.recurrent) if terms]
+    for column, column_terms in enumerate(plan.inputs):
+        add(column, column_terms)
+    n_input_groups = len(groups)
+    for column, column_terms in enumerate(plan.recurrent):
+        add(column, column_terms)
+    n_before_levels = len(groups)
+    levels = []
     for members, start, tanh_start, n_tanh, sigmoid_start, n_sigmoid in plan.levels:
-        for row, terms in enumerate(members):
-            column = start + row
-            add(column, " + ".join(f"F[:, {slot}, None] * a{source}" for slot, source in terms) or None)
-            if column not in defined:
-                lines.append(f"    a{column} = zero")
-                defined.add(column)
-        lines += [f"    a{c} = torch.sigmoid(a{c}) * 2.0 - 1.0" for c in range(tanh_start, tanh_start + n_tanh)]
-        lines += [f"    a{c} = torch.sigmoid(a{c})" for c in range(sigmoid_start, sigmoid_start + n_sigmoid)]
-    outputs = ", ".join(f"a{column} * F[:, {slot}, None]" for column, slot in plan.outputs)
-    state = ", ".join(f"a{column}" for column in plan.state_columns)
-    lines.append(f"    return [{outputs}], [{state}]")
-    return "\n".join(lines) + "\n"
+        first = len(groups)
+        for row, column_terms in enumerate(members):
+            add(start + row, column_terms)
+        levels.append((first, len(groups), tanh_start, n_tanh, sigmoid_start, n_sigmoid))
+    as_int = lambda rows, width: np.asarray(rows, dtype=np.int64).reshape(-1, width)  # noqa: E731
+    return (as_int(groups, 3), as_int(terms, 2), as_int(levels, 6),
+            as_int([(0, n_input_groups), (n_input_groups, n_before_levels)], 2),
+            as_int(plan.outputs, 2), np.asarray(plan.state_columns, dtype=np.int64))
 
 
-def network_function(plan: NetworkPlan) -> Callable[..., tuple[list[Tensor], list[Tensor]]]:
-    """:func:`pass_source` of ``plan`` as a function (cached per plan)."""
-    if plan not in _passes:
-        namespace: dict[str, object] = {"torch": torch}
-        exec(compile(pass_source(plan), f"<network pass {len(_passes)}>", "exec"), namespace)  # noqa: S102
-        _passes[plan] = namespace["network_pass"]  # type: ignore[assignment]
-    return _passes[plan]
+def _constants(dtype: np.dtype, n_markers: int) -> np.ndarray:
+    """The geometry's constants in the simulation dtype, as ``_errors`` rounds them (see ``_C_*``)."""
+    values = [0.0, 1.0, MAX_MOVE, camera.MIN_DEPTH, camera.FEATURE_LIMIT_X, camera.FEATURE_LIMIT_Y,
+              camera.HALF_WIDTH, camera.HALF_HEIGHT, camera.OFF_SENSOR_PENALTY, camera.BEHIND_PENALTY,
+              1.0 / camera.BADNESS_DEPTH_UNIT, camera.CLOSE_PENALTY, camera.SAFETY_DISTANCE, INVALID_PENALTY,
+              1.0 / n_markers, INPUT_SCALE, SAFE_SQUARED_DISTANCE, *_scales(6)]
+    return np.asarray(values, dtype=dtype)
 
 
-_passes: dict[NetworkPlan, Callable[..., tuple[list[Tensor], list[Tensor]]]] = {}
+(_C_ZERO, _C_ONE, _C_MAX_MOVE, _C_MIN_DEPTH, _C_LIMIT_X, _C_LIMIT_Y, _C_HALF_W, _C_HALF_H, _C_OFF, _C_BEHIND,
+ _C_DEPTH_UNIT, _C_CLOSE, _C_SAFETY, _C_INVALID, _C_PER_MARKER, _C_INPUT_SCALE, _C_SAFE_SQUARED, _C_SCALES) = range(18)
+#: A squared distance (mm^2) whose root is surely not below the safety distance, in float32 too.
+SAFE_SQUARED_DISTANCE = camera.SAFETY_DISTANCE ** 2 * (1.0 + 1e-4)
 
 
-def _image_inputs(seen: list[Tensor], target: Tensor, noise: Tensor | None, dof: int, dtype: torch.dtype
-                  ) -> list[Tensor]:
-    """Input planes of the image ``seen + noise`` (``servo_kernel._step_inputs``, unstacked)."""
-    sensed = seen if noise is None else [f + noise[k] for k, f in enumerate(seen)]
-    planes = [target[k] - f for k, f in enumerate(sensed)]
-    if dof == 3:
-        planes += [((sensed[a] - sensed[b]) ** 2 + (sensed[a + 1] - sensed[b + 1]) ** 2).sqrt()
-                   for a, b in ((0, 4), (2, 6))]
-    else:
-        planes += sensed
-    return [(plane * INPUT_SCALE).to(dtype) for plane in planes]
-
-
-def _project(points: Tensor, offset: Tensor | None, focal: Tensor | None) -> list[Tensor]:
-    """The clamped image planes ``(u1, v1, u2, ...)`` of the pose ``points [3M, ...]`` moved by ``offset``."""
-    f = camera.FOCAL_LENGTH if focal is None else focal
-    seen = []
-    for j in range(len(points) // 3):
-        x, y, z = points[3 * j], points[3 * j + 1], points[3 * j + 2]
-        if offset is not None:
-            x, y, z = x - offset[0], y - offset[1], z - offset[2]
-        inverse = f / z.clamp_min(camera.MIN_DEPTH)
-        seen += [(x * inverse).clamp(-camera.FEATURE_LIMIT_X, camera.FEATURE_LIMIT_X),
-                 (y * inverse).clamp(-camera.FEATURE_LIMIT_Y, camera.FEATURE_LIMIT_Y)]
-    return seen
-
-
-def _one_step(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool,
-              task_log_floor: float | None, filled: Tensor,
-              inputs: Tensor | None, state: Tensor | None, points: Tensor, offset: Tensor | None, target: Tensor,
-              focal: Tensor | None, gain: Tensor | None, move_noise: Tensor | None, feature_noise: Tensor | None,
-              seen: list[Tensor] | None = None) -> tuple[Tensor, list[Tensor], list[Tensor], list[Tensor]]:
-    """One look-and-move step of ``P`` candidates: eq. (1) ``[P]`` and the planes of the new pose, state and image.
-
-    With ``task_log_floor`` (mm) the step's value is instead the mean over the
-    tasks of ``-log(max(RMS_i, floor))``, each task's own log error.
-
-    The camera looks at the pose (``inputs [n_inputs, s]`` given: the start
-    image's; else the image of ``points`` moved by ``offset``, plus
-    ``feature_noise [2M, s]``; ``seen``: that image's planes where the last
-    step made them), the network commands, the robot actuates
-    (``gain [dof, s]``, ``move_noise [dof, s]`` in controller units) and moves.
-    The pose: 3 DOF the translation so far ``[3, P, s]`` (``points`` stay the
-    start poses ``[3M, s]``), 6 DOF the moved points ``[3M, P, s]``.
-    ``filled [P, n_slots]``: :func:`filled_weights` (the network's dtype);
-    ``state``: ``n_state`` planes (None: zeros); the rest in the simulation dtype.
-    """
-    dtype = filled.dtype
-    if inputs is not None:
-        x = list(inputs.unbind(0))
-    else:
-        dof = 3 if offset is not None else 6
-        image = _project(points, offset, focal) if seen is None else seen
-        x = _image_inputs(image, target, feature_noise, dof, dtype)
-    outputs, new_state = network(filled, x, state)
-    commands = [y.to(target.dtype) for y in outputs]
-    if gain is not None:
-        commands = [c * gain[d] for d, c in enumerate(commands)]
-    if move_noise is not None:
-        commands = [c + move_noise[d] for d, c in enumerate(commands)]
-    shape = (filled.shape[0], target.shape[-1])
-    commands = [c.expand(shape) for c in commands]
-    errors, pose, image = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
-    if task_log_floor is None:
-        value = -errors.mean(dim=-1).sqrt()
-    else:  # -log(max(sqrt(e), floor)) = -log(max(e, floor^2)) / 2
-        value = errors.clamp_min(task_log_floor * task_log_floor).log().mean(dim=-1) * -0.5
-    return value, [p.expand(shape) for p in pose], [s.expand(shape) for s in new_state], image
-
-
-def loop_steps(network: Callable[..., tuple[list[Tensor], list[Tensor]]], shared_depth: bool, dof: int,
-               task_log_floor: float | None, filled: Tensor,
-               inputs: Tensor | None, state: Tensor | None, points: Tensor, offset: Tensor | None, target: Tensor,
-               focal: Tensor | None, gain: Tensor | None, move_noise: list[Tensor | None],
-               feature_noise: list[Tensor | None]) -> tuple[Tensor, Tensor, Tensor | None]:
-    """``len(move_noise)`` look-and-move steps (:func:`_one_step`): eq. (1) ``[n, P]``, the pose, the state.
-
-    ``task_log_floor``: None, eq. (1); a floor (mm), the mean per-task log error instead (:func:`_one_step`).
-
-    ``inputs``: the first step's (the start image's) or None; ``move_noise[j]``,
-    ``feature_noise[j]``: step j's move and image noise (``feature_noise[0]``
-    unused with ``inputs``). The pose and state are stacked (``[3, P, s]`` or
-    ``[3M, P, s]``; ``[n_state, P, s]`` or None) as the next call reads them.
-    """
-    planes = None if state is None else list(state.unbind(0))
-    fitness, image = [], None
-    for j, moves in enumerate(move_noise):  # the image of a step is the next one's (no projecting twice)
-        value, pose, planes, image = _one_step(network, shared_depth, task_log_floor, filled,
-                                               inputs if j == 0 else None, planes,
-                                               points, offset, target, focal, gain, moves, feature_noise[j], image)
-        fitness.append(value)
-        if dof == 3:  # planes between the steps of a call: nothing stacked (no buffer) until the end
-            offset = pose
-        else:
-            points = pose
-        planes = planes or None
-    return (torch.stack(fitness), torch.stack(list(offset if dof == 3 else points)),  # type: ignore[arg-type]
-            None if planes is None else torch.stack(planes))
-
-
-STEPS_PER_CALL = 2  # look-and-move steps per compiled call: the pose stays in registers in between
-
-_compiled: dict[tuple[object, ...], Callable[..., tuple[Tensor, Tensor, Tensor | None]]] = {}
-
-
-def _step_function(plan: NetworkPlan, compiled: bool) -> Callable[..., tuple[Tensor, Tensor, Tensor | None]]:
-    """:func:`loop_steps` for ``plan``: compiled once per plan, with a code object of its own (torch.compile
-    keeps at most 8 graphs per code object: first and later steps, task counts, dtypes)."""
-    network = network_function(plan)
-    if not (compiled and servo_kernel.compile_enabled()):
-        return functools.partial(loop_steps, network)
-    if plan not in _compiled:
-        name = f"servo_loop_{len(_compiled)}"
-        code = loop_steps.__code__.replace(co_name=name, co_qualname=name)
-        function = types.FunctionType(code, loop_steps.__globals__, name)
-        _compiled[plan] = functools.partial(torch.compile(function, fullgraph=True, dynamic=False), network)
-    return _compiled[plan]
-
-
-def fused_closed_loop(plan: NetworkPlan, steps: int, shared_depth: bool, compiled: bool, filled: Tensor,
-                      inputs: Tensor, rows: Tensor, target: Tensor, focal: Tensor | None, gain: Tensor | None,
-                      move_noise: list[Tensor | None], feature_noise: list[Tensor | None], *,
+def fused_closed_loop(plan: NetworkPlan, filled: Tensor, inputs: Tensor, rows: Tensor, target: Tensor,
+                      focal: Tensor | None, columns: Tensor, *, steps: int,
                       task_log_floor: float | None = None) -> Tensor:
-    """Eq. (1) ``[K, P]`` after each of ``K = steps`` steps: :func:`loop_steps` on :data:`STEPS_PER_CALL` steps a call.
+    """Eq. (1) ``[K, P]`` (float64) after each of ``K = steps`` look-and-move steps of every candidate.
 
-    With ``task_log_floor`` (mm), each step's mean over the tasks of ``-log(max(RMS_i, floor))`` instead.
-
-    ``inputs [n_inputs, s]``: the start image's network inputs; ``rows [3M,
-    s]``, ``target [2M, s]``, ``focal [s]``: the kernel's columns
-    (``MoveErrors``); ``move_noise[k] [dof, s]``: move k's noise in controller
-    units, ``feature_noise[k] [2M, s]``: look k's image noise (entry 0
-    unused). A failure to compile falls back to the eager steps.
+    ``filled [P, n_slots]``: :func:`filled_weights` (the network's
+    dtype); ``inputs [n_inputs, s]``: the start image's network inputs;
+    ``rows [3M, s]``, ``target [2M, s]``, ``focal [s]`` (None: nominal): the
+    kernel's columns (``MoveErrors``); ``columns [dof (1 + K) + 2M K, s]``
+    (``ServoTask._loop_block`` transposed): the actuation gain, each move's
+    noise in controller units, each look's image noise (look 0's unused).
+    With ``task_log_floor`` (mm) each step's value is the mean over the tasks
+    of ``-log(max(RMS_i, floor))`` instead of eq. (1).
     """
-    step = _step_function(plan, compiled)
-    dof = len(plan.outputs)
-    pose, state, fitness = None, None, []
-    for look in range(0, steps, STEPS_PER_CALL):
-        end = min(look + STEPS_PER_CALL, steps)
-        points = rows if dof == 3 or pose is None else pose
-        offset = pose if dof == 3 else None
-        arguments = (filled, inputs if look == 0 else None, state, points, offset, target, focal, gain,
-                     move_noise[look:end], feature_noise[look:end])
-        try:
-            value, pose, state = step(shared_depth, dof, task_log_floor, *arguments)
-        except Exception as error:  # no C++ compiler, unsupported platform, ...
-            if step.func is loop_steps:  # type: ignore[attr-defined]
-                raise
-            servo_kernel._compile_failed = True
-            first_line = (str(error).splitlines() or [""])[0][:200]
-            warnings.warn(f"torch.compile failed ({type(error).__name__}: {first_line}); the closed loop runs "
-                          f"eagerly (slower).", RuntimeWarning, stacklevel=2)
-            step = _step_function(plan, False)
-            value, pose, state = step(shared_depth, dof, task_log_floor, *arguments)
-        fitness.append(value)
-    return torch.cat(fitness)
+    groups, terms, levels, kinds, outputs, state = plan_arrays(plan)
+    sim = target.dtype
+    n_tasks = target.shape[1]
+    focal = torch.full((n_tasks,), camera.FOCAL_LENGTH, dtype=sim) if focal is None else focal
+    numpy = lambda t: t.detach().contiguous().numpy()  # noqa: E731
+    out = np.zeros((steps, filled.shape[0]), dtype=np.float64)
+    floor = -1.0 if task_log_floor is None else task_log_floor * task_log_floor
+    _loop(numpy(filled), numpy(inputs), numpy(rows.to(sim)), numpy(target), numpy(focal.to(sim)),
+          numpy(columns.to(sim)), steps, len(outputs), floor, sim == torch.float32, plan.n_neurons,
+          groups, terms, levels, kinds, outputs, state, _constants(np.dtype(str(sim).split(".")[1]), len(target) // 2),
+          out)
+    return torch.from_numpy(out)
+
+
+@_njit
+def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, n_neurons,  # noqa: ANN001, ANN202, C901
+          groups, terms, levels, kinds, outputs, state_columns, c, out):
+    """:func:`fused_closed_loop`'s loop: adds each block's per-step sums to ``out [K, P]``, then averages."""
+    P = F.shape[0]
+    n_in, s = inputs.shape
+    M = target.shape[0] // 2
+    n_state = state_columns.shape[0]
+    # the simulation's scratch rows: the block's task data, then one candidate's pose and step
+    r_rows, r_target, r_focal, r_columns = 0, 3 * M, 5 * M, 5 * M + 1
+    r_pose = r_columns + columns.shape[0]  # 6 DOF: the moved points (3M rows); 3 DOF: the offset (3 rows)
+    r_cmd = r_pose + 3 * M
+    r_seen = r_cmd + dof
+    r_sensed = r_seen + 2 * M
+    r_error = r_sensed + 2 * M
+    r_work = r_error + 1
+    Z = np.empty((r_work + WORK_ROWS + 3 * M, LANES), dtype=target.dtype)
+    # the network's scratch rows: inputs, neuron columns, state, a sum
+    a_x, a_col = 0, n_in
+    a_state = a_col + n_neurons
+    a_acc = a_state + n_state
+    A = np.empty((a_acc + 1, LANES), dtype=F.dtype)
+    zero_n = F.dtype.type(0.0)
+    one_n, two_n = F.dtype.type(1.0), F.dtype.type(2.0)
+    base_looks = dof * (1 + steps)
+    for start in range(0, s, LANES):
+        n = min(LANES, s - start)
+        for r in range(3 * M):
+            for i in range(n):
+                Z[r_rows + r, i] = rows[r, start + i]
+        for r in range(2 * M):
+            for i in range(n):
+                Z[r_target + r, i] = target[r, start + i]
+        for i in range(n):
+            Z[r_focal, i] = focal[start + i]
+        for r in range(columns.shape[0]):
+            for i in range(n):
+                Z[r_columns + r, i] = columns[r, start + i]
+        for p in range(P):
+            for r in range(3 * M):  # 6 DOF: the points at the start; 3 DOF: no offset yet
+                for i in range(n):
+                    Z[r_pose + r, i] = Z[r_rows + r, i] if dof == 6 else c[_C_ZERO]
+            for r in range(n_in):
+                for i in range(n):
+                    A[a_x + r, i] = inputs[r, start + i]
+            for k in range(steps):
+                _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, k > 0, groups, terms, levels, kinds,
+                         state_columns, zero_n, one_n, two_n)
+                for d in range(dof):  # the command, actuated: per-task gain, per-move noise
+                    column, slot = outputs[d, 0], outputs[d, 1]
+                    weight = F[p, slot]
+                    for i in range(n):
+                        Z[r_cmd + d, i] = (Z.dtype.type(A[a_col + column, i] * weight) * Z[r_columns + d, i]
+                                           + Z[r_columns + dof * (1 + k) + d, i])
+                _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work, r_error, c, single)
+                total = 0.0
+                if floor < 0.0:
+                    for i in range(n):
+                        total += Z[r_error, i]
+                else:
+                    for i in range(n):
+                        total += math.log(max(np.float64(Z[r_error, i]), floor))
+                out[k, p] += total
+                if k + 1 < steps:
+                    _inputs(Z, A, n, M, dof, r_target, r_seen, r_sensed, r_columns + base_looks + 2 * M * (k + 1),
+                            a_x, c)
+    for k in range(steps):
+        for p in range(P):
+            out[k, p] = -math.sqrt(out[k, p] / s) if floor < 0.0 else -0.5 * out[k, p] / s
+
+
+@_njit
+def _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, with_state, groups, terms, levels, kinds,  # noqa: ANN001, ANN202
+             state_columns, zero, one, two):
+    """Candidate ``p``'s network pass on lanes ``0 .. n-1`` (``pass_source``'s sums, in its order)."""
+    for r in range(n_neurons):
+        for i in range(n):
+            A[a_col + r, i] = zero
+    _groups(F, p, A, n, a_x, a_col, a_acc, kinds[0, 0], kinds[0, 1], groups, terms)
+    if with_state:  # the first step's state is zero: it adds nothing
+        _groups(F, p, A, n, a_state, a_col, a_acc, kinds[1, 0], kinds[1, 1], groups, terms)
+    for level in range(levels.shape[0]):
+        _groups(F, p, A, n, a_col, a_col, a_acc, levels[level, 0], levels[level, 1], groups, terms)
+        for r in range(levels[level, 2], levels[level, 2] + levels[level, 3]):  # tanh as 2 sigmoid(2a) - 1
+            for i in range(n):
+                A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i])) * two - one
+        for r in range(levels[level, 4], levels[level, 4] + levels[level, 5]):
+            for i in range(n):
+                A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i]))
+    for j in range(state_columns.shape[0]):
+        for i in range(n):
+            A[a_state + j, i] = A[a_col + state_columns[j], i]
+
+
+@_njit
+def _groups(F, p, A, n, a_source, a_col, a_acc, first, end, groups, terms):  # noqa: ANN001, ANN202
+    """Groups ``first .. end-1``: each column plus the sum of its terms over source rows ``a_source + source``."""
+    for g in range(first, end):
+        column, t0, t1 = groups[g, 0], groups[g, 1], groups[g, 2]
+        weight, source = F[p, terms[t0, 0]], a_source + terms[t0, 1]
+        for i in range(n):
+            A[a_acc, i] = weight * A[source, i]
+        for t in range(t0 + 1, t1):
+            weight, source = F[p, terms[t, 0]], a_source + terms[t, 1]
+            for i in range(n):
+                A[a_acc, i] = A[a_acc, i] + weight * A[source, i]
+        for i in range(n):
+            A[a_col + column, i] = A[a_col + column, i] + A[a_acc, i]
+
+
+@_njit
+def _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work, r_error, c, single):  # noqa: ANN001, ANN202, C901
+    """``_errors`` with ``keep``: the commands in ``r_cmd`` moved, projected and scored, the pose and image kept.
+
+    Each loop over the lanes is innermost, branch-free and touches a few rows only (LLVM gives up
+    vectorising a loop whose rows it would have to check pairwise for overlap), so every one vectorises.
+    Badness is scored exactly only in a block where a lane may have some: a command with a NaN, a
+    marker off the sensor or behind the camera, or the camera near the safety distance. ``r_work``
+    holds :data:`WORK_ROWS` + ``3M`` rows of partial results; ``single``: float32 (its own sine).
+    """
+    zero, one, limit = c[_C_ZERO], c[_C_ONE], c[_C_MAX_MOVE]
+    invalid, squared, flag, nearest, trig, turn, moved = (r_work, r_work + 1, r_work + 2, r_work + 3, r_work + 4,
+                                                          r_work + 10, r_work + 19)
+    for i in range(n):
+        Z[invalid, i] = zero
+    for d in range(dof):  # scaled, clamped (NaN stays NaN, and marks the lane)
+        scale = c[_C_SCALES + d]
+        for i in range(n):
+            part = min(max(Z[r_cmd + d, i] * scale, -limit), limit)
+            Z[r_cmd + d, i] = part
+            Z[invalid, i] = Z[invalid, i] + (part - part)
+    any_invalid = _any_nan(Z, invalid, n)
+    if any_invalid:  # rare: a command with a NaN component is not executed
+        for i in range(n):
+            Z[invalid, i] = one if Z[invalid, i] != Z[invalid, i] else zero
+        for d in range(dof):
+            for i in range(n):
+                Z[r_cmd + d, i] = zero if Z[invalid, i] > zero else Z[r_cmd + d, i]
+    points = r_pose
+    if dof == 3:  # translations add up: the pose is the offset so far; the markers seen from it
+        for d in range(3):
+            for i in range(n):
+                Z[r_pose + d, i] = Z[r_pose + d, i] + Z[r_cmd + d, i]
+        points = moved
+        for j in range(M):
+            for k in range(3):
+                for i in range(n):
+                    Z[points + 3 * j + k, i] = Z[r_rows + 3 * j + k, i] - Z[r_pose + k, i]
+    else:
+        _turn(Z, n, M, r_pose, r_cmd, trig, turn, moved, single)
+    min_depth, limit_x, limit_y = c[_C_MIN_DEPTH], c[_C_LIMIT_X], c[_C_LIMIT_Y]
+    half_w, half_h = c[_C_HALF_W], c[_C_HALF_H]
+    for i in range(n):  # a sum starts at 0 as _errors' does (0 + x is x); inf is above every distance
+        Z[squared, i], Z[flag, i], Z[nearest, i] = zero, zero, np.inf
+    for j in range(M):
+        x, y, z, u, v, t = points + 3 * j, points + 3 * j + 1, points + 3 * j + 2, r_seen + 2 * j, r_seen + 2 * j + 1, r_target + 2 * j
+        inverse = r_error  # a free row until the end
+        for i in range(n):
+            Z[inverse, i] = Z[r_focal, i] / max(Z[z, i], min_depth)
+        for i in range(n):
+            Z[u, i] = min(max(Z[x, i] * Z[inverse, i], -limit_x), limit_x)
+        for i in range(n):
+            Z[v, i] = min(max(Z[y, i] * Z[inverse, i], -limit_y), limit_y)
+        for i in range(n):
+            du, dv = Z[u, i] - Z[t, i], Z[v, i] - Z[t + 1, i]
+            Z[squared, i] = Z[squared, i] + (du * du + dv * dv)
+        for i in range(n):  # > 0: off the sensor or behind the camera
+            excess_u = max(abs(Z[u, i]) - half_w, zero)
+            excess_v = max(abs(Z[v, i]) - half_h, zero)
+            Z[flag, i] = Z[flag, i] + (excess_u * excess_u + excess_v * excess_v) + (one if Z[z, i] < min_depth else zero)
+        for i in range(n):
+            Z[nearest, i] = min(Z[nearest, i], Z[x, i] * Z[x, i] + Z[y, i] * Z[y, i] + Z[z, i] * Z[z, i])
+    per_marker = c[_C_PER_MARKER]
+    for i in range(n):  # no badness: eq. (1)'s summand is the squared error (+ 0)
+        Z[r_error, i] = Z[squared, i] * per_marker
+    _badness(Z, n, M, points, r_seen, invalid, squared, flag, nearest, r_error, c)
+
+
+@_njit
+def _turn(Z, n, M, r_pose, r_cmd, trig, turn, moved, single):  # noqa: ANN001, ANN202
+    """6 DOF: the points ``p' = R^T (p - t)``, ``R = R_y(yaw) R_x(pitch) R_z(roll)`` (row i of ``R^T`` is
+    column i of ``R``), ``_errors``' products; ``moved``: 3 rows of ``p - t``."""
+    sy, cy, sp, cp, sr, cr = trig, trig + 1, trig + 2, trig + 3, trig + 4, trig + 5
+    for a in range(3):
+        angle = r_cmd + 3 + a
+        if single:
+            for i in range(n):
+                sine, cosine = _sin_cos32(Z[angle, i])
+                Z[trig + 2 * a, i] = sine
+                Z[trig + 2 * a + 1, i] = cosine
+        else:
+            for i in range(n):
+                sine, cosine = _sin_cos(np.float64(Z[angle, i]))
+                Z[trig + 2 * a, i] = sine
+                Z[trig + 2 * a + 1, i] = cosine
+    for i in range(n):
+        Z[turn, i] = Z[cy, i] * Z[cr, i] + (Z[sy, i] * Z[sp, i]) * Z[sr, i]
+    for i in range(n):
+        Z[turn + 1, i] = Z[cp, i] * Z[sr, i]
+    for i in range(n):
+        Z[turn + 2, i] = (Z[cy, i] * Z[sp, i]) * Z[sr, i] - Z[sy, i] * Z[cr, i]
+    for i in range(n):
+        Z[turn + 3, i] = (Z[sy, i] * Z[sp, i]) * Z[cr, i] - Z[cy, i] * Z[sr, i]
+    for i in range(n):
+        Z[turn + 4, i] = Z[cp, i] * Z[cr, i]
+    for i in range(n):
+        Z[turn + 5, i] = Z[sy, i] * Z[sr, i] + (Z[cy, i] * Z[sp, i]) * Z[cr, i]
+    for i in range(n):
+        Z[turn + 6, i] = Z[sy, i] * Z[cp, i]
+    for i in range(n):
+        Z[turn + 7, i] = -Z[sp, i]
+    for i in range(n):
+        Z[turn + 8, i] = Z[cy, i] * Z[cp, i]
+    for j in range(M):
+        r = r_pose + 3 * j
+        for k in range(3):
+            for i in range(n):
+                Z[moved + k, i] = Z[r + k, i] - Z[r_cmd + k, i]
+        for k in range(3):
+            a, b, cc = turn + 3 * k, turn + 3 * k + 1, turn + 3 * k + 2
+            for i in range(n):
+                Z[r + k, i] = Z[a, i] * Z[moved, i] + Z[b, i] * Z[moved + 1, i] + Z[cc, i] * Z[moved + 2, i]
+
+
+@_njit
+def _badness(Z, n, M, points, r_seen, invalid, squared, flag, nearest, r_error, c):  # noqa: ANN001, ANN202
+    """Eq. (1)'s summand with ``_errors``' badness, exactly, in the lanes that may have some: a marker off
+    the sensor or behind the camera (``flag`` above 0), the camera near the safety distance, a command
+    not executed."""
+    zero = c[_C_ZERO]
+    min_depth, half_w, half_h = c[_C_MIN_DEPTH], c[_C_HALF_W], c[_C_HALF_H]
+    off, behind_penalty, depth_unit = c[_C_OFF], c[_C_BEHIND], c[_C_DEPTH_UNIT]
+    close_penalty, safety, per_marker, invalid_penalty = c[_C_CLOSE], c[_C_SAFETY], c[_C_PER_MARKER], c[_C_INVALID]
+    safe_squared = c[_C_SAFE_SQUARED]
+    for i in range(n):
+        if Z[flag, i] <= zero and Z[nearest, i] >= safe_squared and Z[invalid, i] == zero:
+            continue
+        badness = zero
+        for j in range(M):
+            u, v, z = Z[r_seen + 2 * j, i], Z[r_seen + 2 * j + 1, i], Z[points + 3 * j + 2, i]
+            excess_u = max(abs(u) - half_w, zero)
+            excess_v = max(abs(v) - half_h, zero)
+            outside = math.sqrt(excess_u * excess_u + excess_v * excess_v)
+            marker = off + outside if outside > zero else zero
+            behind = behind_penalty + (min_depth - z) * depth_unit
+            badness = badness + (marker if z >= min_depth else behind)
+        closest = math.sqrt(Z[nearest, i])
+        close = close_penalty + (safety - closest) * depth_unit
+        badness = badness + (close if closest < safety else zero) + Z[invalid, i] * invalid_penalty
+        Z[r_error, i] = Z[squared, i] * per_marker + badness
+
+
+@_njit
+def _any_nan(Z, row, n):  # noqa: ANN001, ANN202
+    """Whether a lane of ``Z[row]`` is NaN."""
+    for i in range(n):
+        if Z[row, i] != Z[row, i]:
+            return True
+    return False
+
+
+@_njit
+def _inputs(Z, A, n, M, dof, r_target, r_seen, r_sensed, r_noise, a_x, c):  # noqa: ANN001, ANN202
+    """The next look's network inputs from the kept image plus that look's noise (``_step_inputs``' planes)."""
+    scale = c[_C_INPUT_SCALE]
+    for r in range(2 * M):
+        for i in range(n):
+            Z[r_sensed + r, i] = Z[r_seen + r, i] + Z[r_noise + r, i]
+            A[a_x + r, i] = A.dtype.type((Z[r_target + r, i] - Z[r_sensed + r, i]) * scale)
+    if dof == 3:  # the two diagonals' lengths in the sensed image
+        for d in range(2):
+            a, b = 2 * d, 2 * d + 4
+            for i in range(n):
+                du = Z[r_sensed + a, i] - Z[r_sensed + b, i]
+                dv = Z[r_sensed + a + 1, i] - Z[r_sensed + b + 1, i]
+                A[a_x + 2 * M + d, i] = A.dtype.type(math.sqrt(du * du + dv * dv) * scale)
+    else:
+        for r in range(2 * M):
+            for i in range(n):
+                A[a_x + 2 * M + r, i] = A.dtype.type(Z[r_sensed + r, i] * scale)
