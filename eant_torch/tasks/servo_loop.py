@@ -149,6 +149,22 @@ def _sin_cos32(x):  # noqa: ANN001, ANN202
 
 _sin_cos32 = numba.njit(inline="always", error_model="numpy")(_sin_cos32)
 
+_T1, _T3, _T5, _T7 = _F(4.89352455891786e-03), _F(6.37261928875436e-04), _F(1.48572235717979e-05), _F(5.12229709037114e-08)
+_T9, _T11, _T13 = _F(-8.60467152213735e-11), _F(2.00018790482477e-13), _F(-2.76076847742355e-16)
+_U0, _U2, _U4, _U6 = _F(4.89352518554385e-03), _F(2.26843463243900e-03), _F(1.18534705686654e-04), _F(1.19825839466702e-06)
+_TANH_CLAMP, _TANH_TINY = _F(7.90531110763549805), _F(0.0004)
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _tanh32(x):  # noqa: ANN001, ANN202
+    """``tanh x`` in float32 arithmetic, within 7 ulp (Eigen's rational approximation, no library call, so
+    that a loop of it vectorises; torch's float32 tanh and sigmoid are within 1 ulp)."""
+    y = min(max(x, -_TANH_CLAMP), _TANH_CLAMP)
+    z = y * y
+    p = y * (_T1 + z * (_T3 + z * (_T5 + z * (_T7 + z * (_T9 + z * (_T11 + z * _T13))))))
+    q = _U0 + z * (_U2 + z * (_U4 + z * _U6))
+    return x if abs(x) < _TANH_TINY else p / q
+
 
 def plan_arrays(plan: NetworkPlan) -> tuple[np.ndarray, ...]:
     """``plan`` as the loop reads it.
@@ -224,14 +240,15 @@ def fused_closed_loop(plan: NetworkPlan, filled: Tensor, inputs: Tensor, rows: T
     out = np.zeros((steps, filled.shape[0]), dtype=np.float64)
     floor = -1.0 if task_log_floor is None else task_log_floor * task_log_floor
     _loop(numpy(filled), numpy(inputs), numpy(rows.to(sim)), numpy(target), numpy(focal.to(sim)),
-          numpy(columns.to(sim)), steps, len(outputs), floor, sim == torch.float32, plan.n_neurons,
+          numpy(columns.to(sim)), steps, len(outputs), floor, sim == torch.float32, filled.dtype == torch.float32,
+          plan.n_neurons,
           groups, terms, levels, kinds, outputs, state, _constants(np.dtype(str(sim).split(".")[1]), len(target) // 2),
           out)
     return torch.from_numpy(out)
 
 
 @_njit
-def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, n_neurons,  # noqa: ANN001, ANN202, C901
+def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, single_net, n_neurons,  # noqa: ANN001, ANN202, C901
           groups, terms, levels, kinds, outputs, state_columns, c, out):
     """:func:`fused_closed_loop`'s loop: adds each block's per-step sums to ``out [K, P]``, then averages."""
     P = F.shape[0]
@@ -253,7 +270,7 @@ def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, n_
     a_acc = a_state + n_state
     A = np.empty((a_acc + 1, LANES), dtype=F.dtype)
     zero_n = F.dtype.type(0.0)
-    one_n, two_n = F.dtype.type(1.0), F.dtype.type(2.0)
+    one_n, two_n, half_n = F.dtype.type(1.0), F.dtype.type(2.0), F.dtype.type(0.5)
     base_looks = dof * (1 + steps)
     for start in range(0, s, LANES):
         n = min(LANES, s - start)
@@ -277,7 +294,7 @@ def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, n_
                     A[a_x + r, i] = inputs[r, start + i]
             for k in range(steps):
                 _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, k > 0, groups, terms, levels, kinds,
-                         state_columns, zero_n, one_n, two_n)
+                         state_columns, zero_n, one_n, two_n, half_n, single_net)
                 for d in range(dof):  # the command, actuated: per-task gain, per-move noise
                     column, slot = outputs[d, 0], outputs[d, 1]
                     weight = F[p, slot]
@@ -303,8 +320,9 @@ def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, n_
 
 @_njit
 def _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, with_state, groups, terms, levels, kinds,  # noqa: ANN001, ANN202
-             state_columns, zero, one, two):
-    """Candidate ``p``'s network pass on lanes ``0 .. n-1`` (``pass_source``'s sums, in its order)."""
+             state_columns, zero, one, two, half, single):
+    """Candidate ``p``'s network pass on lanes ``0 .. n-1``: ``CompiledNetwork.step``'s sums, each neuron's
+    terms in gene order; ``single``: a float32 network (its own tanh)."""
     for r in range(n_neurons):
         for i in range(n):
             A[a_col + r, i] = zero
@@ -313,12 +331,22 @@ def _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, with_state, grou
         _groups(F, p, A, n, a_state, a_col, a_acc, kinds[1, 0], kinds[1, 1], groups, terms)
     for level in range(levels.shape[0]):
         _groups(F, p, A, n, a_col, a_col, a_acc, levels[level, 0], levels[level, 1], groups, terms)
-        for r in range(levels[level, 2], levels[level, 2] + levels[level, 3]):  # tanh as 2 sigmoid(2a) - 1
-            for i in range(n):
-                A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i])) * two - one
-        for r in range(levels[level, 4], levels[level, 4] + levels[level, 5]):
-            for i in range(n):
-                A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i]))
+        tanh_rows = range(levels[level, 2], levels[level, 2] + levels[level, 3])  # inputs doubled: tanh(A / 2)
+        sigmoid_rows = range(levels[level, 4], levels[level, 4] + levels[level, 5])
+        if single:  # float32: the rational tanh, vectorised
+            for r in tanh_rows:
+                for i in range(n):
+                    A[a_col + r, i] = _tanh32(half * A[a_col + r, i])
+            for r in sigmoid_rows:
+                for i in range(n):
+                    A[a_col + r, i] = half + half * _tanh32(half * A[a_col + r, i])
+        else:  # as the compiled network: tanh as 2 sigmoid(2a) - 1
+            for r in tanh_rows:
+                for i in range(n):
+                    A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i])) * two - one
+            for r in sigmoid_rows:
+                for i in range(n):
+                    A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i]))
     for j in range(state_columns.shape[0]):
         for i in range(n):
             A[a_state + j, i] = A[a_col + state_columns[j], i]
