@@ -104,9 +104,11 @@ def test_the_task_log_objective_needs_the_fused_loop() -> None:
         task.closed_loop_fitness(compile_genome(minimal(10, 3)), torch.zeros(1, 33), fused=False)
 
 
-def test_fused_loop_in_float32_is_close_to_float64() -> None:
-    """float32 simulation and network (the training setting) against float64 on 6 DOF under realistic conditions."""
-    genome = minimal(16, 6, weight=0.01)
+@pytest.mark.parametrize("structure", ["minimal", "grown"])
+def test_fused_loop_in_float32_is_close_to_float64(structure: str) -> None:
+    """float32 simulation and network (the training setting) against float64 on 6 DOF under realistic conditions;
+    the grown network's tanh and sigmoid neurons take the float32 loop's own tanh."""
+    genome = minimal(16, 6, weight=0.01) if structure == "minimal" else grown(16, 6)
     weights = torch.tensor(genome.weights) + 0.02 * torch.randn(4, len(genome), dtype=torch.float64,
                                                                 generator=torch.Generator().manual_seed(1))
     values = []
@@ -169,3 +171,28 @@ def test_fused_loop_runs_a_float32_network_in_a_float64_simulation() -> None:
         fused = task.closed_loop_fitness(net, weights, fused=True)
         reference = task.closed_loop_fitness(net, weights)
     torch.testing.assert_close(fused, reference, rtol=1e-6, atol=0.0)
+
+
+def test_the_float32_loops_own_tanh_sine_and_cosine_are_accurate() -> None:
+    numba = pytest.importorskip("numba")
+    import numpy as np
+
+    from eant_torch.tasks.servo_loop import _sin_cos32, _tanh32
+
+    @numba.njit
+    def each(x):  # noqa: ANN001, ANN202
+        t, s, c = np.empty_like(x), np.empty_like(x), np.empty_like(x)
+        for i in range(x.size):
+            t[i] = _tanh32(x[i])
+            s[i], c[i] = _sin_cos32(x[i])
+        return t, s, c
+
+    x = np.linspace(-2000.0, 2000.0, 400_001, dtype=np.float32)
+    x = np.concatenate([x, np.linspace(-10.0, 10.0, 200_001, dtype=np.float32)])
+    tanh, sine, cosine = (v.astype(np.float64) for v in each(x))
+    wide = x.astype(np.float64)
+    for got, want, ulps in ((tanh, np.tanh(wide), 7.0), (sine, np.sin(wide), 2.0), (cosine, np.cos(wide), 2.0)):
+        small = np.abs(x) < 10.0
+        ulp = np.spacing(np.abs(want).astype(np.float32)).astype(np.float64)
+        assert float((np.abs(got - want) / ulp)[small].max()) <= ulps
+        assert float(np.abs(got - want).max()) < 4e-7  # up to |x| = 2000 (the clamped command)
