@@ -8,11 +8,13 @@ averaged over K = 10 look-and-move steps, on a fresh random subsample of 4,096
 training moves at every call (its construction timed too, as a generation
 draws one); 3 DOF: the 54-weight network of ``bench servo`` on all 1,023
 training moves (``servo3dof_real.yaml``'s values); float32 simulation and network (``bench/dtype_check.py``: the
-ranking agrees with float64), one torch thread. Fused (``task.loop=fused``): one compiled call per
-step (network, actuation, move and the next image fused); reference:
-``loop="stepwise"`` (the default), K network passes and K compiled
-kernel steps. Both are compiled before the clock ('first call s' is the
-compile, or a load from torch's on-disk cache). Wall time is the best of 5
+ranking agrees with float64), one torch thread. Fused (``task.loop=fused``): the
+numba loop of ``servo_loop.py``, all K steps of every candidate in one call;
+reference: ``loop="stepwise"`` (the default), K network passes and K compiled
+kernel steps. Both are compiled before the clock ('first call s': the fused
+loop's machine code loaded from numba's cache, or compiled once per dtype
+pair for every network structure; the reference kernel's torch.compile graph).
+Wall time is the best of 5
 repeats; 'cpu' is the process CPU time of that repeat (the machine is shared:
 CPU time is what one core gives); three rounds alternate the two loops and
 each keeps its best round. Target: 1,000 fevals/s.
