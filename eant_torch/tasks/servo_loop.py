@@ -129,9 +129,10 @@ _ONE_HALF32 = _F(1.5)
 
 
 def _sin_cos32(x):  # noqa: ANN001, ANN202
-    """``(sin x, cos x)`` in float32 arithmetic (Cephes' sinf and cosf polynomials), within 2 ulp for
-    ``|x| < 8192``: :func:`~eant_torch.tasks.cartpole_physics.sin_cos`' plan (a Cody-Waite reduction by
-    pi/2, the quadrant picked by multiplying with 0 or 1), so that a loop of it vectorises 8 wide."""
+    """``(sin x, cos x)`` in float32 arithmetic (Cephes' sinf and cosf polynomials): within 2 ulp for
+    ``|x| < 10``, 4e-7 for ``|x|`` up to 2,000 (the clamped command). The plan of
+    :func:`~eant_torch.tasks.cartpole_physics.sin_cos` (a Cody-Waite reduction by pi/2, the quadrant
+    picked by multiplying with 0 or 1), so that a loop of it vectorises 8 wide."""
     k = (x * _TWO_OVER_PI32 + _ROUND32) - _ROUND32
     r = ((x - k * _PIO2_A) - k * _PIO2_B) - k * _PIO2_C
     z = r * r
@@ -234,16 +235,14 @@ def fused_closed_loop(plan: NetworkPlan, filled: Tensor, inputs: Tensor, rows: T
     """
     groups, terms, levels, kinds, outputs, state = plan_arrays(plan)
     sim = target.dtype
-    n_tasks = target.shape[1]
-    focal = torch.full((n_tasks,), camera.FOCAL_LENGTH, dtype=sim) if focal is None else focal
-    numpy = lambda t: t.detach().contiguous().numpy()  # noqa: E731
+    focal = torch.full((target.shape[1],), camera.FOCAL_LENGTH, dtype=sim) if focal is None else focal
+    numpy = lambda t: t.detach().to(sim).contiguous().numpy()  # noqa: E731 - the simulation's arrays
     out = np.zeros((steps, filled.shape[0]), dtype=np.float64)
-    floor = -1.0 if task_log_floor is None else task_log_floor * task_log_floor
-    _loop(numpy(filled), numpy(inputs), numpy(rows.to(sim)), numpy(target), numpy(focal.to(sim)),
-          numpy(columns.to(sim)), steps, len(outputs), floor, sim == torch.float32, filled.dtype == torch.float32,
-          plan.n_neurons,
-          groups, terms, levels, kinds, outputs, state, _constants(np.dtype(str(sim).split(".")[1]), len(target) // 2),
-          out)
+    floor = -1.0 if task_log_floor is None else task_log_floor * task_log_floor  # mm^2, as the errors
+    _loop(filled.detach().contiguous().numpy(), inputs.detach().contiguous().numpy(), numpy(rows), numpy(target),
+          numpy(focal), numpy(columns), steps, len(outputs), floor, sim == torch.float32,
+          filled.dtype == torch.float32, plan.n_neurons, groups, terms, levels, kinds, outputs, state,
+          _constants(numpy(target).dtype, len(target) // 2), out)
     return torch.from_numpy(out)
 
 
