@@ -91,7 +91,7 @@ class ServoTask(BuiltFromArguments):
     ``-log(-F_k)``, or ``"closed_loop_task_log"``: the mean over the steps and
     the tasks of each task's log error (see :meth:`closed_loop_fitness`); ``loop="fused"``
     runs it through the fused loop of ``servo_loop.py`` (one compiled loop
-    for every network structure, about twice as fast as ``"stepwise"``).
+    for every network structure, 1.6 to 1.8 times as fast as ``"stepwise"``).
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
     (``sensing.py``; all 0, the default, is the paper's ideal setup).
     ``split="hard"`` (6 DOF): large rotations and depth changes (``servo_scene.py``);
