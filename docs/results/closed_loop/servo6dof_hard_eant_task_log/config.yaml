@@ -1,0 +1,74 @@
+seed: 0
+generations: 100
+max_fevals: 600000
+halving:
+  rung: 200
+  eta: 2
+population: 6
+offspring: null
+structural_mutation_probability: 1.0
+crossover_probability: 0.0
+output_activation: linear
+selection: paper
+clone_tolerance: 1.0e-06
+champion: null
+pruning: null
+resume: null
+overwrite: false
+progress: false
+torch_threads: 1
+export: true
+experiment: eant_plus
+task:
+  _target_: eant_torch.tasks.servo.ServoTask
+  dof: 6
+  split: hard_train
+  seed: 0
+  dtype: float32
+  compiled: true
+  objective: closed_loop_task_log
+  steps: 10
+  one_step_weight: 0.0
+  log_floor: 0.005
+  feature_noise: 1.0
+  focal_error: 0.05
+  gain_error: 0.03
+  move_noise: 0.1
+  turn_noise: 0.0005
+  loop: fused
+exploitation:
+  _target_: eant_torch.exploitation.cmaes.CMAES
+  sigma0: 0.5
+  popsize: null
+  window: 1000
+  count_start: false
+  inherit_weights: true
+  tol_improvement: 1.0e-05
+  tol_std: 0.0005
+  max_generations: 100000000
+  runs: 1
+  keep: 1
+  outputs: false
+  backend: cholesky
+  subsample: 1024
+  progress_every: 50
+mutation:
+  _target_: eant_torch.genome.mutation.StructuralMutation
+  p_add_subnetwork: 1.0
+  p_add_forward: 0.0
+  p_remove_forward: 0.0
+  p_add_recurrent: 0.0
+  p_remove_recurrent: 0.0
+  p_add_input: 0.0
+  p_remove_input: 0.0
+  input_fraction: 1.0
+  hidden_activation: tanh
+  feed_all_outputs: true
+  new_neurons: 10
+  into_outputs: true
+  self_recurrent: false
+initial_structure:
+  _target_: eant_torch.genome.initial.Minimal
+executor:
+  _target_: eant_torch.executors.SerialExecutor
+neat: null
