@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import overload
 import torch
 from torch import Tensor
 
@@ -167,6 +169,44 @@ def _tanh32(x):  # noqa: ANN001, ANN202
     return x if abs(x) < _TANH_TINY else p / q
 
 
+def _sin_cos_of(x):  # noqa: ANN001, ANN202 - compiled only (below), for the type of x
+    """``(sin x, cos x)`` in the precision of ``x``: :func:`_sin_cos32` or ``cartpole_physics.sin_cos``."""
+    raise NotImplementedError("compiled only")
+
+
+def _half_tanh_of(x):  # noqa: ANN001, ANN202 - compiled only (below), for the type of x
+    """``tanh(x / 2)`` in the precision of ``x`` (a tanh neuron of doubled inputs): :func:`_tanh32`, or
+    ``2 sigmoid(x) - 1`` as the compiled network computes it."""
+    raise NotImplementedError("compiled only")
+
+
+def _sigmoid_of(x):  # noqa: ANN001, ANN202 - compiled only (below), for the type of x
+    """``sigmoid x`` in the precision of ``x``: from :func:`_tanh32`, or ``1 / (1 + exp(-x))``."""
+    raise NotImplementedError("compiled only")
+
+
+# one implementation per type, chosen as numba compiles (so that each dtype's machine code holds one)
+@overload(_sin_cos_of, inline="always")
+def _sin_cos_typed(x):  # noqa: ANN001, ANN202
+    if x == types.float32:
+        return lambda x: _sin_cos32(x)
+    return lambda x: _sin_cos(x)
+
+
+@overload(_half_tanh_of, inline="always")
+def _half_tanh_typed(x):  # noqa: ANN001, ANN202
+    if x == types.float32:
+        return lambda x: _tanh32(_HALF * x)
+    return lambda x: 1.0 / (1.0 + math.exp(-x)) * 2.0 - 1.0
+
+
+@overload(_sigmoid_of, inline="always")
+def _sigmoid_typed(x):  # noqa: ANN001, ANN202
+    if x == types.float32:
+        return lambda x: _HALF + _HALF * _tanh32(_HALF * x)
+    return lambda x: 1.0 / (1.0 + math.exp(-x))
+
+
 def plan_arrays(plan: NetworkPlan) -> tuple[np.ndarray, ...]:
     """``plan`` as the loop reads it.
 
@@ -240,14 +280,13 @@ def fused_closed_loop(plan: NetworkPlan, filled: Tensor, inputs: Tensor, rows: T
     out = np.zeros((steps, filled.shape[0]), dtype=np.float64)
     floor = -1.0 if task_log_floor is None else task_log_floor * task_log_floor  # mm^2, as the errors
     _loop(filled.detach().contiguous().numpy(), inputs.detach().contiguous().numpy(), numpy(rows), numpy(target),
-          numpy(focal), numpy(columns), steps, len(outputs), floor, sim == torch.float32,
-          filled.dtype == torch.float32, plan.n_neurons, groups, terms, levels, kinds, outputs, state,
+          numpy(focal), numpy(columns), steps, len(outputs), floor, plan.n_neurons, groups, terms, levels, kinds, outputs, state,
           _constants(numpy(target).dtype, len(target) // 2), out)
     return torch.from_numpy(out)
 
 
 @_njit
-def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, single_net, n_neurons,  # noqa: ANN001, ANN202, C901
+def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, n_neurons,  # noqa: ANN001, ANN202, C901
           groups, terms, levels, kinds, outputs, state_columns, c, out):
     """:func:`fused_closed_loop`'s loop: adds each block's per-step sums to ``out [K, P]``, then averages."""
     P = F.shape[0]
@@ -269,7 +308,6 @@ def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, si
     a_acc = a_state + n_state
     A = np.empty((a_acc + 1, LANES), dtype=F.dtype)
     zero_n = F.dtype.type(0.0)
-    one_n, two_n, half_n = F.dtype.type(1.0), F.dtype.type(2.0), F.dtype.type(0.5)
     base_looks = dof * (1 + steps)
     for start in range(0, s, LANES):
         n = min(LANES, s - start)
@@ -293,14 +331,14 @@ def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, si
                     A[a_x + r, i] = inputs[r, start + i]
             for k in range(steps):
                 _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, k > 0, groups, terms, levels, kinds,
-                         state_columns, zero_n, one_n, two_n, half_n, single_net)
+                         state_columns, zero_n)
                 for d in range(dof):  # the command, actuated: per-task gain, per-move noise
                     column, slot = outputs[d, 0], outputs[d, 1]
                     weight = F[p, slot]
                     for i in range(n):
                         Z[r_cmd + d, i] = (Z.dtype.type(A[a_col + column, i] * weight) * Z[r_columns + d, i]
                                            + Z[r_columns + dof * (1 + k) + d, i])
-                _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work, r_error, c, single)
+                _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work, r_error, c)
                 total = 0.0
                 if floor < 0.0:
                     for i in range(n):
@@ -319,9 +357,9 @@ def _loop(F, inputs, rows, target, focal, columns, steps, dof, floor, single, si
 
 @_njit
 def _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, with_state, groups, terms, levels, kinds,  # noqa: ANN001, ANN202
-             state_columns, zero, one, two, half, single):
+             state_columns, zero):
     """Candidate ``p``'s network pass on lanes ``0 .. n-1``: ``CompiledNetwork.step``'s sums, each neuron's
-    terms in gene order; ``single``: a float32 network (its own tanh)."""
+    terms in gene order."""
     for r in range(n_neurons):
         for i in range(n):
             A[a_col + r, i] = zero
@@ -330,22 +368,12 @@ def _network(F, p, A, n, a_x, a_col, a_state, a_acc, n_neurons, with_state, grou
         _groups(F, p, A, n, a_state, a_col, a_acc, kinds[1, 0], kinds[1, 1], groups, terms)
     for level in range(levels.shape[0]):
         _groups(F, p, A, n, a_col, a_col, a_acc, levels[level, 0], levels[level, 1], groups, terms)
-        tanh_rows = range(levels[level, 2], levels[level, 2] + levels[level, 3])  # inputs doubled: tanh(A / 2)
-        sigmoid_rows = range(levels[level, 4], levels[level, 4] + levels[level, 5])
-        if single:  # float32: the rational tanh, vectorised
-            for r in tanh_rows:
-                for i in range(n):
-                    A[a_col + r, i] = _tanh32(half * A[a_col + r, i])
-            for r in sigmoid_rows:
-                for i in range(n):
-                    A[a_col + r, i] = half + half * _tanh32(half * A[a_col + r, i])
-        else:  # as the compiled network: tanh as 2 sigmoid(2a) - 1
-            for r in tanh_rows:
-                for i in range(n):
-                    A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i])) * two - one
-            for r in sigmoid_rows:
-                for i in range(n):
-                    A[a_col + r, i] = one / (one + math.exp(-A[a_col + r, i]))
+        for r in range(levels[level, 2], levels[level, 2] + levels[level, 3]):  # inputs doubled: tanh(A / 2)
+            for i in range(n):
+                A[a_col + r, i] = _half_tanh_of(A[a_col + r, i])
+        for r in range(levels[level, 4], levels[level, 4] + levels[level, 5]):
+            for i in range(n):
+                A[a_col + r, i] = _sigmoid_of(A[a_col + r, i])
     for j in range(state_columns.shape[0]):
         for i in range(n):
             A[a_state + j, i] = A[a_col + state_columns[j], i]
@@ -368,14 +396,14 @@ def _groups(F, p, A, n, a_source, a_col, a_acc, first, end, groups, terms):  # n
 
 
 @_njit
-def _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work, r_error, c, single):  # noqa: ANN001, ANN202, C901
+def _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work, r_error, c):  # noqa: ANN001, ANN202, C901
     """``_errors`` with ``keep``: the commands in ``r_cmd`` moved, projected and scored, the pose and image kept.
 
     Each loop over the lanes is innermost, branch-free and touches a few rows only (LLVM gives up
     vectorising a loop whose rows it would have to check pairwise for overlap), so every one vectorises.
     Badness is scored exactly only in a block where a lane may have some: a command with a NaN, a
     marker off the sensor or behind the camera, or the camera near the safety distance. ``r_work``
-    holds :data:`WORK_ROWS` + ``3M`` rows of partial results; ``single``: float32 (its own sine).
+    holds :data:`WORK_ROWS` + ``3M`` rows of partial results.
     """
     zero, one, limit = c[_C_ZERO], c[_C_ONE], c[_C_MAX_MOVE]
     invalid, squared, flag, nearest, trig, turn, moved = (r_work, r_work + 1, r_work + 2, r_work + 3, r_work + 4,
@@ -406,7 +434,7 @@ def _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work
                 for i in range(n):
                     Z[points + 3 * j + k, i] = Z[r_rows + 3 * j + k, i] - Z[r_pose + k, i]
     else:
-        _turn(Z, n, M, r_pose, r_cmd, trig, turn, moved, single)
+        _turn(Z, n, M, r_pose, r_cmd, trig, turn, moved)
     min_depth, limit_x, limit_y = c[_C_MIN_DEPTH], c[_C_LIMIT_X], c[_C_LIMIT_Y]
     half_w, half_h = c[_C_HALF_W], c[_C_HALF_H]
     for i in range(n):  # a sum starts at 0 as _errors' does (0 + x is x); inf is above every distance
@@ -436,22 +464,16 @@ def _move(Z, n, M, dof, r_rows, r_target, r_focal, r_pose, r_cmd, r_seen, r_work
 
 
 @_njit
-def _turn(Z, n, M, r_pose, r_cmd, trig, turn, moved, single):  # noqa: ANN001, ANN202
+def _turn(Z, n, M, r_pose, r_cmd, trig, turn, moved):  # noqa: ANN001, ANN202
     """6 DOF: the points ``p' = R^T (p - t)``, ``R = R_y(yaw) R_x(pitch) R_z(roll)`` (row i of ``R^T`` is
     column i of ``R``), ``_errors``' products; ``moved``: 3 rows of ``p - t``."""
     sy, cy, sp, cp, sr, cr = trig, trig + 1, trig + 2, trig + 3, trig + 4, trig + 5
     for a in range(3):
         angle = r_cmd + 3 + a
-        if single:
-            for i in range(n):
-                sine, cosine = _sin_cos32(Z[angle, i])
-                Z[trig + 2 * a, i] = sine
-                Z[trig + 2 * a + 1, i] = cosine
-        else:
-            for i in range(n):
-                sine, cosine = _sin_cos(np.float64(Z[angle, i]))
-                Z[trig + 2 * a, i] = sine
-                Z[trig + 2 * a + 1, i] = cosine
+        for i in range(n):
+            sine, cosine = _sin_cos_of(Z[angle, i])
+            Z[trig + 2 * a, i] = sine
+            Z[trig + 2 * a + 1, i] = cosine
     for i in range(n):
         Z[turn, i] = Z[cy, i] * Z[cr, i] + (Z[sy, i] * Z[sp, i]) * Z[sr, i]
     for i in range(n):
