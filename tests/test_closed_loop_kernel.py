@@ -160,7 +160,8 @@ def test_fused_loop_equals_the_stepwise_loop_over_many_blocks_with_badness(dof: 
 
 
 def test_fused_loop_runs_a_float32_network_in_a_float64_simulation() -> None:
-    """The training setting of a float64 task: the network in float32 (the CMA-ES rows), the camera in float64."""
+    """The training setting of a float64 task: float32 weight rows (the CMA-ES rows), the camera in float64; the
+    fused loop runs the network in float64 too, the stepwise one in float32."""
     full = ServoTask(dof=6, split="test", compiled=False, objective="closed_loop", steps=4, **REAL6)
     task = full.subset(torch.arange(0, full.n_tasks, 3))
     genome = grown(task.n_inputs, 6)

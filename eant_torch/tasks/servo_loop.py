@@ -264,8 +264,10 @@ def fused_closed_loop(plan: NetworkPlan, filled: Tensor, inputs: Tensor, rows: T
                       task_log_floor: float | None = None) -> Tensor:
     """Eq. (1) ``[K, P]`` (float64) after each of ``K = steps`` look-and-move steps of every candidate.
 
-    ``filled [P, n_slots]``: :func:`filled_weights` (the network's
-    dtype); ``inputs [n_inputs, s]``: the start image's network inputs;
+    ``filled [P, n_slots]``: :func:`filled_weights`; ``inputs [n_inputs, s]``:
+    the start image's network inputs. The network runs in the simulation's
+    dtype (a float32 network in a float64 simulation in float64: one machine
+    code per dtype);
     ``rows [3M, s]``, ``target [2M, s]``, ``focal [s]`` (None: nominal): the
     kernel's columns (``MoveErrors``); ``columns [dof (1 + K) + 2M K, s]``
     (``ServoTask._loop_block`` transposed): the actuation gain, each move's
@@ -279,7 +281,7 @@ def fused_closed_loop(plan: NetworkPlan, filled: Tensor, inputs: Tensor, rows: T
     numpy = lambda t: t.detach().to(sim).contiguous().numpy()  # noqa: E731 - the simulation's arrays
     out = np.zeros((steps, filled.shape[0]), dtype=np.float64)
     floor = -1.0 if task_log_floor is None else task_log_floor * task_log_floor  # mm^2, as the errors
-    _loop(filled.detach().contiguous().numpy(), inputs.detach().contiguous().numpy(), numpy(rows), numpy(target),
+    _loop(numpy(filled), numpy(inputs), numpy(rows), numpy(target),
           numpy(focal), numpy(columns), steps, len(outputs), floor, plan.n_neurons, groups, terms, levels, kinds, outputs, state,
           _constants(numpy(target).dtype, len(target) // 2), out)
     return torch.from_numpy(out)
