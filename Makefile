@@ -3,8 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
-# two test processes on the two cores (pytest-xdist); PYTEST_ARGS= runs in one
-PYTEST_ARGS ?= -n 2
+# two test processes on the two cores (pytest-xdist; an idle one steals queued tests); PYTEST_ARGS= runs in one
+PYTEST_ARGS ?= -n 2 --dist worksteal
 
 .PHONY: run test test-compiled fuzz bench tensorboard clean
 

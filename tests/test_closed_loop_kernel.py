@@ -104,6 +104,7 @@ def test_the_task_log_objective_needs_the_fused_loop() -> None:
         task.closed_loop_fitness(compile_genome(minimal(10, 3)), torch.zeros(1, 33), fused=False)
 
 
+@pytest.mark.slow  # the float32 machine code: some seconds of numba compile on a fresh clone
 @pytest.mark.parametrize("structure", ["minimal", "grown"])
 def test_fused_loop_in_float32_is_close_to_float64(structure: str) -> None:
     """float32 simulation and network (the training setting) against float64 on 6 DOF under realistic conditions;
