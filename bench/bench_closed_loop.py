@@ -13,7 +13,7 @@ numba loop of ``servo_loop.py``, all K steps of every candidate in one call;
 reference: ``loop="stepwise"`` (the default), K network passes and K compiled
 kernel steps. Both are compiled before the clock ('first call s': the fused
 loop's machine code loaded from numba's cache, or compiled once per dtype
-pair for every network structure; the reference kernel's torch.compile graph).
+for every network structure; the reference kernel's torch.compile graph).
 Wall time is the best of 5
 repeats; 'cpu' is the process CPU time of that repeat (the machine is shared:
 CPU time is what one core gives); three rounds alternate the two loops and

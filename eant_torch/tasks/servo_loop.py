@@ -15,7 +15,7 @@ vectorises.
 
 The network is data, not code: one machine code serves every structure, so a
 structure search pays no compile per network (the numba cache, ``cache=True``,
-keeps it in ``__pycache__``: a process compiles it once per pair of dtypes,
+keeps it in ``__pycache__``: a process compiles it once per dtype,
 some seconds, then loads it). The geometry is ``servo_kernel._errors``'
 operation for operation, badness included; the rotation's sine and cosine
 are plain arithmetic (:func:`~eant_torch.tasks.cartpole_physics.sin_cos` in
