@@ -205,8 +205,12 @@ def sin_cos(x: Any) -> tuple[Any, Any]:
 
 if numba is None:
     _sin_cos_float = _sin_cos_rows = sin_cos  # plain Python; on numpy rows, numpy's elementwise operations
+    sin_cos_inline = sin_cos
 else:  # the same operations compiled: the same bits, without Python's cost per operation
     _sin_cos_float = numba.njit(cache=True, error_model="numpy")(sin_cos)
+    #: :func:`sin_cos` for the compiled loops (pole_kernel, servo_loop): inlined where it is called, so that a
+    #: loop of it vectorises.
+    sin_cos_inline = numba.njit(inline="always", error_model="numpy")(sin_cos)
 
     @numba.njit(cache=True, error_model="numpy")
     def _sin_cos_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from eant_torch.genome.compiler import NetworkLayout
-from eant_torch.tasks.cartpole_physics import CartPoleParams, sin_cos
+from eant_torch.tasks.cartpole_physics import CartPoleParams, sin_cos_inline
 
 try:
     import numba
@@ -130,7 +130,7 @@ def _njit(fn):  # noqa: ANN001, ANN202 - numba's decorator, or the plain functio
     return fn if numba is None else numba.njit(cache=True, error_model="numpy")(fn)
 
 
-_sin_cos = sin_cos if numba is None else numba.njit(inline="always", error_model="numpy")(sin_cos)
+_sin_cos = sin_cos_inline
 
 
 @_njit

@@ -27,6 +27,7 @@ explicit steps of the reference loop up to rounding
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ from torch import Tensor
 
 from eant_torch.genome.compiler import CompiledNetwork
 from eant_torch.tasks import camera
-from eant_torch.tasks.cartpole_physics import sin_cos
+from eant_torch.tasks.cartpole_physics import sin_cos_inline
 from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MAX_MOVE, _scales
 
 #: Tasks stepped side by side (longer rows amortise each short loop's start; 256 measured fastest).
@@ -119,7 +120,6 @@ def _njit(fn):  # noqa: ANN001, ANN202 - numba's decorator with this module's op
     return numba.njit(cache=True, error_model="numpy")(fn)
 
 
-_sin_cos = numba.njit(inline="always", error_model="numpy")(sin_cos)
 
 _F = np.float32
 _TWO_OVER_PI32, _ROUND32 = _F(0.636619772), _F(12582912.0)  # 1.5 * 2**23: adding it rounds to an integer
@@ -169,46 +169,51 @@ def _tanh32(x):  # noqa: ANN001, ANN202
     return x if abs(x) < _TANH_TINY else p / q
 
 
-def _sin_cos_of(x):  # noqa: ANN001, ANN202 - compiled only (below), for the type of x
-    """``(sin x, cos x)`` in the precision of ``x``: :func:`_sin_cos32` or ``cartpole_physics.sin_cos``."""
-    raise NotImplementedError("compiled only")
+def _by_type(single, double):  # noqa: ANN001, ANN202
+    """A function of one number that calls ``single`` on a float32 and ``double`` on a float64: in numba the
+    choice is made as it compiles (so each dtype's machine code holds one), in Python on each call."""
+
+    def chosen(x):  # noqa: ANN001, ANN202
+        return single(x) if isinstance(x, np.float32) else double(x)
+
+    @overload(chosen, inline="always")
+    def _typed(x):  # noqa: ANN001, ANN202
+        return (lambda x: single(x)) if x == types.float32 else (lambda x: double(x))
+
+    return chosen
 
 
-def _half_tanh_of(x):  # noqa: ANN001, ANN202 - compiled only (below), for the type of x
-    """``tanh(x / 2)`` in the precision of ``x`` (a tanh neuron of doubled inputs): :func:`_tanh32`, or
-    ``2 sigmoid(x) - 1`` as the compiled network computes it."""
-    raise NotImplementedError("compiled only")
+@numba.njit(inline="always", error_model="numpy")
+def _half_tanh64(x):  # noqa: ANN001, ANN202
+    return 1.0 / (1.0 + math.exp(-x)) * 2.0 - 1.0  # 2 sigmoid(x) - 1, as the compiled network computes it
 
 
-def _sigmoid_of(x):  # noqa: ANN001, ANN202 - compiled only (below), for the type of x
-    """``sigmoid x`` in the precision of ``x``: from :func:`_tanh32`, or ``1 / (1 + exp(-x))``."""
-    raise NotImplementedError("compiled only")
+@numba.njit(inline="always", error_model="numpy")
+def _sigmoid64(x):  # noqa: ANN001, ANN202
+    return 1.0 / (1.0 + math.exp(-x))
 
 
-# one implementation per type, chosen as numba compiles (so that each dtype's machine code holds one)
-@overload(_sin_cos_of, inline="always")
-def _sin_cos_typed(x):  # noqa: ANN001, ANN202
-    if x == types.float32:
-        return lambda x: _sin_cos32(x)
-    return lambda x: _sin_cos(x)
+@numba.njit(inline="always", error_model="numpy")
+def _half_tanh32(x):  # noqa: ANN001, ANN202
+    return _tanh32(_HALF * x)
 
 
-@overload(_half_tanh_of, inline="always")
-def _half_tanh_typed(x):  # noqa: ANN001, ANN202
-    if x == types.float32:
-        return lambda x: _tanh32(_HALF * x)
-    return lambda x: 1.0 / (1.0 + math.exp(-x)) * 2.0 - 1.0
+@numba.njit(inline="always", error_model="numpy")
+def _sigmoid32(x):  # noqa: ANN001, ANN202
+    return _HALF + _HALF * _tanh32(_HALF * x)
 
 
-@overload(_sigmoid_of, inline="always")
-def _sigmoid_typed(x):  # noqa: ANN001, ANN202
-    if x == types.float32:
-        return lambda x: _HALF + _HALF * _tanh32(_HALF * x)
-    return lambda x: 1.0 / (1.0 + math.exp(-x))
+#: ``(sin x, cos x)`` in the precision of ``x``.
+_sin_cos_of = _by_type(_sin_cos32, sin_cos_inline)
+#: ``tanh(x / 2)``: a tanh neuron of doubled inputs.
+_half_tanh_of = _by_type(_half_tanh32, _half_tanh64)
+#: ``sigmoid x``.
+_sigmoid_of = _by_type(_sigmoid32, _sigmoid64)
 
 
+@functools.lru_cache(maxsize=256)
 def plan_arrays(plan: NetworkPlan) -> tuple[np.ndarray, ...]:
-    """``plan`` as the loop reads it.
+    """``plan`` as the loop reads it (made once per plan).
 
     ``groups [G, 3]``: ``(column, first term, end)``, each column's terms of
     one kind in ``terms [T, 2]`` ``(slot, source)``, summed in order and added
@@ -281,9 +286,9 @@ def fused_closed_loop(plan: NetworkPlan, filled: Tensor, inputs: Tensor, rows: T
     numpy = lambda t: t.detach().to(sim).contiguous().numpy()  # noqa: E731 - the simulation's arrays
     out = np.zeros((steps, filled.shape[0]), dtype=np.float64)
     floor = -1.0 if task_log_floor is None else task_log_floor * task_log_floor  # mm^2, as the errors
-    _loop(numpy(filled), numpy(inputs), numpy(rows), numpy(target),
-          numpy(focal), numpy(columns), steps, len(outputs), floor, plan.n_neurons, groups, terms, levels, kinds, outputs, state,
-          _constants(numpy(target).dtype, len(target) // 2), out)
+    desired = numpy(target)
+    _loop(numpy(filled), numpy(inputs), numpy(rows), desired, numpy(focal), numpy(columns), steps, len(outputs), floor,
+          plan.n_neurons, groups, terms, levels, kinds, outputs, state, _constants(desired.dtype, len(desired) // 2), out)
     return torch.from_numpy(out)
 
 
