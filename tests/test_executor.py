@@ -54,7 +54,7 @@ def test_process_pool_gives_the_serial_result(serial_result) -> None:
         assert stable(run_exploration(executor)) == serial_result
 
 
-@pytest.mark.slow  # the default backend's equality is the quick tests' (process pool, Ray)
+@pytest.mark.slow  # every backend; the default one alone: test_ray_gives_the_serial_result
 @pytest.mark.parametrize("backend", ["pycma"])  # eigen shares the default's batched state
 def test_every_backend_gives_the_same_result_on_every_executor(local_ray, serial_result, backend) -> None:
     reference = stable(run_exploration(SerialExecutor(), backend=backend))
@@ -66,6 +66,7 @@ def test_every_backend_gives_the_same_result_on_every_executor(local_ray, serial
         assert stable(run_exploration(executor, backend=backend)) == reference
 
 
+@pytest.mark.slow  # a process pool and a Ray cluster started
 def test_ray_gives_the_serial_result(serial_result, local_ray) -> None:
     with RayExecutor() as executor:
         assert executor.workers == 2

@@ -143,6 +143,7 @@ def stable(history: list[dict]) -> list[dict]:
     return [{k: v for k, v in row.items() if k not in VOLATILE} for row in history]
 
 
+@pytest.mark.slow
 def test_a_short_run_writes_every_artefact(tmp_path: Path, capsys) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

@@ -133,6 +133,7 @@ def test_generalisation_starts_and_stop_below_agree(which: str) -> None:
         assert (int((got >= 1000).sum()) >= need) == (passed >= need)
 
 
+@pytest.mark.slow
 def test_solve_check_agrees(monkeypatch: pytest.MonkeyPatch) -> None:
     """is_solved and report in both loops, on 25 generalisation starts of which 8 must pass."""
     monkeypatch.setattr(pole, "SOLVE_STEPS", 3000)
