@@ -71,11 +71,13 @@ def test_fused_loop_equals_explicit_steps_in_float64(dof: int, conditions: dict[
     torch.testing.assert_close(fused, expected.mean(dim=0), rtol=1e-12, atol=0.0)
 
 
+@pytest.mark.parametrize("loop", ["fused", "stepwise"])
 @pytest.mark.parametrize("dof, conditions", [(3, REAL3), (6, REAL6)])
-def test_the_task_log_objective_averages_each_tasks_log_error_over_explicit_steps(dof: int, conditions) -> None:
+def test_the_task_log_objective_averages_each_tasks_log_error_over_explicit_steps(dof: int, conditions,
+                                                                                  loop: str) -> None:
     steps, floor = 3, 0.5  # mm: a floor some tasks fall below within the steps, others not
     full = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop_task_log", steps=steps,
-                     loop="fused", log_floor=floor, **conditions)
+                     loop=loop, log_floor=floor, **conditions)
     task = full.subset(torch.arange(0, full.n_tasks, 16))
     genome = grown(task.n_inputs, dof)
     net = compile_genome(genome, dtype=torch.float64)
@@ -94,14 +96,6 @@ def test_the_task_log_objective_averages_each_tasks_log_error_over_explicit_step
                 expected[p] += -rms.clamp_min(floor).log().mean() / steps
         torch.testing.assert_close(task.evaluate(net, weights), expected, rtol=1e-12, atol=0.0)
     assert 0 < below < 2 * steps * task.n_tasks
-
-
-def test_the_task_log_objective_needs_the_fused_loop() -> None:
-    with pytest.raises(ValueError, match="task.loop=fused"):
-        ServoTask(dof=3, compiled=False, objective="closed_loop_task_log")
-    task = ServoTask(dof=3, split="test", compiled=False, objective="closed_loop_task_log", loop="fused")
-    with pytest.raises(ValueError, match="fused loop and a compiled network"):
-        task.closed_loop_fitness(compile_genome(minimal(10, 3)), torch.zeros(1, 33), fused=False)
 
 
 @pytest.mark.slow  # the float32 machine code: some seconds of numba compile on a fresh clone

@@ -94,16 +94,12 @@ def interaction_motion(task: ServoTask, mode: str, *, points: Tensor | None = No
     features = task.sense(task.start_features) if features is None else features
     f, dof, desired = task.focal_length, task.dof, task.desired_features
     taught = task.teach_points[..., 2]
-    if mode == "exact_depth":
-        matrix = camera.interaction_matrix(features, points[..., 2], dof, f)
-    elif mode == "desired_depth":
-        matrix = camera.interaction_matrix(desired, taught, dof, f)
-    elif mode == "mean_matrix":
-        matrix = 0.5 * (camera.interaction_matrix(features, taught, dof, f)
-                        + camera.interaction_matrix(desired, taught, dof, f))
+    if mode == "mean_matrix":
+        matrix = task.mean_matrix(features)
     else:
-        matrix = camera.interaction_matrix(features, torch.full_like(taught, coarse_depth), dof, f)
-    matrix = matrix * task.output_scale
+        depth = {"exact_depth": points[..., 2], "desired_depth": taught}.get(mode, torch.full_like(taught, coarse_depth))
+        matrix = camera.interaction_matrix(desired if mode == "desired_depth" else features, depth, dof, f)
+        matrix = matrix * task.output_scale
     return torch.linalg.lstsq(matrix, (desired - features)[..., None]).solution[..., 0]
 
 

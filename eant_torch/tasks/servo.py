@@ -18,6 +18,8 @@ from torch import Tensor, nn
 from eant_torch.tasks import camera
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights
 from eant_torch.genome.compiler import CompiledNetwork
+from eant_torch.genome.linear import INPUT, Genome, minimal
+from eant_torch.tasks.ibvs_kernel import mean_matrix_commands
 from eant_torch.tasks.sensing import Conditions, Disturbances
 from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MoveErrors, output_scale, sanitise
 from eant_torch.tasks.servo_loop import NetworkPlan, filled_weights, fused_closed_loop
@@ -34,6 +36,10 @@ OBJECTIVES = ("one_step", "closed_loop", "closed_loop_log", "closed_loop_task_lo
 LOG_OBJECTIVES = ("closed_loop_log", "closed_loop_task_log")
 LOG_FLOOR = 1e-12  # mm: the log objectives' floor under an RMS error (none is reached with sensing noise)
 LOOPS = ("stepwise", "fused")  # how a closed loop runs a CompiledNetwork (closed_loop_fitness)
+OBSERVATIONS = {
+    "paper": "the paper's inputs: y* - y and, 3 DOF, two marker distances of y, 6 DOF, y",
+    "ibvs": "the paper's inputs and the mean-matrix IBVS command L^+ (y* - y) at gain 1 (dof more inputs)",
+}
 SIM_DTYPES = {"float32": torch.float32, "float64": torch.float64}  # the config's names of the simulation dtype
 
 
@@ -108,6 +114,7 @@ class ServoTask(BuiltFromArguments):
         params: SceneParams = DEFAULT_PARAMS, compiled: bool = True, objective: str = "one_step", steps: int = 10,
         one_step_weight: float = 0.0, log_floor: float = 0.0, feature_noise: float = 0.0, focal_error: float = 0.0,
         gain_error: float = 0.0, move_noise: float = 0.0, turn_noise: float = 0.0, loop: str = "stepwise",
+        observation: str = "paper",
     ):
         if dof not in (3, 6):
             raise ValueError(f"dof must be 3 or 6, got {dof!r}")
@@ -122,8 +129,10 @@ class ServoTask(BuiltFromArguments):
             raise ValueError(f"task.steps must be an integer >= 1, got {steps!r}")
         if loop not in LOOPS:
             raise ValueError(f"task.loop must be one of {LOOPS}, got {loop!r}")
-        if objective == "closed_loop_task_log" and loop != "fused":
-            raise ValueError("task.objective=closed_loop_task_log runs in the fused loop only: set task.loop=fused")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"task.observation must be one of {sorted(OBSERVATIONS)}, got {observation!r}")
+        if observation != "paper" and loop == "fused":
+            raise ValueError(f"task.observation={observation} runs in the stepwise loop only: set task.loop=stepwise")
         if not (isinstance(one_step_weight, (int, float)) and not isinstance(one_step_weight, bool)
                 and 0.0 <= one_step_weight <= 1.0):
             raise ValueError(f"task.one_step_weight must be a number in [0, 1], got {one_step_weight!r}")
@@ -136,8 +145,9 @@ class ServoTask(BuiltFromArguments):
         self.dof, self.split, self.seed, self.dtype, self.params = dof, split, int(seed), dtype, params
         self.objective, self.steps, self.one_step_weight = objective, steps, float(one_step_weight)
         self.log_floor = float(log_floor)
-        self.loop = loop
+        self.loop, self.observation = loop, observation
         self.n_inputs, self.n_outputs = IO_SIZES[dof]
+        self.n_inputs += dof if observation == "ibvs" else 0
         self.n_tasks = len(data.start_points)
         self.lateral = data.lateral
         self.start_rotation = data.rotation
@@ -166,6 +176,7 @@ class ServoTask(BuiltFromArguments):
         extra = "" if self.objective == "one_step" else f", objective={self.objective!r}, steps={self.steps}"
         extra += f", one_step_weight={self.one_step_weight}" if self.objective != "one_step" and self.one_step_weight else ""
         extra += f", log_floor={self.log_floor}" if self.objective in LOG_OBJECTIVES and self.log_floor else ""
+        extra += "" if self.observation == "paper" else f", observation={self.observation!r}"
         extra += "" if self.conditions.ideal else f", {self.conditions}"
         extra += "" if self._source is None else f", subset of {self._source[0].n_tasks}"
         return f"ServoTask(dof={self.dof}, split={self.split!r}, seed={self.seed}, n_tasks={self.n_tasks}{extra})"
@@ -215,14 +226,51 @@ class ServoTask(BuiltFromArguments):
 
     # ------------------------------------------------------------ simulation
     def observe(self, features: Tensor) -> Tensor:
-        """Network inputs for image features ``[..., s, 8]`` (same dtype as ``features``)."""
+        """Network inputs for image features ``[..., s, 8]`` (same dtype as ``features``): :data:`OBSERVATIONS`."""
         error = self.desired_features.to(features.dtype) - features
         if self.dof == 3:
             image = features.unflatten(-1, (4, 2))
             context = torch.linalg.vector_norm(image[..., :2, :] - image[..., 2:, :], dim=-1)
         else:
             context = features
-        return torch.cat([error, context], dim=-1) * INPUT_SCALE
+        inputs = torch.cat([error, context], dim=-1) * INPUT_SCALE
+        return self._with_command(inputs) if self.observation == "ibvs" else inputs
+
+    def _with_command(self, inputs: Tensor) -> Tensor:
+        """The paper's ``inputs [..., s, n]`` followed by the IBVS command of the image they were made of."""
+        seen = self.desired_features.to(torch.float64) - inputs[..., :8].to(torch.float64) / INPUT_SCALE
+        return torch.cat([inputs, self.ibvs_command(seen).to(inputs.dtype)], dim=-1)
+
+    def mean_matrix(self, features: Tensor) -> Tensor:
+        """Malis' mean interaction matrix ``(L(y, Z*) + L*) / 2`` ``[..., s, 8, dof]`` per unit of ``u``.
+
+        ``L(y, Z*)`` at the seen features ``y [..., s, 8]`` and the taught
+        depths ``Z*``, ``L*`` at the taught features; both with the nominal
+        focal length: what a controller without depth sensing can build.
+        """
+        desired, taught = self.desired_features.to(features.dtype), self.teach_points[..., 2].to(features.dtype)
+        seen_depth = taught.expand(*features.shape[:-1], taught.shape[-1])
+        matrix = 0.5 * (camera.interaction_matrix(features, seen_depth, self.dof, self.focal_length)
+                        + camera.interaction_matrix(desired, taught, self.dof, self.focal_length))
+        return matrix * self.output_scale.to(features.dtype)
+
+    def ibvs_command(self, features: Tensor) -> Tensor:
+        """The mean-matrix IBVS command ``u = L^+ (y* - y)`` ``[..., s, dof]`` at gain 1 for seen features (float64).
+
+        :meth:`mean_matrix` solved in the least-squares sense by the compiled
+        normal equations of ``ibvs_kernel.py`` (a singular one by
+        ``torch.linalg.lstsq``). ``observation="ibvs"`` shows it to the network
+        beside the paper's inputs, so that a network can start as a tuned IBVS
+        and learn what to change.
+        """
+        features = features.to(torch.float64)
+        desired = self.desired_features.to(torch.float64)
+        commands, singular = mean_matrix_commands(features, desired, self.teach_points[..., 2],
+                                                  focal=self.focal_length, scale=self.output_scale)
+        if singular.any():
+            matrix = self.mean_matrix(features)[singular]
+            commands[singular] = torch.linalg.lstsq(matrix, (desired - features)[singular][..., None]).solution[..., 0]
+        return commands
 
     def project(self, points: Tensor) -> Tensor:
         """Image features ``[..., s, 8]`` of marker points ``[..., s, 4, 3]`` through each task's true camera."""
@@ -346,9 +394,9 @@ class ServoTask(BuiltFromArguments):
         as the floor itself: precision beyond it earns nothing, so the objective
         rewards reaching it in fewer steps rather than filtering the sensing noise
         at the goal. ``objective="closed_loop_task_log"`` averages each task's own
-        ``-log(max(RMS_i, log_floor))`` over the tasks and steps (the fused loop
-        only): eq. (1) is an RMS over the tasks, so a few tasks that lose a
-        marker dominate it; on each task's log scale they count as one task each.
+        ``-log(max(RMS_i, log_floor))`` over the tasks and steps: eq. (1) is an
+        RMS over the tasks, so a few tasks that lose a marker dominate it; on
+        each task's log scale they count as one task each.
         With ``fused`` (default: ``loop == "fused"``) a :class:`CompiledNetwork`
         runs through the fused loop of ``servo_loop.py`` (network, actuation,
         move and next image of all K steps in one compiled loop over blocks of
@@ -361,10 +409,9 @@ class ServoTask(BuiltFromArguments):
         to rounding. ``weights`` in the network's dtype.
         """
         if (self.loop == "fused" if fused is None else fused) and isinstance(net, CompiledNetwork):
+            if self.observation != "paper":
+                raise ValueError(f"task.observation={self.observation} runs in the stepwise loop only")
             return self._combined(list(self._fused_fitness(net, weights)))
-        if self.objective == "closed_loop_task_log":
-            raise ValueError(f"task.objective=closed_loop_task_log needs the fused loop and a compiled network, "
-                             f"got {type(net).__name__}")
         dtype = weights.dtype
         inputs, pose, state = self.inputs_as(dtype), None, None
         per_step = []
@@ -377,10 +424,13 @@ class ServoTask(BuiltFromArguments):
                     outputs = net(inputs, weights=weights)
                 commands = self.actuate(outputs, look)
                 if look + 1 < self.steps:  # the kernel also makes the next image's inputs
-                    fitness, pose, inputs = self._errors.step(commands, pose, noise=self._noise_rows(look + 1),
-                                                              dtype=dtype)
+                    errors, fitness, pose, inputs = self._errors.step(
+                        commands, pose, noise=self._noise_rows(look + 1), dtype=dtype)
+                    inputs = self._with_command(inputs) if self.observation == "ibvs" else inputs
                 else:
-                    fitness = self._errors.last_step(commands, pose)
+                    errors, fitness = self._errors.last_step(commands, pose)
+                if self.objective == "closed_loop_task_log":  # as the fused loop: the tasks' mean log RMS
+                    fitness = -0.5 * errors.to(torch.float64).clamp_min(self._floor ** 2).log().mean(dim=-1)
                 per_step.append(fitness.to(torch.float64))
         return self._combined(per_step)
 
@@ -464,6 +514,24 @@ class ServoTask(BuiltFromArguments):
         if self.dof == 3:
             return translation / self.output_scale
         return torch.cat([translation, camera.euler_angles(rotation)], dim=-1) / self.output_scale
+
+
+def ibvs_network(task: ServoTask, gain: float) -> Genome:
+    """The minimal network of an ``observation="ibvs"`` task that is IBVS at the constant ``gain``.
+
+    Every output reads every input (:func:`minimal`); output ``k`` reads the
+    command's component ``k`` with weight ``gain`` and every other input with
+    weight 0: a start from which CMA-ES or EANT learns what to change.
+    """
+    if task.observation != "ibvs":
+        raise ValueError(f"ibvs_network needs a task with observation='ibvs', got {task.observation!r}")
+    genome = minimal(task.n_inputs, task.n_outputs)
+    parents, weights = genome.parents(), genome.weights.copy()
+    first = task.n_inputs - task.dof  # the command's inputs come after the paper's
+    for i, (kind, ref) in enumerate(zip(genome.kind, genome.ref)):
+        if kind == INPUT and int(ref) - first == int(genome.ref[parents[i]]):
+            weights[i] = gain
+    return genome.with_weights(weights)
 
 
 def make_servo_task(name: str, *, split: str = "train", seed: int = 0, dtype: torch.dtype = torch.float64,

@@ -157,8 +157,8 @@ def _errors_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared
 
 def _step_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
                       focal: Tensor | None = None, offset: Tensor | None = None, noise: Tensor | None = None,
-                      dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor]:
-    """One look-and-move step: eq. (1) ``[P]``, the new pose (:func:`_errors`'s ``keep``) and the next inputs.
+                      dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """One look-and-move step: :func:`_errors` ``[P, n]``, eq. (1) ``[P]``, the new pose (``keep``) and the next inputs.
 
     The pose is stacked, ``[3, P, n]`` or ``[3M, P, n]``; the inputs ``[P,
     n_inputs, n]`` (in ``dtype``, the network's) are those of the moved image
@@ -167,7 +167,7 @@ def _step_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_d
     errors, moved, seen = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
     population, dof, n = commands.shape
     rows = torch.stack([m.expand(population, n) for m in moved])
-    return -errors.mean(dim=-1).sqrt(), rows, _step_inputs(seen, target, noise, population, dof, dtype)
+    return errors, -errors.mean(dim=-1).sqrt(), rows, _step_inputs(seen, target, noise, population, dof, dtype)
 
 
 def _own_code(fn: Callable[..., tuple[Tensor, ...]], name: str) -> Callable[..., tuple[Tensor, ...]]:
@@ -201,7 +201,7 @@ def _run(kind: str, commands: Tensor, points: Tensor, target: Tensor, shared_dep
     ``extra``: the further arguments of the kind's function (``offset``; for
     steps also ``noise``, ``dtype``). One-step kinds and the last step return
     (errors ``[P, n]``, fitness ``[P]``), the other steps
-    :func:`_step_and_fitness`'s triple. Eager: in cache-sized chunks for the
+    :func:`_step_and_fitness`'s four. Eager: in cache-sized chunks for the
     errors, in one pass for a step.
 
     Compiled graphs are static in everything but the population size: the
@@ -299,33 +299,35 @@ class MoveErrors:
         return errors[:rows].reshape(*lead, n), fitness[:rows].reshape(lead)
 
     def step(self, u: Tensor, pose: Tensor | None = None, *, noise: Tensor | None = None,
-             dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor]:
+             dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One look-and-move step of ``P`` candidates: commands ``u [P, s, dof]`` from ``pose``.
 
         ``pose``: where each candidate's camera is, as this method returns it
         (None: the start poses): 3 DOF the translation made so far ``[3, P,
         s]``, 6 DOF the marker coordinates ``[3M, P, s]`` (simulation dtype).
         ``noise [2M, s]``: the feature noise of the next image (None: none).
-        Returns (eq. (1) ``[P]``, the new pose, the network inputs ``[P, s,
+        Returns (the per-task errors ``[P, s]``, eq. (1) ``[P]``, the new pose, the network inputs ``[P, s,
         n_inputs]`` of the next image in ``dtype``, i.e.
         ``ServoTask.observe(features + noise)``: a transposed view whose
         ``transpose(1, 2)`` is contiguous, as the network's batched matmul reads it).
         """
         commands, points, offset, single = self._batch(u, pose)
         kind = "first" if pose is None else "step"
-        fitness, pose, inputs = _run(kind, commands, points, self.target, self.shared_depth, self.compiled,
-                                     self.focal, offset, noise, dtype)
+        errors, fitness, pose, inputs = _run(kind, commands, points, self.target, self.shared_depth, self.compiled,
+                                             self.focal, offset, noise, dtype)
         if single:
-            return fitness[:1], pose[:, :1], inputs[:1].transpose(1, 2)
-        return fitness, pose, inputs.transpose(1, 2)
+            return errors[:1], fitness[:1], pose[:, :1], inputs[:1].transpose(1, 2)
+        return errors, fitness, pose, inputs.transpose(1, 2)
 
-    def last_step(self, u: Tensor, pose: Tensor | None = None) -> Tensor:
-        """Eq. (1) ``[P]`` after a step as in :meth:`step`, without the next image (a closed loop's last)."""
+    def last_step(self, u: Tensor, pose: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """The per-task errors ``[P, s]`` and eq. (1) ``[P]`` after a step as in :meth:`step`, without the
+        next image (a closed loop's last)."""
         commands, points, offset, single = self._batch(u, pose)
         kind = "last" if pose is not None else "ideal" if self.focal is None else "focal"
         extra = () if pose is None else (offset,)
-        fitness = _run(kind, commands, points, self.target, self.shared_depth, self.compiled, self.focal, *extra)[1]
-        return fitness[:1] if single else fitness
+        errors, fitness = _run(kind, commands, points, self.target, self.shared_depth, self.compiled, self.focal,
+                               *extra)
+        return (errors[:1], fitness[:1]) if single else (errors, fitness)
 
     def _batch(self, u: Tensor, pose: Tensor | None) -> tuple[Tensor, Tensor, Tensor | None, bool]:
         """Commands ``[P, dof, s]``, points and offset for a step; ``P = 1`` runs as 2 (no size-1 graph)."""

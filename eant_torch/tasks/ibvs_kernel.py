@@ -1,0 +1,107 @@
+"""The mean-matrix IBVS command of many images at once, compiled (numba).
+
+``u = L^+ (y* - y)`` with Malis' mean matrix ``L = (L(y, Z*) + L*) / 2``
+(:meth:`ServoTask.mean_matrix`) needs a least-squares solve per image. In
+torch, batches of many 8 x 6 systems go through tiny matmuls and LAPACK
+calls, 2 to 3 us per image (6 DOF); :func:`mean_matrix_commands` builds each
+image's normal equations and solves them by Cholesky in one compiled loop,
+about 0.5 us. An image whose normal matrix is (nearly) singular, a pivot
+below :data:`PIVOT`, is flagged: the caller solves it otherwise. Float64
+throughout.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import torch
+from torch import Tensor
+
+from eant_torch.tasks.camera import MIN_DEPTH
+
+# A Cholesky pivot below this share of its diagonal entry flags the image as singular: the normal
+# matrices of the servo scenes have condition numbers below 1e7, so their pivots stay far above it.
+PIVOT = 1e-10
+
+
+@numba.njit(cache=True)
+def _solve(seen, desired, depth, focal, scale, out, singular):  # noqa: ANN001, ANN202 - numba arrays
+    """``out[i] = L_i^+ (desired[i] - seen[i])`` for every image ``i``; ``singular[i]`` where Cholesky fails."""
+    n, dof = seen.shape[0], out.shape[1]
+    rows = np.empty((2, 6))
+    normal = np.empty((6, 6))
+    rhs = np.empty(6)
+    for i in range(n):
+        normal[:] = 0.0
+        rhs[:] = 0.0
+        for m in range(seen.shape[1] // 2):
+            inv = 1.0 / max(depth[i, m], MIN_DEPTH)
+            u, v = seen[i, 2 * m] / focal, seen[i, 2 * m + 1] / focal
+            us, vs = desired[i, 2 * m] / focal, desired[i, 2 * m + 1] / focal
+            # the rows of camera._jacobian at (u, v) and (u*, v*), averaged, per unit of u
+            rows[0, 0], rows[0, 1], rows[0, 2] = -inv, 0.0, 0.5 * (u + us) * inv
+            rows[1, 0], rows[1, 1], rows[1, 2] = 0.0, -inv, 0.5 * (v + vs) * inv
+            if dof == 6:
+                rows[0, 3] = -(1.0 + 0.5 * (u * u + us * us))
+                rows[0, 4] = 0.5 * (u * v + us * vs)
+                rows[0, 5] = 0.5 * (v + vs)
+                rows[1, 3] = -0.5 * (u * v + us * vs)
+                rows[1, 4] = 1.0 + 0.5 * (v * v + vs * vs)
+                rows[1, 5] = -0.5 * (u + us)
+            for r in range(2):
+                error = desired[i, 2 * m + r] - seen[i, 2 * m + r]
+                for j in range(dof):
+                    row_j = focal * rows[r, j] * scale[j]
+                    rhs[j] += row_j * error
+                    for k in range(j + 1):
+                        normal[j, k] += row_j * focal * rows[r, k] * scale[k]
+        ok = True
+        for j in range(dof):  # Cholesky, lower triangle in place
+            total = normal[j, j]
+            for k in range(j):
+                total -= normal[j, k] * normal[j, k]
+            if not total > PIVOT * normal[j, j]:  # (near) rank-deficient, or NaN
+                ok = False
+                break
+            diagonal = np.sqrt(total)
+            normal[j, j] = diagonal
+            for r in range(j + 1, dof):
+                total = normal[r, j]
+                for k in range(j):
+                    total -= normal[r, k] * normal[j, k]
+                normal[r, j] = total / diagonal
+        singular[i] = not ok
+        if not ok:
+            continue
+        for j in range(dof):  # forward, then back substitution
+            total = rhs[j]
+            for k in range(j):
+                total -= normal[j, k] * rhs[k]
+            rhs[j] = total / normal[j, j]
+        for j in range(dof - 1, -1, -1):
+            total = rhs[j]
+            for k in range(j + 1, dof):
+                total -= normal[k, j] * rhs[k]
+            rhs[j] = total / normal[j, j]
+        for j in range(dof):
+            out[i, j] = rhs[j]
+
+
+def mean_matrix_commands(seen: Tensor, desired: Tensor, depth: Tensor, *, focal: float, scale: Tensor
+                         ) -> tuple[Tensor, Tensor]:
+    """The IBVS commands ``[..., dof]`` (float64) of seen features ``seen [..., 8]``, and which are singular.
+
+    ``desired [..., 8]`` the taught features and ``depth [..., 4]`` the taught
+    depths (both broadcast to ``seen``'s shape), ``focal`` the nominal focal
+    length, ``scale [dof]`` physical units per unit of ``u``. The mask
+    ``[...]`` flags the images whose normal matrix is not positive definite
+    (their commands are 0).
+    """
+    shape = seen.shape[:-1]
+    seen_, desired_, depth_ = (t.to(torch.float64).expand(*shape, t.shape[-1]).reshape(-1, t.shape[-1]).contiguous()
+                               for t in (seen, desired, depth))
+    out = np.zeros((seen_.shape[0], scale.shape[0]))
+    singular = np.zeros(seen_.shape[0], dtype=np.bool_)
+    _solve(seen_.numpy(), desired_.numpy(), depth_.numpy(), float(focal), scale.to(torch.float64).numpy(), out,
+           singular)
+    return torch.from_numpy(out).reshape(*shape, -1), torch.from_numpy(singular).reshape(shape)
