@@ -40,14 +40,16 @@ from eant_torch.tasks.baselines import (
 
 OUT = ROOT / "docs" / "results" / "closed_loop"
 STEPS = 10
-NETWORKS = {"servo6dof": ("servo6dof_real", "servo6dof_hard_real", "servo6dof_closed_loop_real_k10"),
-            "servo3dof": ("servo3dof_real", "servo3dof_closed_loop_real_k10")}
+# the committed networks beside the controllers, each with what it sees (task.observation)
+NETWORKS = {"servo6dof": {"servo6dof_real": "paper", "servo6dof_hard_real": "paper",
+                          "servo6dof_closed_loop_real_k10": "paper"},
+            "servo3dof": {"servo3dof_real": "paper", "servo3dof_closed_loop_real_k10": "paper"}}
 DEPTH_FREE = ("desired_depth", "mean_matrix")  # the matrices a practitioner without depth sensing can build
 
 
 def network_row(name: str, task_name: str, split: str, conditions: str) -> dict[str, Any]:
     genome = Genome.load(OUT / name / "best.json")
-    task = conditions_task(task_name, split=split, conditions=conditions)
+    task = conditions_task(task_name, split=split, conditions=conditions, observation=NETWORKS[task_name][name])
     net = compile_genome(genome)
     weights = torch.tensor(genome.weights, dtype=torch.float32)[None]
     with torch.inference_mode():

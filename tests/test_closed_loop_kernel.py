@@ -98,6 +98,39 @@ def test_the_task_log_objective_averages_each_tasks_log_error_over_explicit_step
     assert 0 < below < 2 * steps * task.n_tasks
 
 
+@pytest.mark.parametrize("dof, conditions", [(3, REAL3), (6, REAL6)])
+def test_the_success_objective_scores_each_task_by_the_error_that_decides_it(dof: int, conditions) -> None:
+    """Per task the final error, or the largest error of a step with badness where that is larger, on a log
+    scale with the floor, averaged over the tasks (steps with badness are made likely by large weights)."""
+    steps, floor = 3, 0.05
+    full = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop_success", steps=steps,
+                     log_floor=floor, **conditions)
+    task = full.subset(torch.arange(0, full.n_tasks, 16))
+    genome = grown(task.n_inputs, dof)
+    net = compile_genome(genome, dtype=torch.float64)
+    weights = torch.tensor(genome.weights, dtype=torch.float64) + 0.5 * torch.randn(
+        2, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(dof))
+    expected, bad_steps = torch.zeros(2, dtype=torch.float64), 0
+    with torch.inference_mode():
+        for p, w in enumerate(weights):
+            points, features, state = task.marker_points, task.start_features, None
+            deciding = torch.zeros(task.n_tasks, dtype=torch.float64)
+            for look in range(steps):
+                inputs = task.observe(task.sense(features, look)).to(net.dtype)
+                y, state = net.step(inputs, state, w[None])
+                points, features, bad = task.step(y[0], points, look)
+                errors = task.task_errors(features, bad)
+                if look + 1 < steps:
+                    bad_steps += int((bad > 0).sum())
+                    deciding = torch.where(bad > 0, torch.maximum(deciding, errors), deciding)
+            decided = torch.maximum(errors, deciding)
+            expected[p] = -decided.sqrt().clamp_min(floor).log().mean()
+        torch.testing.assert_close(task.evaluate(net, weights), expected, rtol=1e-12, atol=0.0)
+    assert bad_steps > 0
+    with pytest.raises(ValueError, match="stepwise loop only"):
+        ServoTask(dof=dof, compiled=False, objective="closed_loop_success", loop="fused")
+
+
 @pytest.mark.slow  # the float32 machine code: some seconds of numba compile on a fresh clone
 @pytest.mark.parametrize("structure", ["minimal", "grown"])
 def test_fused_loop_in_float32_is_close_to_float64(structure: str) -> None:

@@ -8,7 +8,7 @@ split: train
 seed: 0
 compiled: true  # fused fitness kernel via torch.compile (false: eager, no start-up compile)
 dtype: float64  # simulation precision; float32: faster on 6 DOF, fitness within 3e-7 relative (docs/servo.md measures both)
-objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps; closed_loop_log: its log; closed_loop_task_log: each task's log error, averaged (docs/servo.md)
+objective: one_step  # closed_loop: eq. (1) averaged over `steps` look-and-move steps; closed_loop_log: its log; closed_loop_task_log: each task's log error, averaged; closed_loop_success: each task's deciding error, logged (loop: stepwise; docs/servo.md)
 steps: 10  # look-and-move steps of the closed-loop objective
 one_step_weight: 0.0  # closed loop: weight of the first step (the one-step fitness) beside the mean over the steps
 log_floor: 0.0  # the log objectives: a step's RMS error below this (mm) counts as this (precision beyond it earns nothing)

@@ -422,13 +422,15 @@ def closed_loop_report(task: ServoTask, net: nn.Module, weights: Tensor, *, step
 
 
 # ------------------------------------------------------- practitioners' table
-def conditions_task(name: str, *, split: str, seed: int = 0, conditions: str = "ideal") -> ServoTask:
-    """The task ``name`` under ``conditions``: ``ideal`` (the paper's) or ``real`` (``conf/task/<name>_real.yaml``)."""
+def conditions_task(name: str, *, split: str, seed: int = 0, conditions: str = "ideal",
+                    observation: str = "paper") -> ServoTask:
+    """The task ``name`` under ``conditions``: ``ideal`` (the paper's) or ``real`` (``conf/task/<name>_real.yaml``);
+    ``observation``: what a network sees (``servo.OBSERVATIONS``)."""
     if conditions not in CONDITIONS:
         raise ValueError(f"conditions must be one of {CONDITIONS}, got {conditions!r}")
     if conditions == "ideal":
-        return make_servo_task(name, split=split, seed=seed, compiled=False)
-    return make_task(f"{name}_real", split=split, seed=seed, compiled=False)
+        return make_servo_task(name, split=split, seed=seed, compiled=False, observation=observation)
+    return make_task(f"{name}_real", split=split, seed=seed, compiled=False, observation=observation)
 
 
 def adaptive_grid(levels: tuple[float, ...] = ADAPTIVE_LEVELS, slopes: tuple[float, ...] = ADAPTIVE_SLOPES

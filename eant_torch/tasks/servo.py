@@ -32,8 +32,8 @@ TASK_NAMES = {"servo3dof": 3, "servo6dof": 6}
 IO_SIZES = {3: (10, 3), 6: (16, 6)}  # the network's inputs and outputs per DOF (the paper's)
 # Output and input scales, clamping and the NaN penalty of the robot: servo_kernel.py.
 
-OBJECTIVES = ("one_step", "closed_loop", "closed_loop_log", "closed_loop_task_log")
-LOG_OBJECTIVES = ("closed_loop_log", "closed_loop_task_log")
+OBJECTIVES = ("one_step", "closed_loop", "closed_loop_log", "closed_loop_task_log", "closed_loop_success")
+LOG_OBJECTIVES = ("closed_loop_log", "closed_loop_task_log", "closed_loop_success")
 LOG_FLOOR = 1e-12  # mm: the log objectives' floor under an RMS error (none is reached with sensing noise)
 LOOPS = ("stepwise", "fused")  # how a closed loop runs a CompiledNetwork (closed_loop_fitness)
 OBSERVATIONS = {
@@ -95,7 +95,9 @@ class ServoTask(BuiltFromArguments):
     ``"closed_loop"``: eq. (1) after each of ``steps`` look-and-move steps,
     averaged over the steps, or ``"closed_loop_log"``: the mean over the steps of
     ``-log(-F_k)``, or ``"closed_loop_task_log"``: the mean over the steps and
-    the tasks of each task's log error (see :meth:`closed_loop_fitness`); ``loop="fused"``
+    the tasks of each task's log error, or ``"closed_loop_success"``: the mean
+    over the tasks of the log of the error that decides each one's success
+    (see :meth:`closed_loop_fitness`); ``loop="fused"``
     runs it through the fused loop of ``servo_loop.py`` (one compiled loop
     for every network structure, 1.6 to 1.8 times as fast as ``"stepwise"``).
     ``feature_noise`` .. ``turn_noise``: realistic sensing and actuation
@@ -131,6 +133,8 @@ class ServoTask(BuiltFromArguments):
             raise ValueError(f"task.loop must be one of {LOOPS}, got {loop!r}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"task.observation must be one of {sorted(OBSERVATIONS)}, got {observation!r}")
+        if objective == "closed_loop_success" and loop == "fused":
+            raise ValueError("task.objective=closed_loop_success runs in the stepwise loop only: set task.loop=stepwise")
         if observation != "paper" and loop == "fused":
             raise ValueError(f"task.observation={observation} runs in the stepwise loop only: set task.loop=stepwise")
         if not (isinstance(one_step_weight, (int, float)) and not isinstance(one_step_weight, bool)
@@ -397,6 +401,12 @@ class ServoTask(BuiltFromArguments):
         ``-log(max(RMS_i, log_floor))`` over the tasks and steps: eq. (1) is an
         RMS over the tasks, so a few tasks that lose a marker dominate it; on
         each task's log scale they count as one task each.
+        ``objective="closed_loop_success"`` (stepwise loop only) scores each task
+        once, by the error that decides its success: the final one, or the
+        largest error of an earlier step with badness where that is larger (a
+        lost marker fails the task wherever it happens), as
+        ``-log(max(RMS_i, log_floor))`` averaged over the tasks; how fast a task
+        converges does not count, only where it ends and whether it got there.
         With ``fused`` (default: ``loop == "fused"``) a :class:`CompiledNetwork`
         runs through the fused loop of ``servo_loop.py`` (network, actuation,
         move and next image of all K steps in one compiled loop over blocks of
@@ -414,7 +424,7 @@ class ServoTask(BuiltFromArguments):
             return self._combined(list(self._fused_fitness(net, weights)))
         dtype = weights.dtype
         inputs, pose, state = self.inputs_as(dtype), None, None
-        per_step = []
+        per_step, deciding = [], None
         stepper = getattr(net, "step", None)
         with torch.no_grad():
             for look in range(self.steps):
@@ -424,14 +434,20 @@ class ServoTask(BuiltFromArguments):
                     outputs = net(inputs, weights=weights)
                 commands = self.actuate(outputs, look)
                 if look + 1 < self.steps:  # the kernel also makes the next image's inputs
-                    errors, fitness, pose, inputs = self._errors.step(
-                        commands, pose, noise=self._noise_rows(look + 1), dtype=dtype)
-                    inputs = self._with_command(inputs) if self.observation == "ibvs" else inputs
+                    step = self._errors.step(commands, pose, noise=self._noise_rows(look + 1), dtype=dtype)
+                    errors, fitness, pose = step.errors, step.fitness, step.pose
+                    inputs = self._with_command(step.inputs) if self.observation == "ibvs" else step.inputs
+                    if self.objective == "closed_loop_success":  # a bad step's error decides its task
+                        bad = torch.where(step.badness > 0.0, errors, 0.0)
+                        deciding = bad if deciding is None else torch.maximum(deciding, bad)
                 else:
                     errors, fitness = self._errors.last_step(commands, pose)
                 if self.objective == "closed_loop_task_log":  # as the fused loop: the tasks' mean log RMS
                     fitness = -0.5 * errors.to(torch.float64).clamp_min(self._floor ** 2).log().mean(dim=-1)
                 per_step.append(fitness.to(torch.float64))
+        if self.objective == "closed_loop_success":
+            decided = errors if deciding is None else torch.maximum(errors, deciding)
+            return -0.5 * decided.to(torch.float64).clamp_min(self._floor ** 2).log().mean(dim=-1)
         return self._combined(per_step)
 
     def _combined(self, per_step: list[Tensor]) -> Tensor:

@@ -18,6 +18,7 @@ import os
 import types
 import warnings
 from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -66,7 +67,7 @@ def _errors(commands: Tensor | list[Tensor], points: Tensor, target: Tensor, sha
     pose after the move and its (clamped) features as lists of planes (each
     ``[P, n]`` or broadcastable to it), for the next look-and-move step: 3 DOF
     the 3 planes of the new ``offset``, 6 DOF the ``3M`` of the moved points. The
-    same geometry as ``camera.move_points``, ``camera.project`` and
+    badness ``[P, n]`` too; the same geometry as ``camera.move_points``, ``camera.project`` and
     ``camera.badness``, written as float elementwise ops on ``[P, n]`` planes,
     marker by marker, so that ``torch.compile`` fuses it into one vectorised
     loop (boolean outputs and ``isnan`` compile to scalar code here).
@@ -125,7 +126,7 @@ def _errors(commands: Tensor | list[Tensor], points: Tensor, target: Tensor, sha
     badness = badness + torch.where(nearest < camera.SAFETY_DISTANCE, close, 0.0) + invalid * INVALID_PENALTY
     errors = squared * (1.0 / n_markers) + badness
     if keep:
-        return errors, moved if angles else [tx, ty, tz], seen
+        return errors, badness, moved if angles else [tx, ty, tz], seen
     return errors
 
 
@@ -157,17 +158,20 @@ def _errors_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared
 
 def _step_and_fitness(commands: Tensor, points: Tensor, target: Tensor, shared_depth: bool,
                       focal: Tensor | None = None, offset: Tensor | None = None, noise: Tensor | None = None,
-                      dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """One look-and-move step: :func:`_errors` ``[P, n]``, eq. (1) ``[P]``, the new pose (``keep``) and the next inputs.
+                      dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """One look-and-move step: :func:`_errors` and its badness ``[P, n]``, eq. (1) ``[P]``, the new pose (``keep``)
+    and the next inputs.
 
     The pose is stacked, ``[3, P, n]`` or ``[3M, P, n]``; the inputs ``[P,
     n_inputs, n]`` (in ``dtype``, the network's) are those of the moved image
     with feature noise ``noise [2M, n]`` (:func:`_step_inputs`).
     """
-    errors, moved, seen = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
+    errors, badness, moved, seen = _errors(commands, points, target, shared_depth, focal, keep=True, offset=offset)
     population, dof, n = commands.shape
     rows = torch.stack([m.expand(population, n) for m in moved])
-    return errors, -errors.mean(dim=-1).sqrt(), rows, _step_inputs(seen, target, noise, population, dof, dtype)
+    badness = badness.expand(population, n)
+    return (errors, badness, -errors.mean(dim=-1).sqrt(), rows,
+            _step_inputs(seen, target, noise, population, dof, dtype))
 
 
 def _own_code(fn: Callable[..., tuple[Tensor, ...]], name: str) -> Callable[..., tuple[Tensor, ...]]:
@@ -201,7 +205,7 @@ def _run(kind: str, commands: Tensor, points: Tensor, target: Tensor, shared_dep
     ``extra``: the further arguments of the kind's function (``offset``; for
     steps also ``noise``, ``dtype``). One-step kinds and the last step return
     (errors ``[P, n]``, fitness ``[P]``), the other steps
-    :func:`_step_and_fitness`'s four. Eager: in cache-sized chunks for the
+    :func:`_step_and_fitness`'s five. Eager: in cache-sized chunks for the
     errors, in one pass for a step.
 
     Compiled graphs are static in everything but the population size: the
@@ -233,6 +237,16 @@ def _run(kind: str, commands: Tensor, points: Tensor, target: Tensor, shared_dep
              for i in range(0, commands.shape[-1], chunk)]
     errors = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
     return errors, -errors.mean(dim=-1).sqrt()  # type: ignore[union-attr]
+
+
+class LoopStep(NamedTuple):
+    """One look-and-move step of ``P`` candidates on ``s`` tasks (:meth:`MoveErrors.step`)."""
+
+    errors: Tensor  # [P, s]: mean_j d_j^2 + b after the move (mm^2)
+    badness: Tensor  # [P, s]: b alone (0: every marker seen, in front, far enough)
+    fitness: Tensor  # [P]: eq. (1)
+    pose: Tensor  # the new pose, as the next step takes it
+    inputs: Tensor  # [P, s, n_inputs]: the next image's network inputs
 
 
 class MoveErrors:
@@ -299,25 +313,26 @@ class MoveErrors:
         return errors[:rows].reshape(*lead, n), fitness[:rows].reshape(lead)
 
     def step(self, u: Tensor, pose: Tensor | None = None, *, noise: Tensor | None = None,
-             dtype: torch.dtype = torch.float32) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+             dtype: torch.dtype = torch.float32) -> LoopStep:
         """One look-and-move step of ``P`` candidates: commands ``u [P, s, dof]`` from ``pose``.
 
         ``pose``: where each candidate's camera is, as this method returns it
         (None: the start poses): 3 DOF the translation made so far ``[3, P,
         s]``, 6 DOF the marker coordinates ``[3M, P, s]`` (simulation dtype).
         ``noise [2M, s]``: the feature noise of the next image (None: none).
-        Returns (the per-task errors ``[P, s]``, eq. (1) ``[P]``, the new pose, the network inputs ``[P, s,
-        n_inputs]`` of the next image in ``dtype``, i.e.
-        ``ServoTask.observe(features + noise)``: a transposed view whose
-        ``transpose(1, 2)`` is contiguous, as the network's batched matmul reads it).
+        Returns a :class:`LoopStep`: the per-task errors and badness, eq. (1),
+        the new pose and the network inputs ``[P, s, n_inputs]`` of the next
+        image in ``dtype``, i.e. ``ServoTask.observe(features + noise)`` (a
+        transposed view whose ``transpose(1, 2)`` is contiguous, as the
+        network's batched matmul reads it).
         """
         commands, points, offset, single = self._batch(u, pose)
         kind = "first" if pose is None else "step"
-        errors, fitness, pose, inputs = _run(kind, commands, points, self.target, self.shared_depth, self.compiled,
-                                             self.focal, offset, noise, dtype)
+        errors, badness, fitness, pose, inputs = _run(kind, commands, points, self.target, self.shared_depth,
+                                                      self.compiled, self.focal, offset, noise, dtype)
         if single:
-            return errors[:1], fitness[:1], pose[:, :1], inputs[:1].transpose(1, 2)
-        return errors, fitness, pose, inputs.transpose(1, 2)
+            return LoopStep(errors[:1], badness[:1], fitness[:1], pose[:, :1], inputs[:1].transpose(1, 2))
+        return LoopStep(errors, badness, fitness, pose, inputs.transpose(1, 2))
 
     def last_step(self, u: Tensor, pose: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """The per-task errors ``[P, s]`` and eq. (1) ``[P]`` after a step as in :meth:`step`, without the
