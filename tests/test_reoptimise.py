@@ -14,6 +14,7 @@ from eant_torch.genome.linear import Genome, minimal
 from eant_torch.cli.reoptimise import Progress, grow, main, reoptimise
 from eant_torch.tasks import servo_kernel
 from eant_torch.tasks.registry import make_task
+from eant_torch.tasks.servo import ibvs_network
 
 
 def test_reoptimise_writes_curves_plot_and_a_better_network(tmp_path: Path, capsys) -> None:
@@ -91,3 +92,22 @@ def test_a_network_trained_on_hard_train_is_judged_on_the_hard_split(tmp_path: P
     record = json.loads((out / "curves.json").read_text())
     best = Genome.load(out / "best.json")
     assert record["best_test_fitness"] == evaluate_genome(make_task("servo6dof", split="hard"), best)
+
+
+def test_an_ibvs_start_is_saved_and_starts_at_ibvs(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setenv(servo_kernel.COMPILE_ENV, "0")
+    out = tmp_path / "ibvs"
+    common = ["--task", "servo3dof", "--seeds", "1", "--max-fevals", "40", "--train-cases", "100",
+              "--task-option", "observation=ibvs", "--task-option", "objective=closed_loop_success",
+              "--task-option", "steps=3"]
+    assert main(["--ibvs-gain", "0.7", *common, "--out", str(out)]) == 0
+    record = json.loads((out / "curves.json").read_text())
+    task = make_task("servo3dof", observation="ibvs")
+    start = Genome.load(out / "start.json")
+    assert start == ibvs_network(task, 0.7) and record["genome"] == "ibvs_network(gain=0.7)"
+    assert record["final"][0] >= record["start_fitness"]
+    for bad, message in ((["--ibvs-gain", "0.7", str(out / "start.json")], "not both"), ([], "not both"),
+                         (["--ibvs-gain", "0.7", "--task-option", "observation=paper"], "observation='ibvs'")):
+        assert main([*bad, *common[:-6], "--out", str(tmp_path / "bad")]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

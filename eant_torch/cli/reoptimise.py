@@ -15,6 +15,9 @@ unchanged) until it has at least ``W`` weights, and saves that start as
 ``DIR/start.json``: the paper's 175-200-weight networks from a smaller
 champion. ``--task-option KEY=VALUE`` (repeatable) sets a task option, e.g.
 ``objective=closed_loop steps=5`` to tune a one-step champion for closed loop.
+``--ibvs-gain G`` (a servo task with ``observation=ibvs``, no genome file)
+starts from the network that is IBVS at the constant gain ``G``
+(:func:`eant_torch.tasks.servo.ibvs_network`), also saved as ``DIR/start.json``.
 ``--train-cases N`` trains on a fixed random sample of ``N`` training cases
 (every candidate on the same ones: no full-set scoring each generation, the
 cost that dominates ``--subsample`` on 6 DOF); ``curves.json`` then also
@@ -43,6 +46,7 @@ from eant_torch.search.exploration import evaluate_genome
 from eant_torch.genome.linear import Genome, GenomeError
 from eant_torch.genome.mutation import StructuralMutation
 from eant_torch.tasks.base import Subsampled
+from eant_torch.tasks.servo import ServoTask, ibvs_network
 from eant_torch.tasks.servo_scene import TEST_SPLITS
 
 MAX_GROW = 100_000  # --grow-to: weights (CMA-ES on more is out of reach)
@@ -147,7 +151,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from eant_torch.tasks.registry import make_task, task_names, task_options
 
     parser = ArgumentParser(prog="python -m eant_torch.cli.reoptimise", description=__doc__.splitlines()[0])
-    parser.add_argument("genome", type=Path, help="an eant-genome/1 JSON file, e.g. a run's best.json")
+    parser.add_argument("genome", type=Path, nargs="?", help="an eant-genome/1 JSON file, e.g. a run's best.json")
+    parser.add_argument("--ibvs-gain", type=number(low=0.0, low_open=True), default=None, metavar="G",
+                        help="start from IBVS at the constant gain G instead (task option observation=ibvs)")
     parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--seeds", type=integer(1), default=3)
     parser.add_argument("--max-fevals", type=integer(1), default=60_000, help="evaluations per seed")
@@ -169,8 +175,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.out.exists() and any(args.out.iterdir()):
             raise ValueError(f"{args.out} already holds files; choose a new directory")
         reoptimiser(seeds=args.seeds, sigma0=args.sigma0, subsample=args.subsample)
-        genome = Genome.load(args.genome)
+        if (args.genome is None) == (args.ibvs_gain is None):
+            raise ValueError("give a genome file or --ibvs-gain G, not both")
         full_train = task = make_task(args.task, **options)
+        if args.ibvs_gain is None:
+            genome = Genome.load(args.genome)
+        elif isinstance(task, ServoTask):
+            genome = ibvs_network(task, args.ibvs_gain)
+        else:
+            raise ValueError(f"--ibvs-gain needs a servo task, got {args.task}")
         check_fits(genome, task, args.task)
         if args.subsample is not None and isinstance(task, Subsampled) and args.subsample > task.n_tasks:
             raise ValueError(f"--subsample must be at most the task's {task.n_tasks:,} training cases, "
@@ -196,7 +209,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         progress.close()
     best = max(curves, key=lambda c: c["final"])
-    record = {"genome": str(args.genome), "task": args.task, "task_options": options, "weights": len(genome),
+    record = {"genome": str(args.genome) if args.ibvs_gain is None else f"ibvs_network(gain={args.ibvs_gain:g})",
+              "task": args.task, "task_options": options, "weights": len(genome),
               "start_fitness": start,
               "seeds": args.seeds, "max_fevals": args.max_fevals, "sigma0": args.sigma0, "subsample": args.subsample,
               "train_cases": args.train_cases,
@@ -208,12 +222,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     record["grown"] = None if args.grow_to is None else {"to": args.grow_to, "seed": args.grow_seed}
     try:
         args.out.mkdir(parents=True, exist_ok=True)
-        if args.grow_to is not None:
+        if args.grow_to is not None or args.ibvs_gain is not None:
             atomic_write_text(args.out / "start.json", json.dumps(genome.to_dict(), indent=1) + "\n")
         atomic_write_text(args.out / "curves.json", json.dumps(record, indent=1) + "\n")
         atomic_write_text(args.out / "best.json", json.dumps(best["genome"].to_dict(), indent=1) + "\n")
         plot(curves, start, args.out / "fitness_vs_fevals.png",
-             f"{args.genome.name}: {len(genome)} weights, {args.task}, CMA-ES re-optimisation")
+             f"{'IBVS start' if args.genome is None else args.genome.name}: {len(genome)} weights, {args.task}, "
+             "CMA-ES re-optimisation")
     except (RunWriteError, OSError) as error:  # a full disk: one line, no partial file
         return fail(error, 1)
     print(json.dumps({k: v for k, v in record.items() if k != "curves"}))

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 from eant_torch.tasks import camera
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights
 from eant_torch.genome.compiler import CompiledNetwork
-from eant_torch.genome.linear import INPUT, Genome, minimal
+from eant_torch.genome.linear import Genome
 from eant_torch.tasks.ibvs_kernel import mean_matrix_commands
 from eant_torch.tasks.sensing import Conditions, Disturbances
 from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MoveErrors, output_scale, sanitise
@@ -532,22 +532,24 @@ class ServoTask(BuiltFromArguments):
         return torch.cat([translation, camera.euler_angles(rotation)], dim=-1) / self.output_scale
 
 
-def ibvs_network(task: ServoTask, gain: float) -> Genome:
-    """The minimal network of an ``observation="ibvs"`` task that is IBVS at the constant ``gain``.
+def ibvs_network(task: ServoTask, gain: float, *, paper_inputs: bool = False) -> Genome:
+    """A linear network of an ``observation="ibvs"`` task that is IBVS at the constant ``gain``.
 
-    Every output reads every input (:func:`minimal`); output ``k`` reads the
-    command's component ``k`` with weight ``gain`` and every other input with
-    weight 0: a start from which CMA-ES or EANT learns what to change.
+    Output ``k`` reads every component ``j`` of the IBVS command, with weight
+    ``gain`` where ``j == k`` and 0 elsewhere (and with ``paper_inputs`` every
+    paper input too, at 0): a start from which CMA-ES or EANT learns what to
+    change, beginning with the coupling between the axes.
     """
     if task.observation != "ibvs":
         raise ValueError(f"ibvs_network needs a task with observation='ibvs', got {task.observation!r}")
-    genome = minimal(task.n_inputs, task.n_outputs)
-    parents, weights = genome.parents(), genome.weights.copy()
     first = task.n_inputs - task.dof  # the command's inputs come after the paper's
-    for i, (kind, ref) in enumerate(zip(genome.kind, genome.ref)):
-        if kind == INPUT and int(ref) - first == int(genome.ref[parents[i]]):
-            weights[i] = gain
-    return genome.with_weights(weights)
+    genes: list[dict[str, Any]] = []
+    for k in range(task.dof):
+        reads = [(i, 0.0) for i in range(first)] if paper_inputs else []
+        reads += [(first + j, float(gain) if j == k else 0.0) for j in range(task.dof)]
+        genes.append({"kind": "neuron", "id": k, "inputs": len(reads), "activation": "linear", "weight": 1.0})
+        genes += [{"kind": "input", "input": i, "weight": w} for i, w in reads]
+    return Genome.from_genes(genes, n_inputs=task.n_inputs, n_outputs=task.n_outputs)
 
 
 def make_servo_task(name: str, *, split: str = "train", seed: int = 0, dtype: torch.dtype = torch.float64,
