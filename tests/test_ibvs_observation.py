@@ -38,9 +38,9 @@ def test_a_singular_image_is_flagged_and_solved_by_lstsq() -> None:
                                        focal=task.focal_length, scale=task.output_scale)
     assert singular.tolist() == [i == 3 for i in range(task.n_tasks)]
     command = task.ibvs_command(seen)
-    lstsq = torch.linalg.lstsq(task.mean_matrix(seen)[3], (task.desired_features - seen)[3][:, None]).solution[:, 0]
+    least_norm = torch.linalg.pinv(task.mean_matrix(seen)[3]) @ (task.desired_features - seen)[3]
     assert bool(torch.isfinite(command).all())
-    torch.testing.assert_close(command[3], lstsq, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(command[3], least_norm, rtol=1e-8, atol=1e-12)
 
 
 @pytest.mark.parametrize("dof", [3, 6])

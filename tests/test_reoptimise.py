@@ -106,7 +106,12 @@ def test_an_ibvs_start_is_saved_and_starts_at_ibvs(tmp_path: Path, capsys, monke
     start = Genome.load(out / "start.json")
     assert start == ibvs_network(task, 0.7) and record["genome"] == "ibvs_network(gain=0.7)"
     assert record["final"][0] >= record["start_fitness"]
+    scheduled = tmp_path / "scheduled"
+    assert main(["--ibvs-gain", "0.7", "--ibvs-schedule", "2", *common, "--out", str(scheduled)]) == 0
+    assert Genome.load(scheduled / "start.json") == ibvs_network(task, 0.7, schedule=2.0)
+    assert json.loads((scheduled / "curves.json").read_text())["genome"] == "ibvs_network(gain=0.7, schedule=2)"
     for bad, message in ((["--ibvs-gain", "0.7", str(out / "start.json")], "not both"), ([], "not both"),
+                         (["--ibvs-schedule", "2", str(out / "start.json")], "needs --ibvs-gain"),
                          (["--ibvs-gain", "0.7", "--task-option", "observation=paper"], "observation='ibvs'")):
         assert main([*bad, *common[:-6], "--out", str(tmp_path / "bad")]) == 2
         assert message in capsys.readouterr().err

@@ -17,7 +17,9 @@ champion. ``--task-option KEY=VALUE`` (repeatable) sets a task option, e.g.
 ``objective=closed_loop steps=5`` to tune a one-step champion for closed loop.
 ``--ibvs-gain G`` (a servo task with ``observation=ibvs``, no genome file)
 starts from the network that is IBVS at the constant gain ``G``
-(:func:`eant_torch.tasks.servo.ibvs_network`), also saved as ``DIR/start.json``.
+(:func:`eant_torch.tasks.servo.ibvs_network`), also saved as ``DIR/start.json``;
+``--ibvs-schedule S`` gives each output a tanh neuron on its own command
+component (``tanh(S command_k)``, output weight 0), a gain that can bend.
 ``--train-cases N`` trains on a fixed random sample of ``N`` training cases
 (every candidate on the same ones: no full-set scoring each generation, the
 cost that dominates ``--subsample`` on 6 DOF); ``curves.json`` then also
@@ -154,6 +156,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("genome", type=Path, nargs="?", help="an eant-genome/1 JSON file, e.g. a run's best.json")
     parser.add_argument("--ibvs-gain", type=number(low=0.0, low_open=True), default=None, metavar="G",
                         help="start from IBVS at the constant gain G instead (task option observation=ibvs)")
+    parser.add_argument("--ibvs-schedule", type=number(low=0.0, low_open=True), default=None, metavar="S",
+                        help="with --ibvs-gain: a tanh neuron per output on its command component, tanh(S c_k)")
     parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--seeds", type=integer(1), default=3)
     parser.add_argument("--max-fevals", type=integer(1), default=60_000, help="evaluations per seed")
@@ -177,11 +181,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         reoptimiser(seeds=args.seeds, sigma0=args.sigma0, subsample=args.subsample)
         if (args.genome is None) == (args.ibvs_gain is None):
             raise ValueError("give a genome file or --ibvs-gain G, not both")
+        if args.ibvs_schedule is not None and args.ibvs_gain is None:
+            raise ValueError("--ibvs-schedule needs --ibvs-gain")
         full_train = task = make_task(args.task, **options)
         if args.ibvs_gain is None:
             genome = Genome.load(args.genome)
         elif isinstance(task, ServoTask):
-            genome = ibvs_network(task, args.ibvs_gain)
+            genome = ibvs_network(task, args.ibvs_gain, schedule=args.ibvs_schedule)
         else:
             raise ValueError(f"--ibvs-gain needs a servo task, got {args.task}")
         check_fits(genome, task, args.task)
@@ -209,7 +215,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         progress.close()
     best = max(curves, key=lambda c: c["final"])
-    record = {"genome": str(args.genome) if args.ibvs_gain is None else f"ibvs_network(gain={args.ibvs_gain:g})",
+    schedule = "" if args.ibvs_schedule is None else f", schedule={args.ibvs_schedule:g}"
+    origin = str(args.genome) if args.ibvs_gain is None else f"ibvs_network(gain={args.ibvs_gain:g}{schedule})"
+    record = {"genome": origin,
               "task": args.task, "task_options": options, "weights": len(genome),
               "start_fitness": start,
               "seeds": args.seeds, "max_fevals": args.max_fevals, "sigma0": args.sigma0, "subsample": args.subsample,

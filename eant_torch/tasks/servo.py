@@ -262,8 +262,8 @@ class ServoTask(BuiltFromArguments):
         """The mean-matrix IBVS command ``u = L^+ (y* - y)`` ``[..., s, dof]`` at gain 1 for seen features (float64).
 
         :meth:`mean_matrix` solved in the least-squares sense by the compiled
-        normal equations of ``ibvs_kernel.py`` (a singular one by
-        ``torch.linalg.lstsq``). ``observation="ibvs"`` shows it to the network
+        normal equations of ``ibvs_kernel.py`` (a singular one by an SVD: the
+        least-norm solution). ``observation="ibvs"`` shows it to the network
         beside the paper's inputs, so that a network can start as a tuned IBVS
         and learn what to change.
         """
@@ -273,7 +273,8 @@ class ServoTask(BuiltFromArguments):
                                                   focal=self.focal_length, scale=self.output_scale)
         if singular.any():
             matrix = self.mean_matrix(features)[singular]
-            commands[singular] = torch.linalg.lstsq(matrix, (desired - features)[singular][..., None]).solution[..., 0]
+            commands[singular] = torch.linalg.lstsq(matrix, (desired - features)[singular][..., None],
+                                                    driver="gelsd").solution[..., 0]
         return commands
 
     def project(self, points: Tensor) -> Tensor:
@@ -532,13 +533,16 @@ class ServoTask(BuiltFromArguments):
         return torch.cat([translation, camera.euler_angles(rotation)], dim=-1) / self.output_scale
 
 
-def ibvs_network(task: ServoTask, gain: float, *, paper_inputs: bool = False) -> Genome:
-    """A linear network of an ``observation="ibvs"`` task that is IBVS at the constant ``gain``.
+def ibvs_network(task: ServoTask, gain: float, *, schedule: float | None = None,
+                 paper_inputs: bool = False) -> Genome:
+    """A network of an ``observation="ibvs"`` task that is IBVS at the constant ``gain``.
 
     Output ``k`` reads every component ``j`` of the IBVS command, with weight
-    ``gain`` where ``j == k`` and 0 elsewhere (and with ``paper_inputs`` every
-    paper input too, at 0): a start from which CMA-ES or EANT learns what to
-    change, beginning with the coupling between the axes.
+    ``gain`` where ``j == k`` and 0 elsewhere (with ``paper_inputs`` every paper
+    input too, at 0). With ``schedule`` it also reads a tanh neuron on its own
+    component, ``tanh(schedule * command_k)``, with weight 0: a gain that can
+    bend with the command's size. A start from which CMA-ES or EANT learns
+    what to change.
     """
     if task.observation != "ibvs":
         raise ValueError(f"ibvs_network needs a task with observation='ibvs', got {task.observation!r}")
@@ -547,7 +551,11 @@ def ibvs_network(task: ServoTask, gain: float, *, paper_inputs: bool = False) ->
     for k in range(task.dof):
         reads = [(i, 0.0) for i in range(first)] if paper_inputs else []
         reads += [(first + j, float(gain) if j == k else 0.0) for j in range(task.dof)]
-        genes.append({"kind": "neuron", "id": k, "inputs": len(reads), "activation": "linear", "weight": 1.0})
+        genes.append({"kind": "neuron", "id": k, "inputs": len(reads) + (schedule is not None),
+                      "activation": "linear", "weight": 1.0})
+        if schedule is not None:
+            genes += [{"kind": "neuron", "id": task.dof + k, "inputs": 1, "activation": "tanh", "weight": 0.0},
+                      {"kind": "input", "input": first + k, "weight": float(schedule)}]
         genes += [{"kind": "input", "input": i, "weight": w} for i, w in reads]
     return Genome.from_genes(genes, n_inputs=task.n_inputs, n_outputs=task.n_outputs)
 
