@@ -89,7 +89,7 @@ TUNED: dict[str, tuple[Path, list[str]]] = {
         *LOG_6DOF, "--sigma0", "0.01", "--task-option", "objective=closed_loop"]),
     "servo6dof_real_grown200": (OUT / "servo6dof_real" / "best.json", [  # grown by the paper's mutation
         *LOG_6DOF, "--sigma0", "0.01", "--grow-to", "200"]),
-    "servo6dof_hard_real": (OUT / "servo6dof_real" / "best.json", [
+    "servo6dof_hard_paper_inputs": (OUT / "servo6dof_real" / "best.json", [
         *LOG_6DOF, "--sigma0", "0.02", "--task-option", "split=hard_train"]),
     "servo3dof_real": (OUT / "servo3dof_closed_loop_real_k10" / "best.json", [
         "--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "300000", "--sigma0", "0.01", *LOG_OPTIONS]),

@@ -1,8 +1,10 @@
 """The depth-free interaction matrices tuned on a fine gain grid on the judged split itself.
 
 ``python -m bench.ibvs_fine_grid [--task servo6dof] [--split test]`` runs every constant gain
-0.3 to 1 and every two-level gain (far 0.6 to 1.2, near 0.15 to 0.6 below it, steps of 0.05;
-switch 0.01 to 0.1 mm) of the mean and the desired-depth matrix for 10 look-and-move steps under
+0.3 to 1, every two-level gain (far 0.6 to 1.2, near 0.15 to 0.6 below it, steps of 0.05;
+switch 0.01 to 0.1 mm) and every adaptive gain (ViSP's ``vpAdaptiveGain``: ``l0`` and ``linf``
+0.15 to 0.7 in steps of 0.05 and 0.8 to 1.2 in steps of 0.1, slope 0.3 to 20 per mm) of the
+mean and the desired-depth matrix for 10 look-and-move steps under
 realistic conditions, on the very tasks they are judged on (the upper bound for IBVS, finer than
 ``bench.tuned_ibvs``'s grid), and writes the best ten of each, by success and then mean steps, to
 ``docs/results/closed_loop/ibvs_fine_grid_<task>_<split>.json``.
@@ -19,12 +21,16 @@ import numpy as np
 import torch
 
 from bench.common import ROOT, machine_info
-from eant_torch.tasks.baselines import ConstantGain, InteractionController, TwoLevelGain, closed_loop, conditions_task
+from eant_torch.tasks.baselines import (
+    ConstantGain, InteractionController, TwoLevelGain, adaptive_grid, closed_loop, conditions_task,
+)
 
 CONSTANT = np.round(np.arange(0.3, 1.001, 0.05), 2)
 FAR = np.round(np.arange(0.6, 1.201, 0.05), 2)
 NEAR = np.round(np.arange(0.15, 0.601, 0.05), 2)
 SWITCH = (0.01, 0.02, 0.03, 0.05, 0.07, 0.1)
+LEVELS = (*np.round(np.arange(0.15, 0.701, 0.05), 2), 0.8, 0.9, 1.0, 1.1, 1.2)  # adaptive: l0 and linf
+SLOPES = (0.3, 1.0, 3.0, 5.0, 10.0, 20.0)  # adaptive: |lambda'_0| per mm of ||e||
 MODES = ("mean_matrix", "desired_depth")
 KEPT = 10
 
@@ -40,6 +46,7 @@ def main() -> None:
     gains = [ConstantGain(float(g)) for g in CONSTANT]
     gains += [TwoLevelGain(float(far), float(near), switch)
               for far, near, switch in itertools.product(FAR, NEAR, SWITCH) if near < far]
+    gains += adaptive_grid(tuple(float(level) for level in LEVELS), SLOPES)
     best = {}
     for mode in MODES:
         rows = []

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 import torch
 
@@ -43,12 +45,14 @@ def test_a_singular_image_is_flagged_and_solved_by_lstsq() -> None:
     torch.testing.assert_close(command[3], least_norm, rtol=1e-8, atol=1e-12)
 
 
+@pytest.mark.parametrize("structure", [{}, {"schedule": 2.0}, {"hidden": 4}])
 @pytest.mark.parametrize("dof", [3, 6])
-def test_the_ibvs_network_servos_as_ibvs_at_its_gain(dof: int) -> None:
+def test_the_ibvs_network_servos_as_ibvs_at_its_gain(dof: int, structure: dict[str, Any]) -> None:
     full = ServoTask(dof=dof, split="train", compiled=False, observation="ibvs", **(REAL3 if dof == 3 else REAL6))
     task = tuning_subset(full, 120, seed=0)
-    genome = ibvs_network(task, 0.6)
+    genome = ibvs_network(task, 0.6, **structure)
     assert task.n_inputs == {3: 13, 6: 22}[dof] and genome.n_inputs == task.n_inputs
+    assert genome.n_hidden == {"schedule": dof, "hidden": 4}.get(next(iter(structure), ""), 0)
     net = compile_genome(genome, dtype=torch.float64)
     network = closed_loop(task, NetworkController(net=net), steps=6)
     ibvs = closed_loop(task, InteractionController(task=task, mode="mean_matrix", gain=ConstantGain(0.6)), steps=6)
@@ -84,3 +88,5 @@ def test_the_observation_is_checked() -> None:
         ServoTask(dof=3, compiled=False, objective="closed_loop", observation="ibvs", loop="fused")
     with pytest.raises(ValueError, match="observation='ibvs'"):
         ibvs_network(ServoTask(dof=3, compiled=False), 0.5)
+    with pytest.raises(ValueError, match="not both"):
+        ibvs_network(ServoTask(dof=3, compiled=False, observation="ibvs"), 0.5, schedule=1.0, hidden=4)

@@ -111,7 +111,7 @@ def test_an_ibvs_start_is_saved_and_starts_at_ibvs(tmp_path: Path, capsys, monke
     assert Genome.load(scheduled / "start.json") == ibvs_network(task, 0.7, schedule=2.0)
     assert json.loads((scheduled / "curves.json").read_text())["genome"] == "ibvs_network(gain=0.7, schedule=2)"
     for bad, message in ((["--ibvs-gain", "0.7", str(out / "start.json")], "not both"), ([], "not both"),
-                         (["--ibvs-schedule", "2", str(out / "start.json")], "needs --ibvs-gain"),
+                         (["--ibvs-schedule", "2", str(out / "start.json")], "need --ibvs-gain"),
                          (["--ibvs-gain", "0.7", "--task-option", "observation=paper"], "observation='ibvs'")):
         assert main([*bad, *common[:-6], "--out", str(tmp_path / "bad")]) == 2
         assert message in capsys.readouterr().err

@@ -19,7 +19,9 @@ champion. ``--task-option KEY=VALUE`` (repeatable) sets a task option, e.g.
 starts from the network that is IBVS at the constant gain ``G``
 (:func:`eant_torch.tasks.servo.ibvs_network`), also saved as ``DIR/start.json``;
 ``--ibvs-schedule S`` gives each output a tanh neuron on its own command
-component (``tanh(S command_k)``, output weight 0), a gain that can bend.
+component (``tanh(S command_k)``, output weight 0), a gain that can bend;
+``--ibvs-hidden H`` instead a layer of ``H`` tanh neurons beside the direct
+connections (seeded input weights, output weights 0: the fixed-network control).
 ``--train-cases N`` trains on a fixed random sample of ``N`` training cases
 (every candidate on the same ones: no full-set scoring each generation, the
 cost that dominates ``--subsample`` on 6 DOF); ``curves.json`` then also
@@ -158,6 +160,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="start from IBVS at the constant gain G instead (task option observation=ibvs)")
     parser.add_argument("--ibvs-schedule", type=number(low=0.0, low_open=True), default=None, metavar="S",
                         help="with --ibvs-gain: a tanh neuron per output on its command component, tanh(S c_k)")
+    parser.add_argument("--ibvs-hidden", type=integer(1, 1024), default=None, metavar="H",
+                        help="with --ibvs-gain: a layer of H tanh neurons beside the direct connections")
     parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--seeds", type=integer(1), default=3)
     parser.add_argument("--max-fevals", type=integer(1), default=60_000, help="evaluations per seed")
@@ -181,13 +185,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         reoptimiser(seeds=args.seeds, sigma0=args.sigma0, subsample=args.subsample)
         if (args.genome is None) == (args.ibvs_gain is None):
             raise ValueError("give a genome file or --ibvs-gain G, not both")
-        if args.ibvs_schedule is not None and args.ibvs_gain is None:
-            raise ValueError("--ibvs-schedule needs --ibvs-gain")
+        if (args.ibvs_schedule is not None or args.ibvs_hidden is not None) and args.ibvs_gain is None:
+            raise ValueError("--ibvs-schedule and --ibvs-hidden need --ibvs-gain")
         full_train = task = make_task(args.task, **options)
         if args.ibvs_gain is None:
             genome = Genome.load(args.genome)
         elif isinstance(task, ServoTask):
-            genome = ibvs_network(task, args.ibvs_gain, schedule=args.ibvs_schedule)
+            genome = ibvs_network(task, args.ibvs_gain, schedule=args.ibvs_schedule, hidden=args.ibvs_hidden or 0)
         else:
             raise ValueError(f"--ibvs-gain needs a servo task, got {args.task}")
         check_fits(genome, task, args.task)
@@ -216,6 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         progress.close()
     best = max(curves, key=lambda c: c["final"])
     schedule = "" if args.ibvs_schedule is None else f", schedule={args.ibvs_schedule:g}"
+    schedule += "" if args.ibvs_hidden is None else f", hidden={args.ibvs_hidden}"
     origin = str(args.genome) if args.ibvs_gain is None else f"ibvs_network(gain={args.ibvs_gain:g}{schedule})"
     record = {"genome": origin,
               "task": args.task, "task_options": options, "weights": len(genome),

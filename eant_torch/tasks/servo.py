@@ -12,13 +12,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from eant_torch.tasks import camera
 from eant_torch.tasks.base import BuiltFromArguments, checked_weights
 from eant_torch.genome.compiler import CompiledNetwork
-from eant_torch.genome.linear import Genome
+from eant_torch.genome.initial import Layered
+from eant_torch.genome.linear import INPUT, Genome
 from eant_torch.tasks.ibvs_kernel import mean_matrix_commands
 from eant_torch.tasks.sensing import Conditions, Disturbances
 from eant_torch.tasks.servo_kernel import INPUT_SCALE, INVALID_PENALTY, MoveErrors, output_scale, sanitise
@@ -533,24 +535,39 @@ class ServoTask(BuiltFromArguments):
         return torch.cat([translation, camera.euler_angles(rotation)], dim=-1) / self.output_scale
 
 
-def ibvs_network(task: ServoTask, gain: float, *, schedule: float | None = None,
-                 paper_inputs: bool = False) -> Genome:
+def ibvs_network(task: ServoTask, gain: float, *, schedule: float | None = None, hidden: int = 0,
+                 seed: int = 0) -> Genome:
     """A network of an ``observation="ibvs"`` task that is IBVS at the constant ``gain``.
 
     Output ``k`` reads every component ``j`` of the IBVS command, with weight
-    ``gain`` where ``j == k`` and 0 elsewhere (with ``paper_inputs`` every paper
-    input too, at 0). With ``schedule`` it also reads a tanh neuron on its own
-    component, ``tanh(schedule * command_k)``, with weight 0: a gain that can
-    bend with the command's size. A start from which CMA-ES or EANT learns
-    what to change.
+    ``gain`` where ``j == k`` and 0 elsewhere: a start from which CMA-ES or
+    EANT learns what to change. ``schedule``: each output also reads a tanh
+    neuron on its own component, ``tanh(schedule * command_k)``, with weight 0
+    (a gain that can bend with the command's size). ``hidden``: instead, a
+    fully connected layer of that many tanh neurons beside the direct
+    connections, as ``Layered`` builds it (the outputs then read every input),
+    its input weights drawn N(0, 1 / n_inputs) over each input's standard
+    deviation on the task's moves (``seed``), its output weights 0.
     """
     if task.observation != "ibvs":
         raise ValueError(f"ibvs_network needs a task with observation='ibvs', got {task.observation!r}")
+    if schedule is not None and hidden:
+        raise ValueError("ibvs_network takes a schedule or a hidden layer, not both")
     first = task.n_inputs - task.dof  # the command's inputs come after the paper's
+    if hidden:
+        genome = Layered(hidden=hidden, direct=True).build(n_inputs=task.n_inputs, n_outputs=task.n_outputs)
+        spread = task.inputs_as(torch.float64).std(dim=0).clamp_min(1e-12).numpy()
+        rng, parents, weights = np.random.default_rng(seed), genome.parents(), genome.weights.copy()
+        for g in np.flatnonzero(genome.kind == INPUT):
+            reader, source = int(genome.ref[parents[g]]), int(genome.ref[g])
+            if reader >= task.dof:  # a hidden neuron
+                weights[g] = rng.normal() / math.sqrt(task.n_inputs) / spread[source]
+            elif source == first + reader:
+                weights[g] = gain
+        return genome.with_weights(weights)
     genes: list[dict[str, Any]] = []
     for k in range(task.dof):
-        reads = [(i, 0.0) for i in range(first)] if paper_inputs else []
-        reads += [(first + j, float(gain) if j == k else 0.0) for j in range(task.dof)]
+        reads = [(first + j, float(gain) if j == k else 0.0) for j in range(task.dof)]
         genes.append({"kind": "neuron", "id": k, "inputs": len(reads) + (schedule is not None),
                       "activation": "linear", "weight": 1.0})
         if schedule is not None:
