@@ -41,7 +41,8 @@ from eant_torch.tasks.baselines import (
 OUT = ROOT / "docs" / "results" / "closed_loop"
 STEPS = 10
 # the committed networks beside the controllers, each with what it sees (task.observation)
-NETWORKS = {"servo6dof": {"servo6dof_real": "paper", "servo6dof_hard_paper_inputs": "paper",
+NETWORKS = {"servo6dof": {"servo6dof_real": "paper", "servo6dof_hard_real": "ibvs",
+                          "servo6dof_hard_ibvs_layer16": "ibvs", "servo6dof_hard_paper_inputs": "paper",
                           "servo6dof_closed_loop_real_k10": "paper"},
             "servo3dof": {"servo3dof_real": "paper", "servo3dof_closed_loop_real_k10": "paper"}}
 DEPTH_FREE = ("desired_depth", "mean_matrix")  # the matrices a practitioner without depth sensing can build

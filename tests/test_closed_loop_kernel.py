@@ -71,27 +71,40 @@ def test_fused_loop_equals_explicit_steps_in_float64(dof: int, conditions: dict[
     torch.testing.assert_close(fused, expected.mean(dim=0), rtol=1e-12, atol=0.0)
 
 
+def explicit_errors(task: ServoTask, net: Any, w: torch.Tensor, steps: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per step, the per-task errors and badness of one candidate, stepped explicitly (``task.step``)."""
+    points, features, state, per_step = task.marker_points, task.start_features, None, []
+    for look in range(steps):
+        inputs = task.observe(task.sense(features, look)).to(net.dtype)
+        y, state = net.step(inputs, state, w[None])
+        points, features, bad = task.step(y[0], points, look)
+        per_step.append((task.task_errors(features, bad), bad))
+    return per_step
+
+
+def candidates(dof: int, conditions: dict[str, float], *, spread: float, **options: Any
+               ) -> tuple[ServoTask, Any, torch.Tensor]:
+    """Every 16th test task, the grown network in float64 and two weight rows around its weights."""
+    full = ServoTask(dof=dof, split="test", compiled=False, **options, **conditions)
+    task = full.subset(torch.arange(0, full.n_tasks, 16))
+    genome = grown(task.n_inputs, dof)
+    weights = torch.tensor(genome.weights, dtype=torch.float64) + spread * torch.randn(
+        2, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(dof))
+    return task, compile_genome(genome, dtype=torch.float64), weights
+
+
 @pytest.mark.parametrize("loop", ["fused", "stepwise"])
 @pytest.mark.parametrize("dof, conditions", [(3, REAL3), (6, REAL6)])
 def test_the_task_log_objective_averages_each_tasks_log_error_over_explicit_steps(dof: int, conditions,
                                                                                   loop: str) -> None:
     steps, floor = 3, 0.5  # mm: a floor some tasks fall below within the steps, others not
-    full = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop_task_log", steps=steps,
-                     loop=loop, log_floor=floor, **conditions)
-    task = full.subset(torch.arange(0, full.n_tasks, 16))
-    genome = grown(task.n_inputs, dof)
-    net = compile_genome(genome, dtype=torch.float64)
-    weights = torch.tensor(genome.weights, dtype=torch.float64) + 0.05 * torch.randn(
-        2, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(dof))
+    task, net, weights = candidates(dof, conditions, spread=0.05, objective="closed_loop_task_log", steps=steps,
+                                    loop=loop, log_floor=floor)
     expected, below = torch.zeros(2, dtype=torch.float64), 0
     with torch.inference_mode():
         for p, w in enumerate(weights):
-            points, features, state = task.marker_points, task.start_features, None
-            for look in range(steps):
-                inputs = task.observe(task.sense(features, look)).to(net.dtype)
-                y, state = net.step(inputs, state, w[None])
-                points, features, bad = task.step(y[0], points, look)
-                rms = task.task_errors(features, bad).sqrt()
+            for errors, _ in explicit_errors(task, net, w, steps):
+                rms = errors.sqrt()
                 below += int((rms < floor).sum())
                 expected[p] += -rms.clamp_min(floor).log().mean() / steps
         torch.testing.assert_close(task.evaluate(net, weights), expected, rtol=1e-12, atol=0.0)
@@ -103,28 +116,17 @@ def test_the_success_objective_scores_each_task_by_the_error_that_decides_it(dof
     """Per task the final error, or the largest error of a step with badness where that is larger, on a log
     scale with the floor, averaged over the tasks (steps with badness are made likely by large weights)."""
     steps, floor = 3, 0.05
-    full = ServoTask(dof=dof, split="test", compiled=False, objective="closed_loop_success", steps=steps,
-                     log_floor=floor, **conditions)
-    task = full.subset(torch.arange(0, full.n_tasks, 16))
-    genome = grown(task.n_inputs, dof)
-    net = compile_genome(genome, dtype=torch.float64)
-    weights = torch.tensor(genome.weights, dtype=torch.float64) + 0.5 * torch.randn(
-        2, len(genome), dtype=torch.float64, generator=torch.Generator().manual_seed(dof))
+    task, net, weights = candidates(dof, conditions, spread=0.5, objective="closed_loop_success", steps=steps,
+                                    log_floor=floor)
     expected, bad_steps = torch.zeros(2, dtype=torch.float64), 0
     with torch.inference_mode():
         for p, w in enumerate(weights):
-            points, features, state = task.marker_points, task.start_features, None
+            *earlier, (final, _) = explicit_errors(task, net, w, steps)
             deciding = torch.zeros(task.n_tasks, dtype=torch.float64)
-            for look in range(steps):
-                inputs = task.observe(task.sense(features, look)).to(net.dtype)
-                y, state = net.step(inputs, state, w[None])
-                points, features, bad = task.step(y[0], points, look)
-                errors = task.task_errors(features, bad)
-                if look + 1 < steps:
-                    bad_steps += int((bad > 0).sum())
-                    deciding = torch.where(bad > 0, torch.maximum(deciding, errors), deciding)
-            decided = torch.maximum(errors, deciding)
-            expected[p] = -decided.sqrt().clamp_min(floor).log().mean()
+            for errors, bad in earlier:
+                bad_steps += int((bad > 0).sum())
+                deciding = torch.where(bad > 0, torch.maximum(deciding, errors), deciding)
+            expected[p] = -torch.maximum(final, deciding).sqrt().clamp_min(floor).log().mean()
         torch.testing.assert_close(task.evaluate(net, weights), expected, rtol=1e-12, atol=0.0)
     assert bad_steps > 0
     with pytest.raises(ValueError, match="stepwise loop only"):
