@@ -121,7 +121,7 @@ def plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
 
     fig, ax = plt.subplots(figsize=(7.5, 5))
     colours = dict(zip(DEPTH_MODES, ("tab:blue", "tab:green", "tab:red", "tab:purple")))
-    networks = iter(("black", "dimgrey", "darkgoldenrod"))
+    networks = iter(("black", "darkorange", "dimgrey", "darkgoldenrod", "teal", "olive"))
     for row in rows:
         if not shown(row) or row["controller"] == "no_move":
             continue
@@ -182,12 +182,15 @@ def main() -> None:
                                                     if args.tune_tasks != TUNE_TASKS else ""))
     machine = machine_info() if kept is None else kept["machine"]
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if kept is None else kept["load"]
+    networks_date = time.strftime("%Y-%m-%d")  # the network rows are evaluated anew on every run
     (out / f"tuned_ibvs_{args.task}.json").write_text(json.dumps(
-        {"command": command, "machine": machine, "seconds": seconds, "load": load, "rows": rows}, indent=1) + "\n")
+        {"command": command, "machine": machine, "seconds": seconds, "load": load, "networks_date": networks_date,
+         "rows": rows}, indent=1) + "\n")
     text = ["# Interaction-matrix controllers with tuned gains, in closed loop", "",
             f"Command: `{command}`  ",
             f"Date: {machine['date']}; machine: {machine['cpu']}, {machine['cores']} cores, torch {machine['torch']}, "
-            f"Python {platform.python_version()}, 1 torch thread; {seconds:.0f} s; load average at the end: {load}.",
+            f"Python {platform.python_version()}, 1 torch thread; {seconds:.0f} s; load average at the end: {load}."
+            + (f" The network rows evaluated anew on {networks_date} (`--networks-only`)." if kept else ""),
             "", __doc__.split("\n\n", 1)[1].strip(), "",
             f"Tuning: {args.tune_tasks:,} training moves of the judged split's distribution (`train` for `test`, "
             f"`hard_train` for `hard`; a fixed random subset of the "
