@@ -3,9 +3,9 @@
 ``u = L^+ (y* - y)`` with Malis' mean matrix ``L = (L(y, Z*) + L*) / 2``
 (:meth:`ServoTask.mean_matrix`) needs a least-squares solve per image. In
 torch, batches of many 8 x 6 systems go through tiny matmuls and LAPACK
-calls, 2 to 3 us per image (6 DOF); :func:`mean_matrix_commands` builds each
-image's normal equations and solves them by Cholesky in one compiled loop,
-about 0.5 us. An image whose normal matrix is (nearly) singular, a pivot
+calls (``torch.linalg.lstsq``: 4.1 us per 6 DOF image); :func:`mean_matrix_commands`
+builds each image's normal equations and solves them by Cholesky in one
+compiled loop, 0.4 us (``python -m bench ibvs``). An image whose normal matrix is (nearly) singular, a pivot
 below :data:`PIVOT`, is flagged: the caller solves it otherwise. Float64
 throughout.
 """
