@@ -110,6 +110,7 @@ def fail_on_one(value: int) -> int:
     return value
 
 
+@pytest.mark.slow  # a Ray cluster started and a worker killed
 def test_ray_reruns_a_job_whose_worker_died(local_ray, tmp_path) -> None:
     from ray import cloudpickle  # Ray's own copy: functions of this test module travel by value
 
