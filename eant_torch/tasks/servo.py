@@ -82,7 +82,8 @@ class ServoTask(BuiltFromArguments):
     ``inputs [s, n_inputs]`` (float32) is what a network sees at the start
     poses: 3 DOF ``y* - y`` and the two diagonal marker distances of ``y``
     (10), 6 DOF ``y* - y`` and ``y`` (16), all in mm times
-    :data:`INPUT_SCALE`. A network output ``u [..., s, dof]`` is a relative
+    :data:`INPUT_SCALE`; ``observation="ibvs"``: then also the IBVS command
+    (:meth:`ibvs_command`, :data:`OBSERVATIONS`). A network output ``u [..., s, dof]`` is a relative
     camera movement in units of ``output_scale`` (mm, rad per unit).
     Simulation tensors (``marker_points`` etc.) use ``dtype`` (``task.dtype``
     in the config, ``float64`` by default; ``float32`` is faster on 6 DOF with fitness
@@ -240,10 +241,13 @@ class ServoTask(BuiltFromArguments):
         else:
             context = features
         inputs = torch.cat([error, context], dim=-1) * INPUT_SCALE
-        return self._with_command(inputs) if self.observation == "ibvs" else inputs
+        if self.observation == "ibvs":
+            return torch.cat([inputs, self.ibvs_command(features).to(features.dtype)], dim=-1)
+        return inputs
 
     def _with_command(self, inputs: Tensor) -> Tensor:
-        """The paper's ``inputs [..., s, n]`` followed by the IBVS command of the image they were made of."""
+        """The paper's ``inputs [..., s, n]`` (the stepwise loop's, made by the kernel) followed by the IBVS
+        command of the image they were made of (``y = y* - (y* - y)``)."""
         seen = self.desired_features.to(torch.float64) - inputs[..., :8].to(torch.float64) / INPUT_SCALE
         return torch.cat([inputs, self.ibvs_command(seen).to(inputs.dtype)], dim=-1)
 

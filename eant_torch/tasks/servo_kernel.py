@@ -64,10 +64,10 @@ def _errors(commands: Tensor | list[Tensor], points: Tensor, target: Tensor, sha
     markers at one depth; ``focal [n]``: per-task focal lengths (None: the
     nominal one); ``offset [3, P, n]`` (3 DOF): the camera translation
     already made since ``points`` (None: none); ``keep``: also return the
-    pose after the move and its (clamped) features as lists of planes (each
-    ``[P, n]`` or broadcastable to it), for the next look-and-move step: 3 DOF
-    the 3 planes of the new ``offset``, 6 DOF the ``3M`` of the moved points. The
-    badness ``[P, n]`` too; the same geometry as ``camera.move_points``, ``camera.project`` and
+    badness alone and the pose after the move and its (clamped) features as
+    lists of planes (each ``[P, n]`` or broadcastable to it), for the next
+    look-and-move step: 3 DOF the 3 planes of the new ``offset``, 6 DOF the
+    ``3M`` of the moved points. The same geometry as ``camera.move_points``, ``camera.project`` and
     ``camera.badness``, written as float elementwise ops on ``[P, n]`` planes,
     marker by marker, so that ``torch.compile`` fuses it into one vectorised
     loop (boolean outputs and ``isnan`` compile to scalar code here).
