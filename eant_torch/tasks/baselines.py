@@ -96,10 +96,12 @@ def interaction_motion(task: ServoTask, mode: str, *, points: Tensor | None = No
     taught = task.teach_points[..., 2]
     if mode == "mean_matrix":
         matrix = task.mean_matrix(features)
+    elif mode == "exact_depth":
+        matrix = camera.interaction_matrix(features, points[..., 2], dof, f) * task.output_scale
+    elif mode == "desired_depth":
+        matrix = camera.interaction_matrix(desired, taught, dof, f) * task.output_scale
     else:
-        depth = {"exact_depth": points[..., 2], "desired_depth": taught}.get(mode, torch.full_like(taught, coarse_depth))
-        matrix = camera.interaction_matrix(desired if mode == "desired_depth" else features, depth, dof, f)
-        matrix = matrix * task.output_scale
+        matrix = camera.interaction_matrix(features, torch.full_like(taught, coarse_depth), dof, f) * task.output_scale
     return torch.linalg.lstsq(matrix, (desired - features)[..., None]).solution[..., 0]
 
 

@@ -26,18 +26,20 @@ PIVOT = 1e-10
 
 @numba.njit(cache=True)
 def _solve(seen, desired, depth, focal, scale, out, singular):  # noqa: ANN001, ANN202 - numba arrays
-    """``out[i] = L_i^+ (desired[i] - seen[i])`` for every image ``i``; ``singular[i]`` where Cholesky fails."""
-    n, dof = seen.shape[0], out.shape[1]
+    """``out[i] = L_i^+ (desired[t] - seen[i])`` for every image ``i`` of task ``t = i % s``; ``singular[i]``
+    where Cholesky fails."""
+    n, n_tasks, dof = seen.shape[0], desired.shape[0], out.shape[1]
     rows = np.empty((2, 6))
     normal = np.empty((6, 6))
     rhs = np.empty(6)
     for i in range(n):
+        t = i % n_tasks
         normal[:] = 0.0
         rhs[:] = 0.0
         for m in range(seen.shape[1] // 2):
-            inv = 1.0 / max(depth[i, m], MIN_DEPTH)
+            inv = 1.0 / max(depth[t, m], MIN_DEPTH)
             u, v = seen[i, 2 * m] / focal, seen[i, 2 * m + 1] / focal
-            us, vs = desired[i, 2 * m] / focal, desired[i, 2 * m + 1] / focal
+            us, vs = desired[t, 2 * m] / focal, desired[t, 2 * m + 1] / focal
             # the rows of camera._jacobian at (u, v) and (u*, v*), averaged, per unit of u
             rows[0, 0], rows[0, 1], rows[0, 2] = -inv, 0.0, 0.5 * (u + us) * inv
             rows[1, 0], rows[1, 1], rows[1, 2] = 0.0, -inv, 0.5 * (v + vs) * inv
@@ -49,12 +51,13 @@ def _solve(seen, desired, depth, focal, scale, out, singular):  # noqa: ANN001, 
                 rows[1, 4] = 1.0 + 0.5 * (v * v + vs * vs)
                 rows[1, 5] = -0.5 * (u + us)
             for r in range(2):
-                error = desired[i, 2 * m + r] - seen[i, 2 * m + r]
+                error = desired[t, 2 * m + r] - seen[i, 2 * m + r]
                 for j in range(dof):
-                    row_j = focal * rows[r, j] * scale[j]
-                    rhs[j] += row_j * error
+                    rows[r, j] *= focal * scale[j]  # per unit of the command
+                for j in range(dof):
+                    rhs[j] += rows[r, j] * error
                     for k in range(j + 1):
-                        normal[j, k] += row_j * focal * rows[r, k] * scale[k]
+                        normal[j, k] += rows[r, j] * rows[r, k]
         ok = True
         for j in range(dof):  # Cholesky, lower triangle in place
             total = normal[j, j]
@@ -91,17 +94,19 @@ def mean_matrix_commands(seen: Tensor, desired: Tensor, depth: Tensor, *, focal:
                          ) -> tuple[Tensor, Tensor]:
     """The IBVS commands ``[..., dof]`` (float64) of seen features ``seen [..., 8]``, and which are singular.
 
-    ``desired [..., 8]`` the taught features and ``depth [..., 4]`` the taught
-    depths (both broadcast to ``seen``'s shape), ``focal`` the nominal focal
-    length, ``scale [dof]`` physical units per unit of ``u``. The mask
+    ``seen [..., s, 8]``; ``desired [s, 8]`` the taught features and ``depth
+    [s, 4]`` the taught depths of the ``s`` tasks, read in place for every
+    leading index; ``focal`` the nominal focal length, ``scale [dof]`` physical units per unit of ``u``. The mask
     ``[...]`` flags the images whose normal matrix is not positive definite
     (their commands are 0).
     """
     shape = seen.shape[:-1]
-    seen_, desired_, depth_ = (t.to(torch.float64).expand(*shape, t.shape[-1]).reshape(-1, t.shape[-1]).contiguous()
-                               for t in (seen, desired, depth))
-    out = np.zeros((seen_.shape[0], scale.shape[0]))
-    singular = np.zeros(seen_.shape[0], dtype=np.bool_)
-    _solve(seen_.numpy(), desired_.numpy(), depth_.numpy(), float(focal), scale.to(torch.float64).numpy(), out,
-           singular)
+    if desired.shape[0] != shape[-1] or depth.shape[0] != shape[-1]:
+        raise ValueError(f"desired and depth must have one row per task ({shape[-1]}), "
+                         f"got {tuple(desired.shape)} and {tuple(depth.shape)}")
+    images = seen.to(torch.float64).reshape(-1, seen.shape[-1]).contiguous()
+    out = np.zeros((images.shape[0], scale.shape[0]))
+    singular = np.zeros(images.shape[0], dtype=np.bool_)
+    _solve(images.numpy(), desired.to(torch.float64).contiguous().numpy(), depth.to(torch.float64).contiguous().numpy(),
+           float(focal), scale.to(torch.float64).numpy(), out, singular)
     return torch.from_numpy(out).reshape(*shape, -1), torch.from_numpy(singular).reshape(shape)

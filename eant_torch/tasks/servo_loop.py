@@ -120,7 +120,6 @@ def _njit(fn):  # noqa: ANN001, ANN202 - numba's decorator with this module's op
     return numba.njit(cache=True, error_model="numpy")(fn)
 
 
-
 _F = np.float32
 _TWO_OVER_PI32, _ROUND32 = _F(0.636619772), _F(12582912.0)  # 1.5 * 2**23: adding it rounds to an integer
 _PIO2_A, _PIO2_B, _PIO2_C = _F(1.5703125), _F(4.837512969970703125e-4), _F(7.54978995489188216e-8)
