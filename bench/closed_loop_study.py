@@ -91,7 +91,7 @@ TUNED: dict[str, tuple[Path, list[str]]] = {
         *LOG_6DOF, "--sigma0", "0.01", "--grow-to", "200"]),
     "servo6dof_hard_paper_inputs": (OUT / "servo6dof_real" / "best.json", [
         *LOG_6DOF, "--sigma0", "0.02", "--task-option", "split=hard_train"]),
-    "servo3dof_real": (OUT / "servo3dof_closed_loop_real_k10" / "best.json", [
+    "servo3dof_real_paper_inputs": (OUT / "servo3dof_closed_loop_real_k10" / "best.json", [
         "--task", "servo3dof_real", "--seeds", "1", "--max-fevals", "300000", "--sigma0", "0.01", *LOG_OPTIONS]),
 }
 # fixed-network controls: a layer of tanh neurons added to a network of TUNED (silent at the start, so both start

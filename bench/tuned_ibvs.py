@@ -44,7 +44,8 @@ STEPS = 10
 NETWORKS = {"servo6dof": {"servo6dof_real": "paper", "servo6dof_hard_real": "ibvs",
                           "servo6dof_hard_ibvs_layer16": "ibvs", "servo6dof_hard_paper_inputs": "paper",
                           "servo6dof_closed_loop_real_k10": "paper"},
-            "servo3dof": {"servo3dof_real": "paper", "servo3dof_closed_loop_real_k10": "paper"}}
+            "servo3dof": {"servo3dof_real": "ibvs", "servo3dof_real_ibvs_layer16": "ibvs",
+                          "servo3dof_real_paper_inputs": "paper", "servo3dof_closed_loop_real_k10": "paper"}}
 DEPTH_FREE = ("desired_depth", "mean_matrix")  # the matrices a practitioner without depth sensing can build
 
 
