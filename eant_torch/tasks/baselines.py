@@ -92,16 +92,17 @@ def interaction_motion(task: ServoTask, mode: str, *, points: Tensor | None = No
         raise ValueError(f"mode must be one of {sorted(DEPTH_MODES)}, got {mode!r}")
     points = task.marker_points if points is None else points
     features = task.sense(task.start_features) if features is None else features
-    f, dof, desired = task.focal_length, task.dof, task.desired_features
-    taught = task.teach_points[..., 2]
+    desired, taught = task.desired_features, task.teach_points[..., 2]
     if mode == "mean_matrix":
         matrix = task.mean_matrix(features)
-    elif mode == "exact_depth":
-        matrix = camera.interaction_matrix(features, points[..., 2], dof, f) * task.output_scale
-    elif mode == "desired_depth":
-        matrix = camera.interaction_matrix(desired, taught, dof, f) * task.output_scale
-    else:
-        matrix = camera.interaction_matrix(features, torch.full_like(taught, coarse_depth), dof, f) * task.output_scale
+    else:  # one matrix, at the seen or the taught features, with the mode's depths
+        if mode == "exact_depth":
+            at, depth = features, points[..., 2]
+        elif mode == "desired_depth":
+            at, depth = desired, taught
+        else:
+            at, depth = features, torch.full_like(taught, coarse_depth)
+        matrix = camera.interaction_matrix(at, depth, task.dof, task.focal_length) * task.output_scale
     return torch.linalg.lstsq(matrix, (desired - features)[..., None]).solution[..., 0]
 
 

@@ -450,12 +450,15 @@ class ServoTask(BuiltFromArguments):
                 else:
                     errors, fitness = self._errors.last_step(commands, pose)
                 if self.objective == "closed_loop_task_log":  # as the fused loop: the tasks' mean log RMS
-                    fitness = -0.5 * errors.to(torch.float64).clamp_min(self._floor ** 2).log().mean(dim=-1)
+                    fitness = self._mean_log_rms(errors)
                 per_step.append(fitness.to(torch.float64))
         if self.objective == "closed_loop_success":
-            decided = errors if deciding is None else torch.maximum(errors, deciding)
-            return -0.5 * decided.to(torch.float64).clamp_min(self._floor ** 2).log().mean(dim=-1)
+            return self._mean_log_rms(errors if deciding is None else torch.maximum(errors, deciding))
         return self._combined(per_step)
+
+    def _mean_log_rms(self, errors: Tensor) -> Tensor:
+        """``-log(max(RMS_i, floor))`` ``[P]`` averaged over the tasks, from per-task errors ``[P, s]`` (mm^2)."""
+        return -0.5 * errors.to(torch.float64).clamp_min(self._floor ** 2).log().mean(dim=-1)
 
     def _combined(self, per_step: list[Tensor]) -> Tensor:
         """The closed-loop fitness ``[P]`` from eq. (1) after each step (``K`` tensors ``[P]``, float64)."""
